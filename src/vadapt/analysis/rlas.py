@@ -1,0 +1,256 @@
+"""The RLAS (Reduced Linear Asymptotic System), its theta_xc estimate and the verification of 2.6.
+
+For a constant command ``r_c`` (Theorem 2.2), ``omega_mc = [x_mc; r_c; 1]`` and
+``gamma = omega_mc^T Gamma_omega omega_mc`` (ERRATA 2), the RLAS (2.15) generalised to m inputs
+(``delta_a = Theta_a omega_mc``, derivation in docs/rlas.md) is::
+
+    d/dt [e_a; delta_a] = [[A_m + B Lambda Theta_xc,  B Lambda],
+                           [-gamma Gamma_u B_s^T P,   0       ]] [e_a; delta_a]
+
+For m = 1, ``Gamma_u = 1`` this is (2.15)/(3.9)/(3.14). Its n + m eigenvalues equal the LAS's
+(2.11) nonzero ones.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import xarray as xr
+from scipy.linalg import expm
+
+from vadapt.analysis.modes import Mode, modal_table
+from vadapt.control.commands import Constant
+from vadapt.control.nominal import ideal_gains
+from vadapt.models.plant import LinearPlant
+from vadapt.models.validation import Array
+from vadapt.plants.failures import ParameterChange, plant_segments
+from vadapt.sim.closed_loop import ClosedLoop, las_matrix
+from vadapt.sim.simulate import simulate
+
+
+@dataclass(frozen=True)
+class RLAS:
+    """An RLAS for one command level, with its modal table."""
+
+    matrix: Array
+    gamma: float
+    r_c: Array
+    omega_mc: Array
+    theta_xc: Array
+    n: int
+
+    @property
+    def eigenvalues(self) -> Array:
+        """Eigenvalues, slowest first."""
+        eig = np.linalg.eigvals(self.matrix)
+        return eig[np.argsort(np.abs(eig))]
+
+    @property
+    def modes(self) -> list[Mode]:
+        """Modal table (damping, rad/s, s)."""
+        return modal_table(self.eigenvalues)
+
+    def propagate(self, e0: Array, delta0: Array, times: Array) -> Array:
+        """``e_a(t0 + times)`` from ``e_a(t0) = e0``, ``delta_a(t0) = delta0`` (rows: times)."""
+        z0 = np.r_[np.asarray(e0, dtype=float), np.atleast_1d(delta0)]
+        dt = np.diff(times, prepend=times[0])
+        out = np.empty((times.size, z0.size))
+        z = expm(self.matrix * (times[0])) @ z0 if times[0] else z0
+        step_cache: dict[float, Array] = {}
+        for k, h in enumerate(dt):
+            if h:
+                key = round(float(h), 12)
+                if key not in step_cache:
+                    step_cache[key] = expm(self.matrix * h)
+                z = step_cache[key] @ z
+            out[k] = z
+        return out[:, : self.n]
+
+
+def rlas(
+    loop: ClosedLoop,
+    r_c: float | Sequence[float],
+    *,
+    plant: LinearPlant | None = None,
+    theta_xc: Array | None = None,
+) -> RLAS:
+    """Build the RLAS (2.15) of ``loop`` for a constant command ``r_c`` and failed ``plant``."""
+    plant = plant or loop.plant
+    law = loop.law
+    n, m = law.n, law.m
+    r = np.atleast_1d(np.asarray(r_c, dtype=float))
+    omega_mc = np.r_[law.reference.steady_state(r), r, 1.0]
+    gamma = float(omega_mc @ law.gains.Gamma_omega @ omega_mc)
+    th = np.zeros((m, n)) if theta_xc is None else np.asarray(theta_xc, dtype=float).reshape(m, n)
+    BL = plant.B * plant.Lambda
+    top = np.hstack([law.reference.A_m + BL @ th, BL])
+    bottom = np.hstack([-gamma * law.gains.Gamma_u @ law.gains.B_s.T @ law.P, np.zeros((m, m))])
+    return RLAS(np.vstack([top, bottom]), gamma, r, omega_mc, th, n)
+
+
+def las_eigenvalues(loop: ClosedLoop, r_c, *, plant=None, theta_xc=None) -> Array:
+    """Eigenvalues of the LAS (2.11) (n + m p of them; m (p - 1) are zero)."""
+    return np.linalg.eigvals(las_matrix(loop, np.atleast_1d(r_c), plant=plant, theta_xc=theta_xc))
+
+
+@dataclass
+class ThetaXcEstimate:
+    """Result of the fig 2-1 iteration: the estimate, its history and the mode sensitivities."""
+
+    theta_xc: Array
+    converged: bool
+    history: list[dict] = field(default_factory=list)
+    sensitivity: list[dict] = field(default_factory=list)
+
+
+def final_plant(loop: ClosedLoop, failures: Sequence[ParameterChange]) -> LinearPlant:
+    """The plant after every failure has happened."""
+    return plant_segments(loop.plant, failures)[-1][1]
+
+
+def estimate_theta_xc(
+    loop: ClosedLoop,
+    r_c: float | Sequence[float],
+    failures: Sequence[ParameterChange] = (),
+    *,
+    dt: float,
+    t_settle: float = 60.0,
+    rtol: float = 1e-3,
+    max_iter: int = 6,
+) -> ThetaXcEstimate:
+    """Estimate ``theta_xc`` by the simulate-and-iterate procedure of fig 2-1, automated.
+
+    Each iteration simulates the constant command ``r_c`` under ``failures`` (applied at their
+    times) over a horizon twice the previous one (``t_settle`` first), reads
+    ``theta_x - theta_x*`` at the end, and rebuilds the RLAS. It stops when the estimate
+    changes by less than ``rtol`` (relative, floor 1e-6). Also returns the sensitivity of each
+    RLAS mode to each element of ``theta_xc`` (central differences).
+    """
+    plant = final_plant(loop, failures)
+    theta_star = ideal_gains(plant, loop.law.reference, loop.law.nominal)
+    n = loop.law.n
+    prev = np.zeros((loop.law.m, n))
+    est = ThetaXcEstimate(prev, False)
+    horizon = t_settle + max((f.time for f in failures), default=0.0)
+    for k in range(max_iter):
+        ds = simulate(loop, Constant(r_c), list(failures), t_final=horizon, dt=dt, save="full",
+                      save_every=max(1, round(horizon / dt / 200)))  # fmt: skip
+        if int(ds.diverged[0]):
+            est.history.append({"iteration": k + 1, "t_final_s": horizon, "diverged": True})
+            return est
+        theta_end = ds.theta.isel(scenario=0, time=-1).values
+        current = (theta_end - theta_star)[:, :n]
+        modes = rlas(loop, r_c, plant=plant, theta_xc=current).modes
+        change = float(np.abs(current - prev).max())
+        est.history.append(
+            {"iteration": k + 1, "t_final_s": horizon, "theta_xc": current.ravel().tolist(),
+             "change": change, "modes": [md.as_dict() for md in modes]}
+        )  # fmt: skip
+        est.theta_xc = current
+        if k > 0 and change <= rtol * max(1e-6 / rtol, float(np.abs(current).max())):
+            est.converged = True
+            break
+        prev = current
+        horizon *= 2
+    est.sensitivity = mode_sensitivity(loop, r_c, plant, est.theta_xc)
+    return est
+
+
+def mode_sensitivity(loop: ClosedLoop, r_c, plant: LinearPlant, theta_xc: Array, h: float = 1e-4) -> list[dict]:
+    """d(zeta, omega_n, tau)/d(theta_xc[i, j]) of each RLAS mode, by central differences."""
+    base = rlas(loop, r_c, plant=plant, theta_xc=theta_xc).modes
+    out = []
+    for idx in np.ndindex(theta_xc.shape):
+        dp = theta_xc.copy()
+        dm = theta_xc.copy()
+        dp[idx] += h
+        dm[idx] -= h
+        mp = rlas(loop, r_c, plant=plant, theta_xc=dp).modes
+        mm = rlas(loop, r_c, plant=plant, theta_xc=dm).modes
+        rows = []
+        for b0, a, c in zip(base, mp, mm, strict=False):
+            if a.kind != b0.kind or c.kind != b0.kind:
+                rows.append({"kind": b0.kind, "note": "mode changes kind within the step"})
+                continue
+            if b0.kind == "oscillatory":
+                rows.append({"kind": b0.kind, "dzeta": (a.zeta - c.zeta) / (2 * h),
+                             "domega_n": (a.omega_n - c.omega_n) / (2 * h)})  # fmt: skip
+            else:
+                rows.append({"kind": b0.kind, "dtau": (a.tau - c.tau) / (2 * h)})
+        out.append({"element": list(idx), "modes": rows})
+    return out
+
+
+def verify(
+    loop: ClosedLoop,
+    r_c: float | Sequence[float],
+    failures: Sequence[ParameterChange] = (),
+    *,
+    t1: Sequence[float],
+    window: float,
+    dt: float,
+    theta_xc: Array | None = None,
+    trajectory: xr.Dataset | None = None,
+) -> dict:
+    """RLAS verification procedure of section 2.6 for a constant command.
+
+    For each window start ``t1`` the RLAS is started from the adaptive system's state
+    (``e_a = x - x_m``, ``delta_a = (Theta - Theta*) omega_mc``), propagated over ``window`` s and
+    compared with the simulated ``e``: ``relative_mismatch = ||e_sim - e_rlas|| / ||e_sim||``
+    (2-norms over the window's samples). ``theta_xc`` defaults to the iterated estimate.
+    """
+    plant = final_plant(loop, failures)
+    if theta_xc is None:
+        theta_xc = estimate_theta_xc(loop, r_c, failures, dt=dt).theta_xc
+    model = rlas(loop, r_c, plant=plant, theta_xc=theta_xc)
+    theta_star = ideal_gains(plant, loop.law.reference, loop.law.nominal)
+    t_end = max(t1) + window
+    ds = trajectory
+    if ds is None:
+        ds = simulate(loop, Constant(r_c), list(failures), t_final=t_end, dt=dt)
+    time = ds.time.values
+    e_sim_all = (ds.x - ds.x_m).isel(scenario=0).values
+    theta = ds.theta.isel(scenario=0).values
+    windows = []
+    for start in t1:
+        k0 = int(np.argmin(np.abs(time - start)))
+        k1 = int(np.searchsorted(time, time[k0] + window + 1e-9))
+        e_sim = e_sim_all[k0:k1]
+        delta0 = (theta[k0] - theta_star) @ model.omega_mc
+        e_r = model.propagate(e_sim[0], delta0, time[k0:k1] - time[k0])
+        denom = float(np.linalg.norm(e_sim))
+        mismatch = float(np.linalg.norm(e_sim - e_r)) / denom if denom > 0 else 0.0
+        windows.append({"t1": float(time[k0]), "relative_mismatch": mismatch})
+    return {
+        "rlas": model,
+        "theta_xc": np.asarray(theta_xc),
+        "window_s": window,
+        "windows": windows,
+        "trajectory": ds,
+    }
+
+
+def root_locus_gamma(loop: ClosedLoop, r_c, plant: LinearPlant, theta_xc: Array, scales: Array) -> Array:
+    """RLAS eigenvalues for ``gamma`` scaled by each of ``scales`` (rows: scales)."""
+    base = rlas(loop, r_c, plant=plant, theta_xc=theta_xc)
+    n = base.n
+    out = []
+    for s in scales:
+        M = base.matrix.copy()
+        M[n:, :n] *= s
+        out.append(np.linalg.eigvals(M))
+    return np.array(out)
+
+
+def root_locus_theta(
+    loop: ClosedLoop, r_c, plant: LinearPlant, theta_xc: Array, element: tuple[int, int], values: Array
+) -> Array:
+    """RLAS eigenvalues as ``theta_xc[element]`` sweeps ``values`` (rows: values)."""
+    out = []
+    for v in values:
+        th = np.array(theta_xc, dtype=float)
+        th[element] = v
+        out.append(rlas(loop, r_c, plant=plant, theta_xc=th).eigenvalues)
+    return np.array(out)

@@ -1,0 +1,215 @@
+"""The ``vadapt`` command line (Typer). Errors print as one line on stderr with exit code 2."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from vadapt.errors import VadaptError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Design and verify adaptive flight controllers (MRAC, RLAS, TSH).")  # fmt: skip
+console = Console()
+
+JsonFlag = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")]
+
+
+def _fail(exc: Exception) -> None:
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(2)
+
+
+def _num(v: float) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+@app.command()
+def simulate(
+    scenario: Path,
+    json_out: JsonFlag = False,
+    out: Annotated[Path | None, typer.Option("--out", help="Write the trajectory (netCDF).")] = None,
+    baseline: Annotated[bool, typer.Option(help="Simulate the fixed-gain baseline instead.")] = False,
+) -> None:
+    """Simulate a scenario; print its tracking-error metrics."""
+    from vadapt.scenario import load_scenario
+    from vadapt.sim.simulate import save_trajectory
+    from vadapt.sim.simulate import simulate as run
+
+    try:
+        sc = load_scenario(scenario)
+        loop = sc.baseline if baseline else sc.loop
+        ds = run(loop, sc.command, list(sc.failures), t_final=sc.t_final, dt=sc.dt,
+                 save="full" if out else "metrics", save_every=sc.save_every,
+                 divergence_bound=sc.divergence_bound)  # fmt: skip
+        if out:
+            save_trajectory(ds, str(out))
+    except VadaptError as exc:
+        _fail(exc)
+    result = {
+        "scenario": sc.name,
+        "controller": "baseline (fixed gains)" if baseline else "adaptive",
+        "diverged": bool(ds.diverged[0]),
+        "t_diverged": _num(ds.t_diverged[0]),
+        "t_final": float(ds.attrs["t_final_s"]),
+        "metrics_from": float(ds.metrics_from[0]),
+        "error_rms": _num(ds.error_rms[0]),
+        "error_max": _num(ds.error_max[0]),
+        "error_final": _num(ds.error_final[0]),
+        "saturated_fraction": dict(zip(ds.input.values.tolist(),
+                                       ds.saturated_fraction[0].values.tolist(), strict=True)),
+    }  # fmt: skip
+    if json_out:
+        typer.echo(json.dumps(result, indent=2))
+        return
+    table = Table(title=f"{sc.name}: {result['controller']}")
+    table.add_column("metric")
+    table.add_column("value")
+    fmt = lambda v, unit: "-" if v is None else f"{v:.4g} {unit}"  # noqa: E731
+    table.add_row("diverged", str(result["diverged"]))
+    table.add_row("time of divergence", fmt(result["t_diverged"], "s"))
+    table.add_row("horizon", fmt(result["t_final"], "s"))
+    table.add_row("metrics counted from", fmt(result["metrics_from"], "s"))
+    table.add_row("RMS of ||x - x_m||_2", fmt(result["error_rms"], "(state units: rad, rad/s)"))
+    table.add_row("peak of ||x - x_m||_2", fmt(result["error_max"], "(state units)"))
+    table.add_row("final ||x - x_m||_2", fmt(result["error_final"], "(state units)"))
+    for name, frac in result["saturated_fraction"].items():
+        table.add_row(f"time saturated, {name}", f"{100 * frac:.1f} %")
+    console.print(table)
+    if out:
+        console.print(f"trajectory written to {out}")
+
+
+def _rlas_result(scenario: Path, theta_xc: str | None, delta_c: float | None) -> dict:
+    from vadapt.analysis.rlas import estimate_theta_xc, final_plant, rlas
+    from vadapt.analysis.specs import get_spec
+    from vadapt.scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    dc = delta_c if delta_c is not None else sc.rlas.delta_c[0]
+    plant = final_plant(sc.loop, sc.failures)
+    info: dict = {}
+    if theta_xc is not None:
+        try:
+            th = np.array([float(v) for v in theta_xc.split(",")])
+        except ValueError:
+            raise VadaptError(f"--theta-xc {theta_xc!r} must be comma-separated numbers") from None
+        if th.size != sc.loop.law.m * sc.loop.law.n:
+            raise VadaptError(f"--theta-xc needs {sc.loop.law.m * sc.loop.law.n} numbers")
+        th = th.reshape(sc.loop.law.m, sc.loop.law.n)
+        info["theta_xc_source"] = "--theta-xc"
+    elif sc.rlas.theta_xc is not None:
+        th = sc.rlas.theta_xc
+        info["theta_xc_source"] = "scenario file"
+    else:
+        est = estimate_theta_xc(sc.loop, dc, sc.failures, dt=sc.dt)
+        th = est.theta_xc
+        info |= {"theta_xc_source": "iterated (fig 2-1)", "iterations": len(est.history),
+                 "converged": est.converged, "sensitivity": est.sensitivity}  # fmt: skip
+    model = rlas(sc.loop, dc, plant=plant, theta_xc=th)
+    spec = get_spec(sc.rlas.spec, n_alpha=sc.rlas.n_alpha, tau_max=sc.rlas.tau_max)
+    verdict = spec.check(model.modes)
+    return {
+        "scenario": sc.name,
+        "delta_c": [float(v) for v in model.r_c],
+        "gamma": model.gamma,
+        "theta_xc": model.theta_xc.ravel().tolist(),
+        "eigenvalues": [[float(e.real), float(e.imag)] for e in model.eigenvalues],
+        "modes": [{k: v for k, v in m.as_dict().items() if k != "eigenvalue"} for m in model.modes],
+        "spec": {"name": verdict["name"], "pass": verdict["pass"],
+                 "modes": [{"pass": r["pass"], "reason": r["reason"]} for r in verdict["modes"]]},
+        **info,
+    }  # fmt: skip
+
+
+@app.command("rlas")
+def rlas_cmd(
+    scenario: Path,
+    json_out: JsonFlag = False,
+    theta_xc: Annotated[str | None, typer.Option("--theta-xc", help="Override theta_xc: "
+                                                 "comma-separated, row-major (m x n).")] = None,
+    delta_c: Annotated[float | None, typer.Option("--delta-c", help="Command level (rad).")] = None,
+) -> None:
+    """Build the RLAS (2.15) of a scenario: modal table and specification verdicts."""
+    try:
+        res = _rlas_result(scenario, theta_xc, delta_c)
+    except VadaptError as exc:
+        _fail(exc)
+    if json_out:
+        typer.echo(json.dumps(res, indent=2))
+        return
+    console.print(f"[bold]{res['scenario']}[/bold]: RLAS at delta_c = {res['delta_c']} "
+                  f"(command units), gamma = {res['gamma']:.4g} (-)")  # fmt: skip
+    console.print(f"theta_xc = {np.round(res['theta_xc'], 4).tolist()} ({res['theta_xc_source']})")
+    table = Table(title=f"RLAS modes, spec {res['spec']['name']}")
+    for col in ("kind", "zeta [-]", "omega_n [rad/s]", "tau [s]", "spec"):
+        table.add_column(col)
+    for mode, chk in zip(res["modes"], res["spec"]["modes"], strict=True):
+        f = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
+        table.add_row(mode["kind"], f(mode["zeta"]), f(mode["omega_n"]), f(mode["tau"]),
+                      "pass" if chk["pass"] else "FAIL")  # fmt: skip
+    console.print(table)
+    console.print(f"overall: {'pass' if res['spec']['pass'] else 'FAIL'}")
+
+
+@app.command()
+def verify(
+    scenario: Path,
+    json_out: JsonFlag = False,
+    theta_xc: Annotated[str | None, typer.Option("--theta-xc", help="Override theta_xc.")] = None,
+    delta_c: Annotated[float | None, typer.Option("--delta-c", help="Command level (rad).")] = None,
+) -> None:
+    """RLAS verification (section 2.6): RLAS vs simulation per window, constant command."""
+    from vadapt.analysis.rlas import verify as run_verify
+    from vadapt.scenario import load_scenario
+
+    try:
+        res = _rlas_result(scenario, theta_xc, delta_c)
+        sc = load_scenario(scenario)
+        th = np.array(res["theta_xc"]).reshape(sc.loop.law.m, sc.loop.law.n)
+        ver = run_verify(sc.loop, res["delta_c"], sc.failures, t1=sc.rlas.verify_t1,
+                         window=sc.rlas.verify_window, dt=sc.dt, theta_xc=th)  # fmt: skip
+    except VadaptError as exc:
+        _fail(exc)
+    out = {"scenario": sc.name, "delta_c": res["delta_c"], "theta_xc": res["theta_xc"],
+           "window_s": ver["window_s"], "windows": ver["windows"]}  # fmt: skip
+    if json_out:
+        typer.echo(json.dumps(out, indent=2))
+        return
+    table = Table(title=f"RLAS vs simulation, {ver['window_s']:g} s windows")
+    table.add_column("window start t1 [s]")
+    table.add_column("relative RMS mismatch of e [%]")
+    for w in ver["windows"]:
+        table.add_row(f"{w['t1']:g}", f"{100 * w['relative_mismatch']:.2f}")
+    console.print(table)
+
+
+@app.command()
+def reproduce(
+    target: Annotated[str, typer.Argument(help="'all', a chapter or a figure (fig3-4).")] = "all",
+    out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out"),
+) -> None:
+    """Reproduce the thesis's figures; write PNGs and summary.md."""
+    from vadapt.reproduce import reproduce as run
+
+    try:
+        rows, figs = run(target, out)
+    except VadaptError as exc:
+        _fail(exc)
+    console.print(f"wrote {len(figs)} figures and {out / 'summary.md'} ({len(rows)} rows)")
+
+
+def main() -> None:
+    """Entry point that never shows a traceback for a vadapt error."""
+    try:
+        app()
+    except VadaptError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        sys.exit(2)

@@ -1,0 +1,176 @@
+"""Pilot / guidance commands ``r(t)``: constant, step, doublets, schedule, random square wave.
+
+Every command is piecewise constant and compiles to a :class:`Schedule` (``times``, ``values``;
+value ``i`` holds from ``times[i]`` to ``times[i+1]``, zero before ``times[0]``). The simulator
+holds the command over each integration step at its mid-step value, so switches on the step
+grid are integrated exactly.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from vadapt.errors import ModelError
+from vadapt.models.validation import Array
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Explicit piecewise-constant command: ``values[i]`` from ``times[i]`` to ``times[i+1]``."""
+
+    times: Array
+    values: Array
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.times, dtype=float).reshape(-1)
+        v = np.asarray(self.values, dtype=float)
+        if v.ndim == 1:
+            v = v.reshape(-1, 1)
+        if v.shape[0] != t.size or t.size == 0:
+            raise ModelError(
+                f"schedule has {t.size} times but {v.shape[0]} values; give one value per time"
+            )
+        if np.any(np.diff(t) <= 0):
+            raise ModelError("schedule times must increase strictly; sort them and drop repeats")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
+            raise ModelError("schedule times and values must be finite numbers")
+        object.__setattr__(self, "times", t)
+        object.__setattr__(self, "values", v)
+
+    def to_schedule(self, t_final: float, n_commands: int) -> Schedule:
+        """Return self; a one-column schedule on a multi-command model drives channel 0."""
+        if self.values.shape[1] == n_commands:
+            return self
+        if self.values.shape[1] != 1:
+            raise ModelError(
+                f"schedule has {self.values.shape[1]} channels but the model has {n_commands} "
+                "commands"
+            )
+        pad = np.zeros((self.times.size, n_commands - 1))
+        return Schedule(self.times, np.hstack([self.values, pad]))
+
+    def __call__(self, t: ArrayLike) -> Array:
+        """Command value(s) at time(s) ``t`` (shape ``(..., l)``)."""
+        t = np.asarray(t, dtype=float)
+        idx = np.searchsorted(self.times, t, side="right") - 1
+        out = self.values[np.clip(idx, 0, None)]
+        return np.where((idx >= 0)[..., None], out, 0.0)
+
+
+def _unit(channel: int, n: int) -> Array:
+    e = np.zeros(n)
+    e[channel] = 1.0
+    return e
+
+
+def _check_channel(channel: int, n_commands: int) -> None:
+    if not 0 <= channel < n_commands:
+        raise ModelError(
+            f"command channel {channel} does not exist; the model has channels 0..{n_commands - 1}"
+        )
+
+
+@dataclass(frozen=True)
+class Constant:
+    """``r(t) = value`` for all t (one value per channel, or a scalar for channel ``channel``)."""
+
+    value: float | Sequence[float]
+    channel: int = 0
+
+    def to_schedule(self, t_final: float, n_commands: int) -> Schedule:
+        """Compile to a :class:`Schedule`."""
+        v = np.atleast_1d(np.asarray(self.value, dtype=float))
+        if v.size == 1:
+            _check_channel(self.channel, n_commands)
+            v = v[0] * _unit(self.channel, n_commands)
+        elif v.size != n_commands:
+            raise ModelError(f"constant command has {v.size} values for {n_commands} channels")
+        return Schedule(np.array([0.0]), v.reshape(1, -1))
+
+
+@dataclass(frozen=True)
+class Step:
+    """``r = initial`` before ``time``, ``value`` after, on channel ``channel``."""
+
+    time: float
+    value: float
+    initial: float = 0.0
+    channel: int = 0
+
+    def to_schedule(self, t_final: float, n_commands: int) -> Schedule:
+        """Compile to a :class:`Schedule`."""
+        _check_channel(self.channel, n_commands)
+        e = _unit(self.channel, n_commands)
+        if self.time <= 0:
+            return Schedule(np.array([0.0]), (self.value * e).reshape(1, -1))
+        return Schedule(np.array([0.0, self.time]), np.vstack([self.initial * e, self.value * e]))
+
+
+@dataclass(frozen=True)
+class Doublets:
+    """Doublets on one channel: ``+amplitude`` for ``width`` s then ``-amplitude`` for ``width`` s.
+
+    One doublet starts at each of ``starts`` (s); the command is zero between doublets.
+    """
+
+    amplitude: float
+    width: float
+    starts: Sequence[float] = (1.0,)
+    channel: int = 0
+
+    def to_schedule(self, t_final: float, n_commands: int) -> Schedule:
+        """Compile to a :class:`Schedule`."""
+        _check_channel(self.channel, n_commands)
+        if self.width <= 0:
+            raise ModelError(f"doublet width must be > 0 s (got {self.width})")
+        starts = sorted(float(s) for s in self.starts)
+        if any(b < a + 2 * self.width for a, b in itertools.pairwise(starts)):
+            raise ModelError("doublets overlap: space their starts by at least 2 x width")
+        e = _unit(self.channel, n_commands)
+        times, values = [0.0], [0.0 * e]
+        for s in starts:
+            for t, v in ((s, self.amplitude), (s + self.width, -self.amplitude), (s + 2 * self.width, 0.0)):
+                if t <= times[-1]:
+                    values[-1] = v * e
+                else:
+                    times.append(t)
+                    values.append(v * e)
+        return Schedule(np.array(times), np.array(values))
+
+
+@dataclass(frozen=True)
+class SquareWave:
+    """Random-amplitude square wave on one channel (figs 3-2, 3-12).
+
+    The sign alternates every ``period / 2`` s; each half-period's magnitude is drawn
+    uniformly from ``[min_fraction * amplitude, amplitude]`` with ``numpy.random.default_rng(seed)``
+    (same seed, same signal).
+    """
+
+    amplitude: float
+    period: float
+    seed: int
+    min_fraction: float = 0.25
+    channel: int = 0
+    first_sign: float = field(default=1.0)
+
+    def to_schedule(self, t_final: float, n_commands: int) -> Schedule:
+        """Compile to a :class:`Schedule` covering ``[0, t_final]``."""
+        _check_channel(self.channel, n_commands)
+        if self.period <= 0:
+            raise ModelError(f"square-wave period must be > 0 s (got {self.period})")
+        half = self.period / 2
+        k = int(np.ceil(t_final / half)) + 1
+        rng = np.random.default_rng(self.seed)
+        mags = rng.uniform(self.min_fraction * self.amplitude, self.amplitude, size=k)
+        signs = self.first_sign * (-1.0) ** np.arange(k)
+        times = half * np.arange(k)
+        return Schedule(times, (mags * signs)[:, None] * _unit(self.channel, n_commands))
+
+
+Command = Constant | Step | Doublets | Schedule | SquareWave

@@ -1,0 +1,109 @@
+"""Actuator magnitude saturation: none, rectangular (5.2)/(4.42), elliptical (4.12)-(4.13).
+
+The ``saturate`` kernel is compiled with numba and used inside the batched simulator and by
+the one-step law evaluation; :class:`Saturation` is its validated description.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numba as nb
+import numpy as np
+from numpy.typing import ArrayLike
+
+from vadapt.errors import ModelError
+from vadapt.models.validation import Array, as_vector
+
+SaturationKind = Literal["none", "rectangular", "elliptical"]
+KIND_CODE: dict[str, int] = {"none": 0, "rectangular": 1, "elliptical": 2}
+
+
+@dataclass(frozen=True)
+class Saturation:
+    """Magnitude limits of the m actuators.
+
+    ``rectangular`` clips each input to ``[u_min_i, u_max_i]`` (5.2) (asymmetric allowed).
+    ``elliptical`` is the direction-preserving ``E_s`` of (4.12)-(4.13) with semi-axes
+    ``u_max`` (symmetric: ``u_min = -u_max``).
+    """
+
+    kind: SaturationKind
+    u_min: Array
+    u_max: Array
+
+    @property
+    def code(self) -> int:
+        """Integer code used by the compiled kernels."""
+        return KIND_CODE[self.kind]
+
+
+def saturation(
+    kind: SaturationKind = "none",
+    m: int = 1,
+    *,
+    u_min: ArrayLike | None = None,
+    u_max: ArrayLike | None = None,
+) -> Saturation:
+    """Create a validated :class:`Saturation` for ``m`` actuators.
+
+    Raises :class:`~vadapt.errors.ModelError` for an unknown kind, ``u_min >= u_max``, or a
+    non-positive or asymmetric elliptical limit.
+    """
+    if kind not in KIND_CODE:
+        raise ModelError(f"saturation kind {kind!r} is unknown; use one of {sorted(KIND_CODE)}")
+    if kind == "none":
+        return Saturation("none", np.full(m, -np.inf), np.full(m, np.inf))
+    if u_max is None:
+        raise ModelError(f"{kind} saturation needs u_max; give one limit per actuator")
+    hi = as_vector("u_max", u_max, m)
+    if kind == "elliptical":
+        if np.any(hi <= 0):
+            raise ModelError(
+                f"elliptical saturation needs u_max > 0 (got {hi.tolist()}); its semi-axes are "
+                "the limits"
+            )
+        if u_min is not None and not np.allclose(as_vector("u_min", u_min, m), -hi):
+            raise ModelError(
+                "elliptical saturation is symmetric: give u_min = -u_max or leave u_min out"
+            )
+        return Saturation("elliptical", -hi, hi)
+    lo = -hi if u_min is None else as_vector("u_min", u_min, m)
+    bad = np.flatnonzero(lo >= hi)
+    if bad.size:
+        i = int(bad[0])
+        raise ModelError(
+            f"u_min[{i}] = {lo[i]:g} is not below u_max[{i}] = {hi[i]:g}; each lower limit must "
+            "be smaller than its upper limit"
+        )
+    return Saturation("rectangular", lo, hi)
+
+
+@nb.njit(cache=True)
+def saturate(kind: int, u_c: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, out: np.ndarray):
+    """Write ``sat(u_c)`` into ``out``.
+
+    kind 0: ``out = u_c``; kind 1: elementwise clip (5.2); kind 2: ``E_s(u_c)`` (4.12):
+    ``u_c`` if ``sum (u_i/u_max_i)^2 <= 1``, else ``u_c / sqrt(sum (u_i/u_max_i)^2)``, which
+    equals ``e_hat g(u)`` of (4.13) with ``g(u) = (sum (e_i/u_max_i)^2)^(-1/2)``.
+    """
+    m = u_c.shape[0]
+    if kind == 1:
+        for i in range(m):
+            v = u_c[i]
+            if v < u_min[i]:
+                v = u_min[i]
+            elif v > u_max[i]:
+                v = u_max[i]
+            out[i] = v
+    elif kind == 2:
+        q = 0.0
+        for i in range(m):
+            q += (u_c[i] / u_max[i]) ** 2
+        scale = 1.0 if q <= 1.0 else 1.0 / np.sqrt(q)
+        for i in range(m):
+            out[i] = u_c[i] * scale
+    else:
+        for i in range(m):
+            out[i] = u_c[i]

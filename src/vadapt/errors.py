@@ -1,0 +1,43 @@
+"""Typed exceptions raised by vadapt.
+
+Every error says what is wrong and how to fix it. The CLI prints them as one-line messages
+with exit code 2 (never a traceback). They all derive from :class:`VadaptError`.
+"""
+
+from __future__ import annotations
+
+
+class VadaptError(Exception):
+    """Base class of every error vadapt raises on purpose."""
+
+
+class ModelError(VadaptError, ValueError):
+    """A plant, reference model or gain set is not usable as given."""
+
+
+class ShapeError(ModelError):
+    """Matrices whose shapes do not fit together."""
+
+
+class NonFiniteError(ModelError):
+    """A matrix or vector that holds NaN or inf."""
+
+
+class NotHurwitzError(ModelError):
+    """A reference model ``A_m`` with an eigenvalue of non-negative real part."""
+
+
+class NotPositiveDefiniteError(ModelError):
+    """``Q`` or an adaptation gain that is not symmetric positive definite."""
+
+
+class MatchingError(ModelError):
+    """The model-matching conditions (2.7), (5.5)-(5.7) have no solution for a failure."""
+
+
+class StepSizeError(VadaptError, ValueError):
+    """An integration step outside RK4's stability region for the fastest closed-loop mode."""
+
+
+class ScenarioError(VadaptError, ValueError):
+    """A scenario or campaign file with a missing, unknown or ill-typed key."""

@@ -1,0 +1,136 @@
+"""Validated gains: the fixed nominal controller and the adaptive law's parameters.
+
+The adaptive law (DESIGN.md, written once in :mod:`vadapt.control.law`)::
+
+    u_c = K_nom_x x + K_nom_r r + Theta omega,   omega = [x; r; 1]
+    Theta_dot      = -Gamma_u s omega^T Gamma_omega,    s = B_s^T P e_u
+    lambda_hat_dot = +Gamma_lambda diag(Delta_u) s       (5.14)
+
+Chapter 2/3 (2.6): ``Gamma_u = 1``, ``Gamma_omega = Gamma`` (size n+2), ``B_s = b``.
+Chapter 4/5 (4.19), (5.11)-(5.13): ``Gamma_u = Gamma_i`` on the input side, ``Gamma_omega = I``.
+Per-block rates ``Gamma_x = a G``, ``Gamma_r = b G``, ``Gamma_f = c G`` (the thesis's choices
+all have this form) are ``Gamma_u = G`` with ``Gamma_omega = diag(a..., b..., c)``: see
+:func:`vadapt.control.law.block_rates`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from vadapt.errors import ModelError
+from vadapt.models.validation import Array, as_gain, as_matrix, as_vector
+
+
+@dataclass(frozen=True)
+class NominalGains:
+    """A fixed state-feedback / feed-forward controller ``u_nom = K_x x + K_r r`` (3.4)."""
+
+    K_x: Array
+    K_r: Array
+
+    def __post_init__(self) -> None:
+        K_x = np.atleast_2d(np.array(self.K_x, dtype=float))
+        K_x = as_matrix("K_nom_x", K_x, (None, None))
+        K_r = as_matrix("K_nom_r", np.atleast_2d(np.array(self.K_r, dtype=float)), (K_x.shape[0], None))
+        object.__setattr__(self, "K_x", K_x)
+        object.__setattr__(self, "K_r", K_r)
+
+
+@dataclass(frozen=True)
+class AdaptiveGains:
+    """Parameters of the adaptive law (2.6), (4.19), (5.11)-(5.14).
+
+    Build with :func:`adaptive_gains`. ``adaptive=False`` freezes ``Theta`` at ``Theta0``: a fixed
+    controller is the same structure with zero adaptation rates (DESIGN.md).
+    """
+
+    Q: Array
+    Gamma_u: Array
+    Gamma_omega: Array
+    Gamma_lambda: Array
+    B_s: Array
+    Theta0: Array
+    lambda_hat0: Array
+    tsh: bool = False
+    adapt_lambda: bool = False
+    adaptive: bool = True
+
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return self.B_s.shape[0]
+
+    @property
+    def m(self) -> int:
+        """Number of inputs."""
+        return self.B_s.shape[1]
+
+    @property
+    def p(self) -> int:
+        """Length of the regressor ``omega = [x; r; 1]``."""
+        return self.Gamma_omega.shape[0]
+
+
+def adaptive_gains(
+    *,
+    B_s: ArrayLike,
+    n_commands: int,
+    Q: ArrayLike,
+    Gamma: ArrayLike | None = None,
+    Gamma_u: ArrayLike | None = None,
+    Gamma_lambda: ArrayLike | None = None,
+    Theta0: ArrayLike | None = None,
+    lambda_hat0: ArrayLike = 1.0,
+    tsh: bool = False,
+    adapt_lambda: bool | None = None,
+    adaptive: bool = True,
+) -> AdaptiveGains:
+    """Create validated :class:`AdaptiveGains`.
+
+    Parameters
+    ----------
+    B_s : the known input matrix the law uses in ``s = B_s^T P e_u`` (n x m): ``b`` in (3.8),
+        ``B_p`` in (5.11).
+    n_commands : l, the number of commands in ``omega = [x; r; 1]`` (p = n + l + 1).
+    Q : the Lyapunov weight of ``A_m^T P + P A_m = -Q`` (scalar, diagonal or matrix; SPD).
+    Gamma : regressor-side rate ``Gamma_omega`` (p x p, SPD; default I), as in (2.6).
+    Gamma_u : input-side rate (m x m, SPD; default I), as ``Gamma_i`` in (5.11)-(5.13).
+    Gamma_lambda : rate of ``lambda_hat`` in (5.14) (m x m, SPD; default I).
+    Theta0 : initial ``Theta = [K_x K_r k_f]`` (m x p; default zeros).
+    lambda_hat0 : initial effectiveness estimate (default ones).
+    tsh : training signal hedging on (4.18) (``e_Delta`` integrated) or off (``e_Delta = 0``).
+    adapt_lambda : adapt ``lambda_hat`` by (5.14); defaults to ``tsh``.
+    adaptive : ``False`` freezes ``Theta`` (a fixed-gain controller).
+    """
+    B_arr = np.array(B_s, dtype=float)
+    if B_arr.ndim == 1:
+        B_arr = B_arr.reshape(-1, 1)
+    B_arr = as_matrix("B_s", B_arr, (None, None))
+    n, m = B_arr.shape
+    if n_commands < 1:
+        raise ModelError("n_commands must be >= 1 (the regressor holds at least one command)")
+    p = n + n_commands + 1
+    Q_arr = as_gain("Q", Q, n)
+    Gw = as_gain("Gamma", np.ones(p) if Gamma is None else Gamma, p)
+    Gu = as_gain("Gamma_u", np.ones(m) if Gamma_u is None else Gamma_u, m)
+    Gl = as_gain("Gamma_lambda", np.ones(m) if Gamma_lambda is None else Gamma_lambda, m)
+    Th0 = np.zeros((m, p)) if Theta0 is None else np.array(Theta0, dtype=float)
+    if Th0.ndim == 1 and m == 1:
+        Th0 = Th0.reshape(1, -1)
+    Th0 = as_matrix("Theta0", Th0, (m, p))
+    lh0 = as_vector("lambda_hat0", lambda_hat0, m)
+    return AdaptiveGains(
+        Q=Q_arr,
+        Gamma_u=Gu,
+        Gamma_omega=Gw,
+        Gamma_lambda=Gl,
+        B_s=B_arr,
+        Theta0=Th0,
+        lambda_hat0=lh0,
+        tsh=bool(tsh),
+        adapt_lambda=bool(tsh if adapt_lambda is None else adapt_lambda),
+        adaptive=bool(adaptive),
+    )

@@ -1,0 +1,319 @@
+"""TOML scenario files -> validated model objects (format documented in docs/scenarios.md).
+
+``load_scenario(path)`` returns a :class:`Scenario`: the adaptive closed loop, the fixed-gain
+baseline (the same loop with adaptation off), the command, the failures, the simulation
+settings and the RLAS settings. Every unknown key, wrong type or impossible value raises
+:class:`~vadapt.errors.ScenarioError` naming the key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vadapt.control.commands import Command, Constant, Doublets, Schedule, SquareWave, Step
+from vadapt.control.law import adaptive_law
+from vadapt.control.nominal import alpha_feedforward, lq_pi, lq_state_feedback
+from vadapt.control.saturation import saturation
+from vadapt.errors import ScenarioError, VadaptError
+from vadapt.models.gains import NominalGains, adaptive_gains
+from vadapt.models.plant import LinearPlant, ReferenceModel, linear_plant
+from vadapt.plants.failures import ParameterChange
+from vadapt.plants.short_period import (
+    ShortPeriodDerivatives,
+    ShortPeriodUncertainty,
+    short_period_failure,
+    short_period_matrices,
+    short_period_plant,
+)
+from vadapt.sim.closed_loop import ClosedLoop, closed_loop
+
+
+@dataclass(frozen=True)
+class RlasSettings:
+    """``[rlas]``: command level, optional fixed ``theta_xc``, spec and verification windows."""
+
+    delta_c: tuple[float, ...] = (0.1,)
+    theta_xc: np.ndarray | None = None
+    spec: str = "thesis-3.10"
+    n_alpha: float | None = None
+    tau_max: float | None = None
+    verify_t1: tuple[float, ...] = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0)
+    verify_window: float = 5.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete scenario: what to simulate and how to analyse it."""
+
+    name: str
+    loop: ClosedLoop
+    baseline: ClosedLoop
+    command: Command
+    failures: tuple[ParameterChange, ...]
+    t_final: float
+    dt: float
+    save_every: int = 1
+    divergence_bound: float = 1e3
+    rlas: RlasSettings = field(default_factory=RlasSettings)
+    description: str = ""
+
+    def with_gains(self, **changes: Any) -> Scenario:
+        """A copy whose adaptive gains have some fields replaced (``tsh=...``, ``Gamma_omega=...``)."""
+        law = self.loop.law
+        new_law = adaptive_law(law.reference, replace(law.gains, **changes), law.nominal,
+                               law.saturation)  # fmt: skip
+        return replace(self, loop=closed_loop(self.loop.plant, new_law))
+
+
+class _Table:
+    """A TOML table that remembers which keys were read, to reject unknown ones."""
+
+    def __init__(self, data: dict, path: str) -> None:
+        if not isinstance(data, dict):
+            raise ScenarioError(f"[{path}] must be a table")
+        self.data, self.path, self.used = data, path, set()
+
+    def get(self, key: str, default: Any = None, *, kind: type | tuple[type, ...] | None = None) -> Any:
+        self.used.add(key)
+        if key not in self.data:
+            return default
+        value = self.data[key]
+        if (kind is not None and not isinstance(value, kind)) or (isinstance(value, bool) and kind in (
+            float, int, (int, float)
+        )):
+            want = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
+            raise ScenarioError(
+                f"key '{self.path}.{key}' must be {want}, got {type(value).__name__} {value!r}"
+            )
+        return value
+
+    def number(self, key: str, default: float | None = None) -> float:
+        value = self.get(key, default, kind=(int, float))
+        if value is None:
+            raise ScenarioError(f"key '{self.path}.{key}' is required (a number)")
+        return float(value)
+
+    def array(self, key: str, default: Any = None) -> np.ndarray | None:
+        value = self.get(key, default, kind=(list, int, float))
+        if value is None:
+            return None
+        try:
+            arr = np.array(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ScenarioError(f"key '{self.path}.{key}' must be numbers or a matrix: {exc}") from exc
+        return arr
+
+    def done(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            raise ScenarioError(
+                f"unknown key '{self.path}.{unknown[0]}'; allowed keys: {', '.join(sorted(self.used))}"
+            )
+
+
+_SP_DERIVATIVES = ("L_alpha", "L_q", "M_alpha", "M_q", "M_delta")
+_SP_UNCERTAINTY = ("lambda_alpha", "lambda_q", "lambda_delta", "d_trm")
+
+
+def _plant(t: _Table) -> tuple[LinearPlant, dict]:
+    model = t.get("model", "linear", kind=str)
+    if model == "short_period":
+        der = ShortPeriodDerivatives(
+            **{k: t.number(k, getattr(ShortPeriodDerivatives(), k)) for k in _SP_DERIVATIVES}
+        )
+        integrator = t.get("integrator", False, kind=bool)
+        plant = short_period_plant(der, integrator=integrator)
+        x0 = t.array("x0")
+        if x0 is not None:
+            plant = replace(plant, x0=x0)
+        return plant, {"model": model, "derivatives": der, "integrator": integrator}
+    if model != "linear":
+        raise ScenarioError(f"key 'plant.model' = {model!r} is unknown; use 'short_period' or 'linear'")
+    A, B = t.array("A"), t.array("B")
+    if A is None or B is None:
+        raise ScenarioError("a linear plant needs 'plant.A' and 'plant.B'")
+    E = t.array("E")
+    plant = linear_plant(
+        A, B,
+        Lambda=t.array("Lambda", 1.0), f=t.array("f", 0.0), E=E, d=t.array("d", 0.0),
+        x0=t.array("x0", 0.0), n_commands=int(t.get("n_commands", 1, kind=int)),
+        state_names=t.get("state_names", None, kind=list),
+        input_names=t.get("input_names", None, kind=list),
+    )  # fmt: skip
+    return plant, {"model": model}
+
+
+def _nominal(t: _Table, plant: LinearPlant, info: dict, l: int) -> NominalGains:
+    kind = t.get("kind", "none", kind=str)
+    m, n = plant.m, plant.n
+    if kind == "none":
+        return NominalGains(np.zeros((m, n)), np.zeros((m, l)))
+    if kind == "gains":
+        K_x, K_r = t.array("K_x"), t.array("K_r", np.zeros((m, l)))
+        if K_x is None:
+            raise ScenarioError("nominal kind 'gains' needs 'nominal.K_x'")
+        return NominalGains(K_x.reshape(m, n), K_r.reshape(m, l))
+    Q_J, R_J = t.array("Q_J"), t.array("R_J", 1.0)
+    if Q_J is None:
+        raise ScenarioError(f"nominal kind {kind!r} needs 'nominal.Q_J'")
+    if kind == "lq":
+        k_x = lq_state_feedback(plant.A, plant.B, Q_J, R_J)
+        ff = t.get("feedforward", "alpha", kind=str)
+        if ff == "alpha":
+            if m != 1:
+                raise ScenarioError("nominal.feedforward = 'alpha' needs a single-input plant")
+            K_r = np.array([[alpha_feedforward(plant.A, plant.B[:, 0], k_x[0])]])
+        elif ff == "none":
+            K_r = np.zeros((m, l))
+        else:
+            raise ScenarioError(f"key 'nominal.feedforward' = {ff!r}; use 'alpha' or 'none'")
+        return NominalGains(k_x, K_r)
+    if kind == "lq_pi":
+        if not info.get("integrator"):
+            raise ScenarioError("nominal kind 'lq_pi' needs plant.integrator = true")
+        der = info["derivatives"]
+        A_sp, b_sp = short_period_matrices(der, ShortPeriodUncertainty())
+        _, _, k_x = lq_pi(A_sp, b_sp, Q_J, R_J)
+        return NominalGains(k_x.reshape(1, -1), np.zeros((1, l)))
+    raise ScenarioError(f"key 'nominal.kind' = {kind!r}; use 'none', 'gains', 'lq' or 'lq_pi'")
+
+
+def _command(t: _Table) -> Command:
+    kind = t.get("kind", None, kind=str)
+    ch = int(t.get("channel", 0, kind=int))
+    if kind == "constant":
+        value = t.get("value", None, kind=(int, float, list))
+        if value is None:
+            raise ScenarioError("command kind 'constant' needs 'command.value'")
+        return Constant(value, channel=ch)
+    if kind == "step":
+        return Step(t.number("time"), t.number("value"), t.number("initial", 0.0), channel=ch)
+    if kind == "doublets":
+        starts = t.get("starts", [1.0], kind=list)
+        return Doublets(t.number("amplitude"), t.number("width"), tuple(starts), channel=ch)
+    if kind == "schedule":
+        times, values = t.array("times"), t.array("values")
+        if times is None or values is None:
+            raise ScenarioError("command kind 'schedule' needs 'command.times' and 'command.values'")
+        if values.ndim == 1:
+            values = values.reshape(-1, 1)
+        return Schedule(times, values)
+    if kind == "square":
+        return SquareWave(t.number("amplitude"), t.number("period"), int(t.get("seed", 0, kind=int)),
+                          min_fraction=t.number("min_fraction", 0.25), channel=ch)  # fmt: skip
+    raise ScenarioError(
+        f"key 'command.kind' = {kind!r}; use 'constant', 'step', 'doublets', 'schedule' or 'square'"
+    )
+
+
+def _failures(items: list, plant: LinearPlant, info: dict) -> tuple[ParameterChange, ...]:
+    out = []
+    for i, raw in enumerate(items):
+        t = _Table(raw, f"failures[{i}]")
+        time = t.number("time")
+        label = t.get("label", None, kind=str)
+        if info["model"] == "short_period":
+            unc = ShortPeriodUncertainty(**{k: t.number(k, getattr(ShortPeriodUncertainty(), k))
+                                            for k in _SP_UNCERTAINTY})  # fmt: skip
+            ev = short_period_failure(time, unc, info["derivatives"], integrator=info["integrator"])
+        else:
+            ev = ParameterChange(time, A=t.array("A"), Lambda=t.array("Lambda"), f=t.array("f"),
+                                 d=t.array("d"))  # fmt: skip
+        if label:
+            ev = replace(ev, label=label)
+        t.done()
+        ev.apply(plant)  # validates shapes now, with the key path in the message below
+        out.append(ev)
+    return tuple(out)
+
+
+def parse_scenario(data: dict, *, name: str = "scenario") -> Scenario:
+    """Build a :class:`Scenario` from a parsed TOML document."""
+    try:
+        return _parse(data, name)
+    except ScenarioError:
+        raise
+    except VadaptError as exc:
+        raise type(exc)(f"{name}: {exc}") from exc
+
+
+def _parse(data: dict, name: str) -> Scenario:
+    top = _Table(data, "scenario")
+    title = top.get("name", name, kind=str)
+    description = top.get("description", "", kind=str)
+    pt = _Table(top.get("plant", {}, kind=dict), "plant")
+    plant, info = _plant(pt)
+    sat_kind = pt.get("saturation", "none", kind=str)
+    sat = saturation(sat_kind, plant.m, u_min=pt.array("u_min"), u_max=pt.array("u_max"))
+    pt.done()
+    rt = _Table(top.get("reference", {}, kind=dict), "reference")
+    nt = _Table(top.get("nominal", {}, kind=dict), "nominal")
+    l = plant.E.shape[1]
+    nominal = _nominal(nt, plant, info, l)
+    nt.done()
+    A_m, B_m = rt.array("A_m"), rt.array("B_m")
+    if A_m is None:
+        A_m = plant.A + plant.B @ nominal.K_x
+    if B_m is None:
+        B_m = plant.E + plant.B @ nominal.K_r
+    reference = ReferenceModel(A_m, B_m.reshape(plant.n, -1),
+                               tuple(rt.get("command_names", [], kind=list)) or (
+                                   ("delta_c",) if l == 1 else ()))  # fmt: skip
+    rt.done()
+    at = _Table(top.get("adaptive", {}, kind=dict), "adaptive")
+    gains = adaptive_gains(
+        B_s=at.array("B_s", plant.B), n_commands=reference.l, Q=at.array("Q", 1.0),
+        Gamma=at.array("Gamma"), Gamma_u=at.array("Gamma_u"),
+        Gamma_lambda=at.array("Gamma_lambda"), Theta0=at.array("Theta0"),
+        lambda_hat0=at.array("lambda_hat0", 1.0), tsh=at.get("tsh", False, kind=bool),
+        adapt_lambda=at.get("adapt_lambda", None, kind=bool),
+        adaptive=at.get("enabled", True, kind=bool),
+    )  # fmt: skip
+    at.done()
+    law = adaptive_law(reference, gains, nominal, sat)
+    loop = closed_loop(plant, law)
+    fixed = adaptive_law(reference, replace(gains, adaptive=False, tsh=False, adapt_lambda=False),
+                         nominal, sat)  # fmt: skip
+    baseline = closed_loop(plant, fixed)
+    ct = _Table(top.get("command", {"kind": "constant", "value": 0.0}, kind=dict), "command")
+    command = _command(ct)
+    ct.done()
+    failures = _failures(top.get("failures", [], kind=list), plant, info)
+    st = _Table(top.get("simulation", {}, kind=dict), "simulation")
+    t_final, dt = st.number("t_final", 30.0), st.number("dt", 0.005)
+    save_every = int(st.get("save_every", 1, kind=int))
+    bound = st.number("divergence_bound", 1e3)
+    st.done()
+    rl = _Table(top.get("rlas", {}, kind=dict), "rlas")
+    dc = rl.array("delta_c", 0.1)
+    th = rl.array("theta_xc")
+    rlas = RlasSettings(
+        delta_c=tuple(np.atleast_1d(dc).tolist()),
+        theta_xc=None if th is None else th.reshape(plant.m, plant.n),
+        spec=rl.get("spec", "thesis-3.10", kind=str),
+        n_alpha=rl.get("n_alpha", None, kind=(int, float)),
+        tau_max=rl.get("tau_max", None, kind=(int, float)),
+        verify_t1=tuple(float(v) for v in rl.get("verify_t1", list(RlasSettings.verify_t1), kind=list)),
+        verify_window=rl.number("verify_window", 5.0),
+    )
+    rl.done()
+    top.done()
+    return Scenario(title, loop, baseline, command, failures, t_final, dt, save_every, bound,
+                    rlas, description)  # fmt: skip
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a TOML scenario file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {str(path)!r} does not exist; give a path to a .toml file")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML ({exc})") from exc
+    return parse_scenario(data, name=path.stem)

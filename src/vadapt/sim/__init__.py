@@ -1,0 +1,1 @@
+"""Closed-loop assembly, the batched RK4 simulator and its results."""

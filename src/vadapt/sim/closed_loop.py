@@ -1,0 +1,84 @@
+"""Closed loop = plant + adaptive law (reference model, nominal gains, saturation inside the law).
+
+Built with :func:`closed_loop`, in the style of ``control.interconnect``: the pieces are
+validated against each other once, here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vadapt.control.law import AdaptiveLaw
+from vadapt.errors import ModelError
+from vadapt.models.plant import LinearPlant
+from vadapt.models.validation import Array
+from vadapt.sim.layout import StateLayout
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """A plant under the adaptive law. ``layout`` names the closed-loop state."""
+
+    plant: LinearPlant
+    law: AdaptiveLaw
+
+    @property
+    def layout(self) -> StateLayout:
+        """Closed-loop state layout."""
+        return StateLayout(self.plant.n, self.plant.m, self.law.l)
+
+    def initial_state(self) -> Array:
+        """``[x0, x_m0 = 0, e_Delta = 0, Theta0, lambda_hat0]``."""
+        return np.concatenate([self.plant.x0, self.law.initial_state()])
+
+    @property
+    def command_names(self) -> tuple[str, ...]:
+        """Names of the commands (from the reference model)."""
+        return self.law.reference.command_names
+
+
+def closed_loop(plant: LinearPlant, law: AdaptiveLaw) -> ClosedLoop:
+    """Close ``law`` around ``plant``, checking their dimensions agree."""
+    if plant.n != law.n:
+        raise ModelError(
+            f"plant has {plant.n} states but the reference model has {law.n}; they must match"
+        )
+    if plant.m != law.m:
+        raise ModelError(f"plant has {plant.m} inputs but the law's B_s has {law.m} columns")
+    if plant.E.shape[1] != law.l:
+        raise ModelError(
+            f"plant E has {plant.E.shape[1]} command columns but the reference model has "
+            f"{law.l} commands"
+        )
+    return ClosedLoop(plant, law)
+
+
+def las_matrix(
+    loop: ClosedLoop, r_c: Array, *, plant: LinearPlant | None = None, theta_xc: Array | None = None
+) -> Array:
+    """The Linear Asymptotic System (2.11), generalised to m inputs, for a constant command ``r_c``.
+
+    With ``omega_mc = [x_mc; r_c; 1]``, ``x_mc = -A_m^{-1} B_m r_c`` and ``w = Gamma_omega^T omega_mc``::
+
+        d/dt [e_a; vec(Theta_a)] = [[A_m + B Lambda Theta_xc,  B Lambda (I_m kron omega_mc^T)],
+                                    [-(Gamma_u B_s^T P) kron w,  0                          ]]
+
+    (row-major ``vec``). For m = 1 and ``Gamma_u = 1`` this is (2.11) with ``b_m -> B_s`` and
+    ``lambda_delta b_m -> B Lambda``. ``plant`` (default: the loop's) is the failed plant whose
+    ``B Lambda`` enters the error dynamics; ``theta_xc`` (m x n, default 0) is the limit of the
+    state-feedback gain error.
+    """
+    plant = plant or loop.plant
+    law = loop.law
+    n, m, p = law.n, law.m, law.p
+    r_c = np.asarray(r_c, dtype=float).reshape(-1)
+    omega_mc = np.r_[law.reference.steady_state(r_c), r_c, 1.0]
+    BL = plant.B * plant.Lambda
+    th = np.zeros((m, n)) if theta_xc is None else np.asarray(theta_xc, dtype=float).reshape(m, n)
+    w = law.gains.Gamma_omega.T @ omega_mc
+    S = law.gains.Gamma_u @ law.gains.B_s.T @ law.P
+    top = np.hstack([law.reference.A_m + BL @ th, BL @ np.kron(np.eye(m), omega_mc[None, :])])
+    bottom = np.hstack([-np.kron(S, w[:, None]), np.zeros((m * p, m * p))])
+    return np.vstack([top, bottom])

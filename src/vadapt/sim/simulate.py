@@ -1,0 +1,264 @@
+"""``simulate(loop, command, failures, t_final=..., dt=...)``: the batched fixed-step simulator.
+
+Pieces compose as in diffrax's ``diffeqsolve``: a closed loop (plant + law), a command, a list
+of failures, the horizon, the step and what to save. Any of ``loop``, ``command``, ``failures``
+may be a list (one entry per scenario; length-1 entries broadcast). A diverging scenario is a
+result (``diverged = 1``, ``t_diverged``), not an exception; the rest of the batch continues.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from typing import Literal
+
+import numpy as np
+import xarray as xr
+
+from vadapt.control.commands import Command, Schedule
+from vadapt.errors import ModelError, StepSizeError
+from vadapt.plants.failures import ParameterChange, plant_segments
+from vadapt.sim import kernel
+from vadapt.sim.closed_loop import ClosedLoop, las_matrix
+from vadapt.sim.stepsize import check_step
+
+Save = Literal["full", "metrics"]
+
+
+def _as_batch(value, kind: type | tuple[type, ...]) -> list:
+    if isinstance(value, kind):
+        return [value]
+    return list(value)
+
+
+def _failure_batch(failures) -> list[list[ParameterChange]]:
+    if failures is None:
+        return [[]]
+    failures = list(failures)
+    if not failures or isinstance(failures[0], ParameterChange):
+        return [failures]
+    return [list(f) for f in failures]
+
+
+def _broadcast(name: str, items: list, size: int) -> list:
+    if len(items) == size:
+        return items
+    if len(items) == 1:
+        return items * size
+    raise ModelError(f"{name} has {len(items)} entries for a batch of {size}; give 1 or {size}")
+
+
+def check_loop_step(loop: ClosedLoop, schedule: Schedule, failures: Sequence[ParameterChange], dt: float) -> None:
+    """Check ``dt`` against A_m, every plant segment under its nominal loop, and the LAS (2.11).
+
+    The LAS is taken at the largest command of ``schedule``, where adaptation is fastest.
+    """
+    law = loop.law
+    r_big = schedule.values[np.argmax(np.linalg.norm(schedule.values, axis=1))]
+    check_step(dt, np.linalg.eigvals(law.reference.A_m), "reference model A_m")
+    for t0, plant in plant_segments(loop.plant, failures):
+        A_cl = plant.A + (plant.B * plant.Lambda) @ law.nominal.K_x
+        check_step(dt, np.linalg.eigvals(A_cl), f"plant with its nominal loop from t = {t0:g} s")
+        if law.gains.adaptive:
+            eigs = np.linalg.eigvals(las_matrix(loop, r_big, plant=plant))
+            check_step(dt, eigs, f"adaptive loop (LAS at the largest command) from t = {t0:g} s")
+
+
+def simulate(
+    loop: ClosedLoop | Sequence[ClosedLoop],
+    command: Command | Sequence[Command],
+    failures: Sequence[ParameterChange] | Sequence[Sequence[ParameterChange]] | None = None,
+    *,
+    t_final: float,
+    dt: float,
+    save: Save = "full",
+    save_every: int = 1,
+    divergence_bound: float = 1e3,
+    metrics_from: float | Sequence[float] | None = None,
+    chunk: int = 4096,
+    check_dt: bool = True,
+) -> xr.Dataset:
+    """Simulate a batch of closed loops with fixed-step RK4.
+
+    Parameters
+    ----------
+    loop, command, failures : one scenario's pieces, or lists (one per scenario).
+    t_final, dt : horizon and step (s). ``t_final`` is rounded to a whole number of steps.
+    save : ``"full"`` keeps trajectories (every ``save_every``-th step), ``"metrics"`` only the
+        per-scenario metrics (for large batches).
+    divergence_bound : a scenario whose plant-state norm exceeds this (or turns non-finite) stops
+        and is flagged ``diverged``.
+    metrics_from : start time (s) of the error metrics; default the first failure's time (0 if
+        none).
+    chunk : scenarios per kernel call (bounds memory).
+    check_dt : refuse a ``dt`` outside RK4's stability region (:class:`StepSizeError`).
+
+    Returns
+    -------
+    xarray.Dataset with dims ``scenario``, ``time``, ``state``, ``input``, ``command``,
+    ``regressor``; variables ``x``, ``x_m``, ``e_delta``, ``theta``, ``lambda_hat``, ``u``, ``u_c``,
+    ``r`` (full save) and ``diverged``, ``t_diverged``, ``error_rms``, ``error_max``,
+    ``error_final``, ``saturated_fraction`` (always).
+    """
+    if not (np.isfinite(t_final) and t_final > 0):
+        raise ModelError(f"t_final = {t_final} s must be a positive time")
+    if not (np.isfinite(dt) and dt > 0):
+        raise StepSizeError(f"dt = {dt} s is not a positive step; give dt > 0 in seconds")
+    if save_every < 1:
+        raise ModelError("save_every must be >= 1 (save every k-th step)")
+    loops = _as_batch(loop, ClosedLoop)
+    commands = _as_batch(command, (Schedule, *Command.__args__))  # type: ignore[attr-defined]
+    fails = _failure_batch(failures)
+    size = max(len(loops), len(commands), len(fails))
+    loops = _broadcast("loop", loops, size)
+    commands = _broadcast("command", commands, size)
+    fails = _broadcast("failures", fails, size)
+    lay = loops[0].layout
+    for lp in loops:
+        if lp.layout != lay:
+            raise ModelError("every loop of a batch must have the same n, m and l")
+    nsteps = round(t_final / dt)
+    t_final = nsteps * dt
+    schedules = [c.to_schedule(t_final, lay.l) for c in commands]
+    if check_dt:
+        seen: set[int] = set()
+        for lp, sch, fl in zip(loops, schedules, fails, strict=True):
+            key = hash((id(lp), sch.values.tobytes(), tuple(id(f) for f in fl)))
+            if key not in seen:
+                seen.add(key)
+                check_loop_step(lp, sch, fl, dt)
+    if metrics_from is None:
+        t_metric = np.array([min((f.time for f in fl), default=0.0) for fl in fails])
+    else:
+        t_metric = np.broadcast_to(np.asarray(metrics_from, dtype=float), (size,)).copy()
+    n_save = nsteps // save_every + 1 if save == "full" else 0
+    out = _allocate(size, n_save, lay)
+    for start in range(0, size, chunk):
+        stop = min(size, start + chunk)
+        _run_chunk(
+            loops[start:stop], schedules[start:stop], fails[start:stop], t_metric[start:stop],
+            dt, nsteps, save_every, divergence_bound, {k: v[start:stop] for k, v in out.items()},
+        )  # fmt: skip
+    return _dataset(loops[0], out, schedules, fails, t_metric, dt, nsteps, save_every, n_save)
+
+
+def _allocate(size: int, n_save: int, lay) -> dict[str, np.ndarray]:
+    return {
+        "Y": np.empty((size, n_save, lay.size)),
+        "U": np.empty((size, n_save, lay.m)),
+        "UC": np.empty((size, n_save, lay.m)),
+        "metrics": np.zeros((size, 4)),
+        "sat_steps": np.zeros((size, lay.m)),
+        "t_div": np.full(size, np.nan),
+    }
+
+
+def _run_chunk(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out) -> None:
+    lay = loops[0].layout
+    n, m, l = lay.n, lay.m, lay.l
+    segs = [plant_segments(lp.plant, fl) for lp, fl in zip(loops, fails, strict=True)]
+    S = max(len(s) for s in segs)
+    B = len(loops)
+    seg_t = np.full((B, S), np.inf)
+    seg_A = np.zeros((B, S, n, n))
+    seg_lam = np.zeros((B, S, m))
+    seg_f = np.zeros((B, S, m))
+    seg_d = np.zeros((B, S, n))
+    for b, sg in enumerate(segs):
+        for s, (t0, pl) in enumerate(sg):
+            seg_t[b, s] = t0
+            seg_A[b, s], seg_lam[b, s], seg_f[b, s], seg_d[b, s] = pl.A, pl.Lambda, pl.f, pl.d
+    K = max(s.times.size for s in schedules)
+    cmd_t = np.full((B, K), np.inf)
+    cmd_v = np.zeros((B, K, l))
+    for b, sch in enumerate(schedules):
+        cmd_t[b, : sch.times.size] = sch.times
+        cmd_v[b, : sch.times.size] = sch.values
+
+    def stack(get) -> np.ndarray:
+        return np.ascontiguousarray(np.stack([get(lp) for lp in loops]))
+
+    kernel.rk4_batch(
+        stack(lambda lp: lp.initial_state()), float(dt), int(nsteps), int(save_every), n, m, l,
+        seg_t, seg_A, seg_lam, seg_f, seg_d,
+        stack(lambda lp: lp.plant.B), stack(lambda lp: lp.plant.E),
+        stack(lambda lp: lp.law.reference.A_m), stack(lambda lp: lp.law.reference.B_m),
+        stack(lambda lp: lp.law.gains.B_s), stack(lambda lp: lp.law.gains.B_s.T @ lp.law.P),
+        stack(lambda lp: lp.law.gains.Gamma_u), stack(lambda lp: lp.law.gains.Gamma_omega),
+        stack(lambda lp: lp.law.gains.Gamma_lambda), stack(lambda lp: lp.law.nominal.K_x),
+        stack(lambda lp: lp.law.nominal.K_r), stack(lambda lp: lp.law.saturation.u_min),
+        stack(lambda lp: lp.law.saturation.u_max),
+        np.array([lp.law.saturation.code for lp in loops], dtype=np.int64),
+        np.array([lp.law.gains.adaptive for lp in loops]),
+        np.array([lp.law.gains.tsh for lp in loops]),
+        np.array([lp.law.gains.adapt_lambda for lp in loops]),
+        cmd_t, cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound),
+        out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
+    )  # fmt: skip
+
+
+def _dataset(loop0, out, schedules, fails, t_metric, dt, nsteps, save_every, n_save) -> xr.Dataset:
+    lay = loop0.layout
+    plant = loop0.plant
+    cmd_names = list(loop0.command_names)
+    met = out["metrics"]
+    count = np.maximum(met[:, kernel.ERR_COUNT], 1.0)
+    size = met.shape[0]
+    coords = {
+        "scenario": np.arange(size),
+        "state": list(plant.state_names),
+        "input": list(plant.input_names),
+        "command": cmd_names,
+        "regressor": [*plant.state_names, *cmd_names, "1"],
+    }
+    data = {
+        "diverged": ("scenario", np.isfinite(out["t_div"]).astype(np.int8)),
+        "t_diverged": ("scenario", out["t_div"]),
+        "error_rms": ("scenario", np.sqrt(met[:, kernel.ERR_SQ_SUM] / count)),
+        "error_max": ("scenario", met[:, kernel.ERR_MAX]),
+        "error_final": ("scenario", met[:, kernel.ERR_FINAL]),
+        "metrics_from": ("scenario", np.asarray(t_metric, dtype=float)),
+        "saturated_fraction": (("scenario", "input"), out["sat_steps"] / count[:, None]),
+    }
+    if n_save:
+        time = np.arange(n_save) * dt * save_every
+        coords["time"] = time
+        Y = out["Y"]
+        data |= {
+            "x": (("scenario", "time", "state"), Y[..., lay.x]),
+            "x_m": (("scenario", "time", "state"), Y[..., lay.x_m]),
+            "e_delta": (("scenario", "time", "state"), Y[..., lay.e_delta]),
+            "theta": (("scenario", "time", "input", "regressor"), lay.theta_of(Y)),
+            "lambda_hat": (("scenario", "time", "input"), Y[..., lay.lambda_hat]),
+            "u": (("scenario", "time", "input"), out["U"]),
+            "u_c": (("scenario", "time", "input"), out["UC"]),
+            "r": (
+                ("scenario", "time", "command"),
+                np.stack([s(np.minimum(time + 0.5 * dt, nsteps * dt)) for s in schedules]),
+            ),
+        }
+    ds = xr.Dataset(data, coords=coords)
+    ds.attrs |= {
+        "dt_s": dt,
+        "t_final_s": nsteps * dt,
+        "failures": json.dumps(
+            [[{"time_s": f.time, "label": f.label} for f in fl] for fl in fails]
+        ),
+    }
+    units = {"t_diverged": "s", "metrics_from": "s", "error_rms": "state units (rad, rad/s)",
+             "error_max": "state units (rad, rad/s)", "error_final": "state units (rad, rad/s)"}
+    for k, v in units.items():
+        ds[k].attrs["units"] = v
+    ds["error_rms"].attrs["long_name"] = "RMS of ||x - x_m||_2 from metrics_from on"
+    ds["saturated_fraction"].attrs["long_name"] = "fraction of steps with u != u_c"
+    return ds
+
+
+def save_trajectory(ds: xr.Dataset, path: str) -> None:
+    """Write a trajectory to netCDF (h5netcdf engine)."""
+    ds.to_netcdf(path, engine="h5netcdf")
+
+
+def load_trajectory(path: str) -> xr.Dataset:
+    """Read a trajectory written by :func:`save_trajectory`."""
+    return xr.load_dataset(path, engine="h5netcdf")

@@ -1,0 +1,91 @@
+"""The command line: JSON keys, one-line errors with exit code 2, scenario-file validation."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from vadapt.cli import app
+from vadapt.errors import ScenarioError
+from vadapt.experiments.chapter3 import example_path
+from vadapt.scenario import load_scenario
+
+runner = CliRunner()
+
+
+def _run(*args: str):
+    return runner.invoke(app, list(args))
+
+
+def test_simulate_json_keys():
+    res = _run("simulate", str(example_path()), "--json")
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.output)
+    for key in ("diverged", "t_diverged", "t_final", "error_rms", "error_max", "error_final"):
+        assert key in data
+    assert data["diverged"] is False and data["t_final"] == pytest.approx(100.0)
+    base = json.loads(_run("simulate", str(example_path()), "--json", "--baseline").output)
+    assert base["diverged"] is True and base["t_diverged"] > 0
+
+
+def test_rlas_json_keys():
+    data = json.loads(_run("rlas", str(example_path()), "--json").output)
+    assert {"gamma", "theta_xc", "eigenvalues", "modes", "spec"} <= set(data)
+    assert data["spec"]["name"] == "thesis-3.10" and isinstance(data["spec"]["pass"], bool)
+    assert {m["kind"] for m in data["modes"]} <= {"oscillatory", "first_order"}
+    assert data["theta_xc_source"].startswith("iterated")
+    over = json.loads(_run("rlas", str(example_path()), "--json", "--theta-xc", "0,0").output)
+    assert over["theta_xc"] == [0.0, 0.0]
+
+
+def test_verify_json_windows():
+    data = json.loads(_run("verify", str(example_path()), "--json").output)
+    assert [set(w) for w in data["windows"]] == [{"t1", "relative_mismatch"}] * len(data["windows"])
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    return path
+
+
+BASE = Path(example_path()).read_text()
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda s: s.replace("[adaptive]", "[adaptive]\ncolour = 1"), "unknown key 'adaptive.colour'"),
+        (lambda s: s.replace("t_final = 100.0", 't_final = "long"'), "'simulation.t_final' must be"),
+        (lambda s: s.replace("lambda_delta = 0.7", "lambda_delta = -0.7"), "lambda_delta = -0.7"),
+        (lambda s: s.replace("Q = [2.0, 1.0]", "Q = [2.0, -1.0]"), "Q is not positive definite"),
+        (lambda s: s.replace("dt = 0.005", "dt = 1.5"), "too coarse"),
+        (lambda s: s.replace('kind = "square"', 'kind = "sine"'), "command.kind"),
+    ],
+)
+def test_bad_scenarios_give_one_line_errors(tmp_path, edit, message):
+    path = _write(tmp_path, edit(BASE))
+    res = _run("simulate", str(path))
+    assert res.exit_code == 2
+    assert message in res.output
+    assert "Traceback" not in res.output
+    assert len(res.output.strip().splitlines()) == 1
+
+
+def test_installed_entry_point_prints_no_traceback(tmp_path):
+    path = _write(tmp_path, BASE.replace("[plant]", "[plant]\nbogus = 2"))
+    exe = Path(sys.executable).with_name("vadapt")
+    proc = subprocess.run([str(exe), "simulate", str(path)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: ") and "Traceback" not in proc.stderr
+
+
+def test_non_hurwitz_reference_in_file(tmp_path):
+    text = BASE.replace("[adaptive]", "[reference]\nA_m = [[-1.0, 0.0], [0.0, 1.0]]\n\n[adaptive]")
+    with pytest.raises(ScenarioError.__mro__[1], match="not Hurwitz"):
+        load_scenario(_write(tmp_path, text))

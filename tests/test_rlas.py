@@ -1,0 +1,128 @@
+"""The RLAS, the theta_xc iteration, Theorem 2.2 and the Lyapunov function on the chapter-3 example."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vadapt.analysis.lyapunov import lyapunov
+from vadapt.analysis.modes import modal_table
+from vadapt.analysis.rlas import estimate_theta_xc, final_plant, las_eigenvalues, rlas, verify
+from vadapt.analysis.specs import get_spec
+from vadapt.control.commands import Constant
+from vadapt.control.nominal import ideal_gains, lq_state_feedback
+from vadapt.plants.short_period import (
+    ShortPeriodDerivatives,
+    ShortPeriodUncertainty,
+    short_period_matrices,
+    theta_star,
+)
+from vadapt.sim.simulate import simulate
+
+
+def test_lq_gains_match_thesis_magnitudes():
+    A, b = short_period_matrices(ShortPeriodDerivatives(), ShortPeriodUncertainty())
+    k_x = lq_state_feedback(A, b, [2.0, 1.0], 1.0)[0]
+    np.testing.assert_allclose(np.abs(k_x), [0.2816, 0.7434], atol=5e-5)  # thesis 3.2, ERRATA 7
+
+
+def test_theta_star_closed_form_matches_reference_model(sp):
+    """(3.8)'s printed formulas make the failed loop equal the reference model exactly."""
+    der = ShortPeriodDerivatives()
+    unc = ShortPeriodUncertainty(-1.0, 0.9, 0.7, 0.1)
+    law = sp.loop.law
+    k_x, k_d = law.nominal.K_x[0], float(law.nominal.K_r[0, 0])
+    th = theta_star(der, unc, k_x, k_d)
+    A_f, b = short_period_matrices(der, unc)
+    ld = unc.lambda_delta
+    np.testing.assert_allclose(A_f + ld * np.outer(b, k_x + th[:2]), law.reference.A_m, atol=1e-12)
+    np.testing.assert_allclose(ld * b * (k_d + th[2]), law.reference.B_m[:, 0], atol=1e-12)
+    assert ld * (th[3] + unc.d_trm) == pytest.approx(0.0)
+    np.testing.assert_allclose(ideal_gains(final_plant(sp.loop, sp.failures), law.reference,
+                                           law.nominal)[0], th, atol=1e-12)  # fmt: skip
+
+
+@pytest.mark.parametrize("delta_c", [0.05, 0.1, 0.3])
+def test_rlas_eigenvalues_are_the_las_nonzero_ones(sp, delta_c):
+    plant = final_plant(sp.loop, sp.failures)
+    theta_xc = np.array([[-1.3, 0.4]])
+    r = np.sort_complex(rlas(sp.loop, delta_c, plant=plant, theta_xc=theta_xc).eigenvalues)
+    las = las_eigenvalues(sp.loop, delta_c, plant=plant, theta_xc=theta_xc)
+    nonzero = np.sort_complex(las[np.abs(las) > 1e-8])
+    assert las.size == 2 + 4 and nonzero.size == 3  # 2n + 2 eigenvalues, n + 1 stable (2.11)
+    np.testing.assert_allclose(nonzero, r, atol=1e-8)
+
+
+def test_gamma_is_omega_mc_gamma_omega_mc(sp):
+    model = rlas(sp.loop, 0.1)
+    A_m, b_m = sp.loop.law.reference.A_m, sp.loop.law.reference.B_m[:, 0]
+    omega = np.r_[-np.linalg.solve(A_m, b_m * 0.1), 0.1, 1.0]  # (3.9)
+    assert model.gamma == pytest.approx(omega @ np.diag([100.0, 100.0, 100.0, 1.0]) @ omega)
+
+
+def test_modal_table_of_known_second_order_system():
+    zeta, wn, tau = 0.5, 2.0, 4.0
+    eigs = np.r_[np.roots([1.0, 2 * zeta * wn, wn**2]), -1.0 / tau]
+    modes = modal_table(eigs)
+    osc = next(m for m in modes if m.kind == "oscillatory")
+    first = next(m for m in modes if m.kind == "first_order")
+    assert osc.zeta == pytest.approx(zeta) and osc.omega_n == pytest.approx(wn)
+    assert first.tau == pytest.approx(tau)
+
+
+def test_spec_limits():
+    spec = get_spec("thesis-3.10")
+    eigs = np.roots([1.0, 2 * 0.3 * 3.0, 9.0])  # zeta 0.3 < 0.35
+    assert not spec.check(modal_table(eigs))["pass"]
+    eigs = np.roots([1.0, 2 * 0.5 * 3.0, 9.0])
+    assert spec.check(modal_table(eigs))["pass"]
+    a1 = get_spec("mil-f-8785c-A1", n_alpha=20.0)  # CAP 0.28..3.6 1/(s^2 g)
+    assert a1.omega_min == pytest.approx(np.sqrt(0.28 * 20.0))
+    assert a1.zeta_max == 1.30
+
+
+def test_theorem_2_2_mismatch_falls_below_5_percent(sp):
+    est = estimate_theta_xc(sp.loop, 0.1, sp.failures, dt=sp.dt)
+    assert est.converged
+    res = verify(sp.loop, 0.1, sp.failures, t1=[1.0, 5.0, 8.0, 12.0], window=5.0, dt=sp.dt,
+                 theta_xc=est.theta_xc)  # fmt: skip
+    mism = [w["relative_mismatch"] for w in res["windows"]]
+    assert all(m < 0.05 for m in mism[1:]), mism
+    assert mism[0] > mism[1] > mism[2] > mism[3]
+    # theta_xc = 0 does much worse here: the RLAS is sensitive to theta_xc (issue 2's note)
+    res0 = verify(sp.loop, 0.1, sp.failures, t1=[5.0], window=5.0, dt=sp.dt,
+                  theta_xc=np.zeros((1, 2)), trajectory=res["trajectory"])  # fmt: skip
+    assert res0["windows"][0]["relative_mismatch"] > 10 * mism[1]
+
+
+def test_theta_xc_limit_is_orthogonal_to_omega_mc(sp):
+    """Proof of Theorem 2.2: the gain error converges to theta_c with omega_mc^T theta_c = 0."""
+    plant = final_plant(sp.loop, sp.failures)
+    ds = simulate(sp.loop, Constant(0.1), list(sp.failures), t_final=120.0, dt=sp.dt,
+                  save_every=100)
+    th_c = ds.theta[0, -1, 0].values - ideal_gains(plant, sp.loop.law.reference, sp.loop.law.nominal)[0]
+    model = rlas(sp.loop, 0.1, plant=plant)
+    assert abs(model.omega_mc @ th_c) < 1e-8
+    assert np.linalg.norm(th_c) > 0.1
+
+
+def test_lyapunov_non_increasing(sp):
+    ds = simulate(sp.loop, sp.command, list(sp.failures), t_final=40.0, dt=sp.dt)
+    V = lyapunov(sp.loop, ds, sp.failures).values
+    assert V[0] > 0
+    assert np.diff(V).max() <= 1e-10 * V[0]
+    assert V[-1] < 0.5 * V[0]
+
+
+def test_lyapunov_derivative_is_minus_eQe(sp):
+    """V_dot = -e^T Q e (Theorem 2.1), by finite differences along the trajectory."""
+    ds = simulate(sp.loop, sp.command, list(sp.failures), t_final=10.0, dt=0.001)
+    V = lyapunov(sp.loop, ds, sp.failures).values
+    e = (ds.x - ds.x_m)[0].values
+    Q = sp.loop.law.gains.Q
+    vdot = (V[2:] - V[:-2]) / 0.002
+    expected = -np.einsum("ti,ij,tj->t", e[1:-1], Q, e[1:-1])
+    # skip the samples next to command switches (every 5 s), where V_dot jumps
+    t = ds.time.values[1:-1]
+    keep = np.abs((t + 2.5) % 5.0 - 2.5) > 0.01
+    np.testing.assert_allclose(vdot[keep], expected[keep], atol=1e-5 + 1e-3 * np.abs(expected).max())

@@ -1,0 +1,157 @@
+"""The batched RK4 simulator against independent solutions: matrix exponential and solve_ivp."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.linalg import expm
+
+from vadapt.control.commands import Constant, Doublets, Schedule, SquareWave, Step
+from vadapt.control.law import adaptive_law
+from vadapt.control.saturation import saturation
+from vadapt.models.gains import NominalGains, adaptive_gains
+from vadapt.models.plant import ReferenceModel, linear_plant
+from vadapt.plants.failures import ParameterChange
+from vadapt.sim.closed_loop import closed_loop
+from vadapt.sim.simulate import load_trajectory, save_trajectory, simulate
+
+A = np.array([[-0.5, 1.0], [-2.0, -0.3]])
+B = np.array([[0.0], [1.5]])
+A_M = np.array([[-1.0, 1.0], [-4.0, -2.0]])
+B_M = np.array([[0.0], [2.0]])
+
+
+def _loop(adaptive: bool, Gamma=(5.0, 5.0, 5.0, 1.0), sat=None, K_x=((0.3, -0.2),)):
+    ref = ReferenceModel(A_M, B_M)
+    g = adaptive_gains(B_s=B, n_commands=1, Q=[1.0, 2.0], Gamma=list(Gamma), adaptive=adaptive)
+    law = adaptive_law(ref, g, NominalGains(np.array(K_x), [[0.4]]), sat)
+    return closed_loop(linear_plant(A, B, Lambda=0.8, f=0.05, x0=[0.1, -0.2]), law)
+
+
+def test_fixed_gain_loop_matches_matrix_exponential():
+    """Adaptation off: the closed loop is LTI, solved exactly by expm (augmented with r, 1)."""
+    loop = _loop(False)
+    ds = simulate(loop, Constant(0.3), t_final=4.0, dt=0.01)
+    K_x, K_r = np.array([[0.3, -0.2]]), 0.4
+    lam, f = 0.8, 0.05
+    # state [x, x_m, 1]: x_dot = (A + lam B K_x) x + B (lam K_r r + f)
+    F = np.zeros((5, 5))
+    F[:2, :2] = A + lam * B @ K_x
+    F[:2, 4] = (B * (lam * K_r * 0.3 + f)).ravel()
+    F[2:4, 2:4] = A_M
+    F[2:4, 4] = (B_M * 0.3).ravel()
+    z0 = np.r_[0.1, -0.2, 0.0, 0.0, 1.0]
+    for t in (0.5, 2.0, 4.0):
+        exact = expm(F * t) @ z0
+        k = round(t / 0.01)
+        np.testing.assert_allclose(ds.x[0, k].values, exact[:2], atol=1e-9)
+        np.testing.assert_allclose(ds.x_m[0, k].values, exact[2:4], atol=1e-9)
+
+
+def _reference_rhs(t, z, r_of_t, Gamma, P, sat_max):
+    """The adaptive law re-derived from (2.4)-(2.6) for this test, independently of vadapt."""
+    x, xm, th = z[:2], z[2:4], z[4:8]
+    r = r_of_t(t)
+    omega = np.r_[x, r, 1.0]
+    u_c = 0.3 * x[0] - 0.2 * x[1] + 0.4 * r + th @ omega
+    u = np.clip(u_c, -sat_max, sat_max)
+    e = x - xm
+    dx = A @ x + B[:, 0] * (0.8 * u + 0.05)
+    dxm = A_M @ xm + B_M[:, 0] * r
+    dth = -np.diag(Gamma) @ omega * (B[:, 0] @ P @ e)
+    return np.r_[dx, dxm, dth]
+
+
+@pytest.mark.parametrize("sat_max", [np.inf, 0.35])
+def test_adaptive_loop_matches_solve_ivp(sat_max):
+    sat = None if np.isinf(sat_max) else saturation("rectangular", 1, u_max=sat_max)
+    loop = _loop(True, sat=sat)
+    dt = 0.002
+    ds = simulate(loop, Step(1.0, 0.5), t_final=6.0, dt=dt)
+    P = loop.law.P
+    Gamma = np.array([5.0, 5.0, 5.0, 1.0])
+    r_of_t = lambda t: 0.5 if t >= 1.0 else 0.0  # noqa: E731
+    sol = solve_ivp(_reference_rhs, (0.0, 6.0), np.r_[0.1, -0.2, 0, 0, np.zeros(4)],
+                    args=(r_of_t, Gamma, P, sat_max), rtol=1e-10, atol=1e-12, max_step=0.01,
+                    t_eval=[2.0, 4.0, 6.0])  # fmt: skip
+    for i, t in enumerate(sol.t):
+        k = round(t / dt)
+        np.testing.assert_allclose(ds.x[0, k].values, sol.y[:2, i], atol=1e-6)
+        np.testing.assert_allclose(ds.theta[0, k, 0].values, sol.y[4:, i], atol=1e-6)
+
+
+def test_p_solves_lyapunov_equation():
+    P = _loop(True).law.P
+    np.testing.assert_allclose(A_M.T @ P + P @ A_M, -np.diag([1.0, 2.0]), atol=1e-12)
+
+
+def test_divergence_is_flagged_and_batch_continues():
+    stable = _loop(False)
+    unstable = _loop(False, K_x=((3.0, 3.0),))  # A + 0.8 B K_x has a positive eigenvalue
+    assert np.linalg.eigvals(A + 0.8 * B @ np.array([[3.0, 3.0]])).real.max() > 0
+    ds = simulate([stable, unstable], Constant(0.1), t_final=30.0, dt=0.01, divergence_bound=100.0)
+    assert ds.diverged.values.tolist() == [0, 1]
+    assert np.isnan(ds.t_diverged[0])
+    t_div = float(ds.t_diverged[1])
+    assert 0 < t_div < 30.0
+    x_at = ds.x[1].sel(time=t_div - 0.01, method="nearest").values
+    assert np.isnan(ds.x[1, -1, 0]) and np.isfinite(x_at).all()
+    assert np.isfinite(ds.x[0, -1]).all()
+
+
+def test_failure_event_applies_at_its_time():
+    loop = _loop(False)
+    fail = ParameterChange(2.0, Lambda=np.array([0.0]), f=np.array([0.0]))
+    ds = simulate(loop, Constant(0.0), [fail], t_final=4.0, dt=0.01)
+    # after t = 2 s the actuator is dead: x follows the open-loop A exactly
+    k = 200
+    x2 = ds.x[0, k].values
+    np.testing.assert_allclose(ds.x[0, 400].values, expm(A * 2.0) @ x2, atol=1e-9)
+    assert float(ds.metrics_from[0]) == 2.0
+
+
+def test_batch_equals_individual_runs():
+    loops = [_loop(True, Gamma=(g, g, g, 1.0)) for g in (1.0, 5.0, 20.0)]
+    cmds = [SquareWave(0.2, 4.0, seed=s) for s in (1, 2, 3)]
+    batch = simulate(loops, cmds, t_final=8.0, dt=0.005, save="metrics")
+    for i in range(3):
+        one = simulate(loops[i], cmds[i], t_final=8.0, dt=0.005, save="metrics")
+        assert float(one.error_rms[0]) == pytest.approx(float(batch.error_rms[i]), rel=1e-12)
+
+
+def test_netcdf_round_trip(tmp_path):
+    ds = simulate(_loop(True), Constant(0.2), t_final=1.0, dt=0.01)
+    path = tmp_path / "traj.nc"
+    save_trajectory(ds, str(path))
+    back = load_trajectory(str(path))
+    np.testing.assert_array_equal(back.x.values, ds.x.values)
+    assert back.attrs["dt_s"] == 0.01
+    assert list(back.state.values) == list(ds.state.values)
+
+
+def test_commands():
+    sched = Schedule([0.0, 1.0, 3.0], [0.5, -0.5, 0.0])
+    np.testing.assert_allclose(sched(np.array([0.0, 0.99, 1.0, 2.9, 3.5]))[:, 0],
+                               [0.5, 0.5, -0.5, -0.5, 0.0])  # fmt: skip
+    d = Doublets(0.2, 1.0, (1.0, 5.0)).to_schedule(10.0, 1)
+    np.testing.assert_allclose(d(np.array([0.5, 1.5, 2.5, 3.5, 5.5, 6.5]))[:, 0],
+                               [0, 0.2, -0.2, 0, 0.2, -0.2])  # fmt: skip
+    a = SquareWave(0.1, 10.0, seed=7).to_schedule(50.0, 1)
+    b = SquareWave(0.1, 10.0, seed=7).to_schedule(50.0, 1)
+    c = SquareWave(0.1, 10.0, seed=8).to_schedule(50.0, 1)
+    np.testing.assert_array_equal(a.values, b.values)
+    assert not np.array_equal(a.values, c.values)
+    assert np.all(np.sign(a.values[:, 0]) == (-1.0) ** np.arange(a.times.size))
+    assert np.all(np.abs(a.values) <= 0.1) and np.all(np.abs(a.values) >= 0.025)
+
+
+def test_one_step_law_evaluation_matches_kernel():
+    loop = _loop(True, sat=saturation("rectangular", 1, u_max=0.2))
+    ds = simulate(loop, Constant(0.4), t_final=1.0, dt=0.01)
+    z = np.r_[ds.x[0, 50].values, ds.x_m[0, 50].values, ds.e_delta[0, 50].values,
+              ds.theta[0, 50].values.ravel(), ds.lambda_hat[0, 50].values]  # fmt: skip
+    u, u_c, _ = loop.law.evaluate(z[:2], [0.4], z[2:])
+    assert u[0] == pytest.approx(float(ds.u[0, 50, 0]), abs=1e-12)
+    assert u_c[0] == pytest.approx(float(ds.u_c[0, 50, 0]), abs=1e-12)
+    assert abs(u[0]) <= 0.2
