@@ -17,6 +17,7 @@ from Python. The controller state is ``[x_m, e_Delta, vec(Theta), lambda_hat]``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numba as nb
 import numpy as np
@@ -29,6 +30,25 @@ from vadapt.models.plant import ReferenceModel
 from vadapt.models.validation import Array, as_vector, check_spd
 
 
+@nb.njit(cache=True, inline="always")
+def _zero(out):
+    for i in range(out.shape[0]):
+        for b in range(out.shape[1]):
+            out[i, b] = 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def _matvec_add(out, M, v, sign):
+    """``out[i, :] += sign * sum_j M[i, j] v[j, :]`` over the lane axis; zero entries are skipped."""
+    L = out.shape[1]
+    for i in range(M.shape[0]):
+        for j in range(M.shape[1]):
+            c = sign * M[i, j]
+            if c != 0.0:
+                for b in range(L):
+                    out[i, b] += c * v[j, b]
+
+
 @nb.njit(cache=True)
 def law_rhs(
     x, r, xm, ed, Th, lh,
@@ -36,12 +56,14 @@ def law_rhs(
     sat_kind, adaptive, tsh, adapt_lambda,
     work, u_c, u, dxm, ded, dTh, dlh,
 ):  # fmt: skip
-    """Evaluate the adaptive law: the input ``u`` and the controller-state derivatives.
+    """Evaluate the adaptive law for L lanes (scenarios) at once; the lane axis is last.
 
-    Writes ``u_c``, ``u = sat(u_c)``, ``dxm``, ``ded``, ``dTh`` (m x p) and ``dlh`` in place.
-    ``work`` is scratch of length ``2 p + 3 m + n``.
+    States: ``x``, ``xm``, ``ed`` (n, L), ``r`` (l, L), ``Th`` (m, p, L), ``lh`` (m, L); the gains
+    are shared by the lanes. Writes ``u_c``, ``u = sat(u_c)`` (m, L) and the derivatives ``dxm``,
+    ``ded``, ``dTh``, ``dlh`` in place. ``work`` is scratch of shape ``(2 p + 3 m + n, L)``.
+    Keeping the lanes innermost lets every inner loop vectorise across scenarios.
     """
-    n = x.shape[0]
+    n, L = x.shape
     l = r.shape[0]
     m = u.shape[0]
     p = n + l + 1
@@ -51,71 +73,100 @@ def law_rhs(
     s = work[2 * p + m : 2 * p + 2 * m]
     v = work[2 * p + 2 * m : 2 * p + 3 * m]
     eu = work[2 * p + 3 * m : 2 * p + 3 * m + n]
+    for b in range(L):
+        omega[p - 1, b] = 1.0
     for j in range(n):
-        omega[j] = x[j]
+        for b in range(L):
+            omega[j, b] = x[j, b]
+            eu[j, b] = x[j, b] - xm[j, b] - ed[j, b]
     for j in range(l):
-        omega[n + j] = r[j]
-    omega[p - 1] = 1.0
+        for b in range(L):
+            omega[n + j, b] = r[j, b]
+    _zero(u_c)
+    _matvec_add(u_c, Kxn, x, 1.0)
+    _matvec_add(u_c, Krn, r, 1.0)
     for i in range(m):
-        acc = 0.0
-        for j in range(n):
-            acc += Kxn[i, j] * x[j]
-        for j in range(l):
-            acc += Krn[i, j] * r[j]
         for j in range(p):
-            acc += Th[i, j] * omega[j]
-        u_c[i] = acc
+            for b in range(L):
+                u_c[i, b] += Th[i, j, b] * omega[j, b]
     saturate(sat_kind, u_c, umin, umax, u)
     for i in range(m):
-        du[i] = u[i] - u_c[i]
-    for j in range(n):
-        eu[j] = x[j] - xm[j] - ed[j]
-    for i in range(m):
-        acc = 0.0
-        for j in range(n):
-            acc += BsTP[i, j] * eu[j]
-        s[i] = acc
-    for k in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += Am[k, j] * xm[j]
-        for j in range(l):
-            acc += Bm[k, j] * r[j]
-        dxm[k] = acc
+        for b in range(L):
+            du[i, b] = u[i, b] - u_c[i, b]
+    _zero(s)
+    _matvec_add(s, BsTP, eu, 1.0)
+    _zero(dxm)
+    _matvec_add(dxm, Am, xm, 1.0)
+    _matvec_add(dxm, Bm, r, 1.0)
+    _zero(ded)
     if tsh:
-        for k in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += Am[k, j] * ed[j]
-            for i in range(m):
-                acc += Bs[k, i] * lh[i] * du[i]
-            ded[k] = acc
-    else:
-        ded[:] = 0.0
-    if adaptive:
+        _matvec_add(ded, Am, ed, 1.0)
         for i in range(m):
-            acc = 0.0
-            for k in range(m):
-                acc += Gu[i, k] * s[k]
-            v[i] = acc
+            for b in range(L):
+                v[i, b] = lh[i, b] * du[i, b]
+        _matvec_add(ded, Bs, v, 1.0)
+    if adaptive:
+        _zero(v)
+        _matvec_add(v, Gu, s, 1.0)
+        _zero(w)
         for j in range(p):
-            acc = 0.0
             for k in range(p):
-                acc += omega[k] * Gw[k, j]
-            w[j] = acc
+                c = Gw[k, j]
+                if c != 0.0:
+                    for b in range(L):
+                        w[j, b] += omega[k, b] * c
         for i in range(m):
             for j in range(p):
-                dTh[i, j] = -v[i] * w[j]
+                for b in range(L):
+                    dTh[i, j, b] = -v[i, b] * w[j, b]
     else:
-        dTh[:, :] = 0.0
+        for i in range(m):
+            for j in range(p):
+                for b in range(L):
+                    dTh[i, j, b] = 0.0
+    _zero(dlh)
     if adapt_lambda:
         for i in range(m):
-            acc = 0.0
-            for k in range(m):
-                acc += Gl[i, k] * du[k] * s[k]
-            dlh[i] = acc
-    else:
-        dlh[:] = 0.0
+            for b in range(L):
+                v[i, b] = du[i, b] * s[i, b]
+        _matvec_add(dlh, Gl, v, 1.0)
+
+
+@nb.njit(cache=True)
+def law_step(packed, flags, x, r, state, out):
+    """One-lane :func:`law_rhs` with the gains packed in one vector (low call overhead).
+
+    ``flags = [n, m, l, sat_kind, adaptive, tsh, adapt_lambda]``; ``packed`` holds A_m, B_m, B_s,
+    B_s^T P, Gamma_u, Gamma_omega, Gamma_lambda, K_nom_x, K_nom_r, u_min, u_max (row-major) and
+    then scratch; ``out = [u (m), u_c (m), d state/dt]``.
+    """
+    n, m, l = flags[0], flags[1], flags[2]
+    p = n + l + 1
+    o1 = n * n
+    o2 = o1 + n * l
+    o3 = o2 + n * m
+    o4 = o3 + m * n
+    o5 = o4 + m * m
+    o6 = o5 + p * p
+    o7 = o6 + m * m
+    o8 = o7 + m * n
+    o9 = o8 + m * l
+    o10 = o9 + m
+    o = o10 + m
+    work = packed[o : o + 2 * p + 3 * m + n].reshape(-1, 1)
+    N = state.shape[0]
+    st = state.reshape(N, 1)
+    dv = out[2 * m :].reshape(N, 1)
+    law_rhs(
+        x.reshape(n, 1), r.reshape(l, 1), st[:n], st[n : 2 * n], st[2 * n : 2 * n + m * p].reshape(m, p, 1),
+        st[2 * n + m * p :], packed[:o1].reshape(n, n), packed[o1:o2].reshape(n, l),
+        packed[o2:o3].reshape(n, m), packed[o3:o4].reshape(m, n), packed[o4:o5].reshape(m, m),
+        packed[o5:o6].reshape(p, p), packed[o6:o7].reshape(m, m), packed[o7:o8].reshape(m, n),
+        packed[o8:o9].reshape(m, l), packed[o9:o10], packed[o10:o], flags[3], flags[4] != 0,
+        flags[5] != 0, flags[6] != 0, work, out[m : 2 * m].reshape(m, 1), out[:m].reshape(m, 1),
+        dv[:n], dv[n : 2 * n],
+        dv[2 * n : 2 * n + m * p].reshape(m, p, 1), dv[2 * n + m * p :],
+    )  # fmt: skip
 
 
 def lyapunov_solution(A_m: Array, Q: Array) -> Array:
@@ -178,27 +229,33 @@ class AdaptiveLaw:
             ]
         )
 
+    @cached_property
+    def _packed(self) -> tuple[Array, Array]:
+        g, sat = self.gains, self.saturation
+        parts = (self.reference.A_m, self.reference.B_m, g.B_s, self.BsTP, g.Gamma_u, g.Gamma_omega,
+                 g.Gamma_lambda, self.nominal.K_x, self.nominal.K_r, sat.u_min, sat.u_max,
+                 np.zeros(2 * self.p + 3 * self.m + self.n))  # fmt: skip
+        flags = np.array([self.n, self.m, self.l, sat.code, g.adaptive, g.tsh, g.adapt_lambda])
+        return np.concatenate([np.ravel(a) for a in parts]), flags
+
     def evaluate(self, x: ArrayLike, r: ArrayLike, state: Array) -> tuple[Array, Array, Array]:
-        """Return ``(u, u_c, d state/dt)`` for plant state ``x``, command ``r``, law ``state``."""
-        n, m, _l, p = self.n, self.m, self.l, self.p
-        x = np.ascontiguousarray(x, dtype=float)
-        r = np.ascontiguousarray(np.atleast_1d(r), dtype=float)
-        state = np.ascontiguousarray(state, dtype=float)
-        deriv = np.empty_like(state)
-        u_c = np.empty(m)
-        u = np.empty(m)
-        g = self.gains
-        law_rhs(
-            x, r, state[:n], state[n : 2 * n], state[2 * n : 2 * n + m * p].reshape(m, p),
-            state[2 * n + m * p :],
-            self.reference.A_m, self.reference.B_m, g.B_s, g.B_s.T @ self.P, g.Gamma_u,
-            g.Gamma_omega, g.Gamma_lambda, self.nominal.K_x, self.nominal.K_r,
-            self.saturation.u_min, self.saturation.u_max, self.saturation.code, g.adaptive,
-            g.tsh, g.adapt_lambda, np.empty(2 * p + 3 * m + n), u_c, u,
-            deriv[:n], deriv[n : 2 * n], deriv[2 * n : 2 * n + m * p].reshape(m, p),
-            deriv[2 * n + m * p :],
-        )  # fmt: skip
-        return u, u_c, deriv
+        """Return ``(u, u_c, d state/dt)`` for plant state ``x``, command ``r``, law ``state``.
+
+        One lane of the same compiled :func:`law_rhs` the batched simulator runs (via
+        :func:`law_step`). The returned arrays are views of one fresh output buffer.
+        """
+        packed, flags = self._packed
+        state = np.asarray(state, dtype=float)
+        out = np.empty(2 * self.m + state.shape[0])
+        law_step(packed, flags, np.asarray(x, dtype=float), np.atleast_1d(np.asarray(r, dtype=float)),
+                 state, out)  # fmt: skip
+        m = self.m
+        return out[:m], out[m : 2 * m], out[2 * m :]
+
+    @property
+    def BsTP(self) -> Array:
+        """``B_s^T P`` (m x n), the map from ``e_u`` to ``s``."""
+        return self.gains.B_s.T @ self.P
 
 
 def adaptive_law(

@@ -82,28 +82,28 @@ def saturation(
 
 @nb.njit(cache=True)
 def saturate(kind: int, u_c: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, out: np.ndarray):
-    """Write ``sat(u_c)`` into ``out``.
+    """Write ``sat(u_c)`` into ``out``; ``u_c`` and ``out`` are (m, L), L lanes (scenarios).
 
     kind 0: ``out = u_c``; kind 1: elementwise clip (5.2); kind 2: ``E_s(u_c)`` (4.12):
     ``u_c`` if ``sum (u_i/u_max_i)^2 <= 1``, else ``u_c / sqrt(sum (u_i/u_max_i)^2)``, which
     equals ``e_hat g(u)`` of (4.13) with ``g(u) = (sum (e_i/u_max_i)^2)^(-1/2)``.
     """
-    m = u_c.shape[0]
+    m, L = u_c.shape
     if kind == 1:
         for i in range(m):
-            v = u_c[i]
-            if v < u_min[i]:
-                v = u_min[i]
-            elif v > u_max[i]:
-                v = u_max[i]
-            out[i] = v
+            lo = u_min[i]
+            hi = u_max[i]
+            for b in range(L):
+                out[i, b] = min(max(u_c[i, b], lo), hi)
     elif kind == 2:
-        q = 0.0
-        for i in range(m):
-            q += (u_c[i] / u_max[i]) ** 2
-        scale = 1.0 if q <= 1.0 else 1.0 / np.sqrt(q)
-        for i in range(m):
-            out[i] = u_c[i] * scale
+        for b in range(L):
+            q = 0.0
+            for i in range(m):
+                q += (u_c[i, b] / u_max[i]) ** 2
+            scale = 1.0 if q <= 1.0 else 1.0 / np.sqrt(q)
+            for i in range(m):
+                out[i, b] = u_c[i, b] * scale
     else:
         for i in range(m):
-            out[i] = u_c[i]
+            for b in range(L):
+                out[i, b] = u_c[i, b]

@@ -76,6 +76,7 @@ def simulate(
     divergence_bound: float = 1e3,
     metrics_from: float | Sequence[float] | None = None,
     chunk: int = 4096,
+    lanes: int = 64,
     check_dt: bool = True,
 ) -> xr.Dataset:
     """Simulate a batch of closed loops with fixed-step RK4.
@@ -91,6 +92,7 @@ def simulate(
     metrics_from : start time (s) of the error metrics; default the first failure's time (0 if
         none).
     chunk : scenarios per kernel call (bounds memory).
+    lanes : scenarios integrated together, SIMD-style, by one thread (see :mod:`vadapt.sim.kernel`).
     check_dt : refuse a ``dt`` outside RK4's stability region (:class:`StepSizeError`).
 
     Returns
@@ -137,7 +139,7 @@ def simulate(
         stop = min(size, start + chunk)
         _run_chunk(
             loops[start:stop], schedules[start:stop], fails[start:stop], t_metric[start:stop],
-            dt, nsteps, save_every, divergence_bound, {k: v[start:stop] for k, v in out.items()},
+            dt, nsteps, save_every, divergence_bound, {k: v[start:stop] for k, v in out.items()}, lanes,
         )  # fmt: skip
     return _dataset(loops[0], out, schedules, fails, t_metric, dt, nsteps, save_every, n_save)
 
@@ -153,7 +155,29 @@ def _allocate(size: int, n_save: int, lay) -> dict[str, np.ndarray]:
     }
 
 
-def _run_chunk(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out) -> None:
+def _law_key(loop: ClosedLoop) -> tuple:
+    """Scenarios with equal keys share one law and can run as lanes of one kernel chunk."""
+    law, g = loop.law, loop.law.gains
+    arrays = (loop.plant.B, loop.plant.E, law.reference.A_m, law.reference.B_m, g.B_s, law.P,
+              g.Gamma_u, g.Gamma_omega, g.Gamma_lambda, law.nominal.K_x, law.nominal.K_r,
+              law.saturation.u_min, law.saturation.u_max)  # fmt: skip
+    flags = (law.saturation.code, g.adaptive, g.tsh, g.adapt_lambda)
+    return (*flags, *(a.tobytes() for a in arrays))
+
+
+def _run_chunk(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes) -> None:
+    groups: dict[tuple, list[int]] = {}
+    for i, lp in enumerate(loops):
+        groups.setdefault(_law_key(lp), []).append(i)
+    for idx in groups.values():
+        part = {k: v[idx] for k, v in out.items()}
+        _run_group([loops[i] for i in idx], [schedules[i] for i in idx], [fails[i] for i in idx],
+                   t_metric[idx], dt, nsteps, save_every, bound, part, lanes)  # fmt: skip
+        for k, v in part.items():
+            out[k][idx] = v
+
+
+def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes) -> None:
     lay = loops[0].layout
     n, m, l = lay.n, lay.m, lay.l
     segs = [plant_segments(lp.plant, fl) for lp, fl in zip(loops, fails, strict=True)]
@@ -174,24 +198,14 @@ def _run_chunk(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
     for b, sch in enumerate(schedules):
         cmd_t[b, : sch.times.size] = sch.times
         cmd_v[b, : sch.times.size] = sch.values
-
-    def stack(get) -> np.ndarray:
-        return np.ascontiguousarray(np.stack([get(lp) for lp in loops]))
-
+    lp = loops[0]
+    law, g = lp.law, lp.law.gains
     kernel.rk4_batch(
-        stack(lambda lp: lp.initial_state()), float(dt), int(nsteps), int(save_every), n, m, l,
-        seg_t, seg_A, seg_lam, seg_f, seg_d,
-        stack(lambda lp: lp.plant.B), stack(lambda lp: lp.plant.E),
-        stack(lambda lp: lp.law.reference.A_m), stack(lambda lp: lp.law.reference.B_m),
-        stack(lambda lp: lp.law.gains.B_s), stack(lambda lp: lp.law.gains.B_s.T @ lp.law.P),
-        stack(lambda lp: lp.law.gains.Gamma_u), stack(lambda lp: lp.law.gains.Gamma_omega),
-        stack(lambda lp: lp.law.gains.Gamma_lambda), stack(lambda lp: lp.law.nominal.K_x),
-        stack(lambda lp: lp.law.nominal.K_r), stack(lambda lp: lp.law.saturation.u_min),
-        stack(lambda lp: lp.law.saturation.u_max),
-        np.array([lp.law.saturation.code for lp in loops], dtype=np.int64),
-        np.array([lp.law.gains.adaptive for lp in loops]),
-        np.array([lp.law.gains.tsh for lp in loops]),
-        np.array([lp.law.gains.adapt_lambda for lp in loops]),
+        np.stack([x.initial_state() for x in loops]), float(dt), int(nsteps), int(save_every),
+        n, m, l, int(lanes), seg_t, seg_A, seg_lam, seg_f, seg_d, lp.plant.B, lp.plant.E,
+        law.reference.A_m, law.reference.B_m, g.B_s, law.BsTP, g.Gamma_u, g.Gamma_omega,
+        g.Gamma_lambda, law.nominal.K_x, law.nominal.K_r, law.saturation.u_min,
+        law.saturation.u_max, law.saturation.code, g.adaptive, g.tsh, g.adapt_lambda,
         cmd_t, cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound),
         out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
     )  # fmt: skip
