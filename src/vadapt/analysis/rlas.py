@@ -7,8 +7,8 @@ For a constant command ``r_c`` (Theorem 2.2), ``omega_mc = [x_mc; r_c; 1]`` and
     d/dt [e_a; delta_a] = [[A_m + B Lambda Theta_xc,  B Lambda],
                            [-gamma Gamma_u B_s^T P,   0       ]] [e_a; delta_a]
 
-For m = 1, ``Gamma_u = 1`` this is (2.15)/(3.9)/(3.14). Its n + m eigenvalues equal the LAS's
-(2.11) nonzero ones.
+For m = 1, ``Gamma_u = 1`` this is (2.15)/(3.9)/(3.14). Its nonzero eigenvalues are the LAS's
+(2.11) nonzero ones; with ``rank(B Lambda) < m`` it also has ``m - rank`` zero eigenvalues.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from vadapt.control.nominal import ideal_gains
 from vadapt.models.plant import LinearPlant
 from vadapt.models.validation import Array
 from vadapt.plants.failures import ParameterChange, plant_segments
-from vadapt.sim.closed_loop import ClosedLoop, las_matrix
+from vadapt.sim.closed_loop import ClosedLoop, las_matrix, rlas_matrix
 from vadapt.sim.simulate import simulate
 
 
@@ -77,17 +77,11 @@ def rlas(
     theta_xc: Array | None = None,
 ) -> RLAS:
     """Build the RLAS (2.15) of ``loop`` for a constant command ``r_c`` and failed ``plant``."""
-    plant = plant or loop.plant
-    law = loop.law
-    n, m = law.n, law.m
     r = np.atleast_1d(np.asarray(r_c, dtype=float))
-    omega_mc = np.r_[law.reference.steady_state(r), r, 1.0]
-    gamma = float(omega_mc @ law.gains.Gamma_omega @ omega_mc)
+    matrix, gamma, omega_mc = rlas_matrix(loop, r, plant=plant, theta_xc=theta_xc)
+    m, n = loop.law.m, loop.law.n
     th = np.zeros((m, n)) if theta_xc is None else np.asarray(theta_xc, dtype=float).reshape(m, n)
-    BL = plant.B * plant.Lambda
-    top = np.hstack([law.reference.A_m + BL @ th, BL])
-    bottom = np.hstack([-gamma * law.gains.Gamma_u @ law.gains.B_s.T @ law.P, np.zeros((m, m))])
-    return RLAS(np.vstack([top, bottom]), gamma, r, omega_mc, th, n)
+    return RLAS(matrix, gamma, r, omega_mc, th, n)
 
 
 def las_eigenvalues(loop: ClosedLoop, r_c, *, plant=None, theta_xc=None) -> Array:

@@ -82,3 +82,26 @@ def las_matrix(
     top = np.hstack([law.reference.A_m + BL @ th, BL @ np.kron(np.eye(m), omega_mc[None, :])])
     bottom = np.hstack([-np.kron(S, w[:, None]), np.zeros((m * p, m * p))])
     return np.vstack([top, bottom])
+
+
+def rlas_matrix(
+    loop: ClosedLoop, r_c: Array, *, plant: LinearPlant | None = None, theta_xc: Array | None = None
+) -> tuple[Array, float, Array]:
+    """The RLAS (2.15), generalised to m inputs: ``(matrix, gamma, omega_mc)``.
+
+    ``d/dt [e_a; delta_a] = [[A_m + B Lambda Theta_xc, B Lambda], [-gamma Gamma_u B_s^T P, 0]]``
+    with ``delta_a = Theta_a omega_mc`` and ``gamma = omega_mc^T Gamma_omega omega_mc``
+    (ERRATA 2; derivation in docs/rlas.md). Its nonzero eigenvalues are those of
+    :func:`las_matrix`.
+    """
+    plant = plant or loop.plant
+    law = loop.law
+    n, m = law.n, law.m
+    r = np.asarray(r_c, dtype=float).reshape(-1)
+    omega_mc = np.r_[law.reference.steady_state(r), r, 1.0]
+    gamma = float(omega_mc @ law.gains.Gamma_omega @ omega_mc)
+    th = np.zeros((m, n)) if theta_xc is None else np.asarray(theta_xc, dtype=float).reshape(m, n)
+    BL = plant.B * plant.Lambda
+    top = np.hstack([law.reference.A_m + BL @ th, BL])
+    bottom = np.hstack([-gamma * law.gains.Gamma_u @ law.BsTP, np.zeros((m, m))])
+    return np.vstack([top, bottom]), gamma, omega_mc

@@ -17,9 +17,10 @@ import xarray as xr
 
 from vadapt.control.commands import Command, Schedule
 from vadapt.errors import ModelError, StepSizeError
+from vadapt.models.validation import Array
 from vadapt.plants.failures import ParameterChange, plant_segments
 from vadapt.sim import kernel
-from vadapt.sim.closed_loop import ClosedLoop, las_matrix
+from vadapt.sim.closed_loop import ClosedLoop, rlas_matrix
 from vadapt.sim.stepsize import check_step
 
 Save = Literal["full", "metrics"]
@@ -48,20 +49,20 @@ def _broadcast(name: str, items: list, size: int) -> list:
     raise ModelError(f"{name} has {len(items)} entries for a batch of {size}; give 1 or {size}")
 
 
-def check_loop_step(loop: ClosedLoop, schedule: Schedule, failures: Sequence[ParameterChange], dt: float) -> None:
-    """Check ``dt`` against A_m, every plant segment under its nominal loop, and the LAS (2.11).
+def check_loop_step(loop: ClosedLoop, r_big: Array, failures: Sequence[ParameterChange], dt: float) -> None:
+    """Check ``dt`` against A_m, every plant segment under its nominal loop, and the adaptive modes.
 
-    The LAS is taken at the largest command of ``schedule``, where adaptation is fastest.
+    The adaptive modes are the RLAS's (2.15) (the LAS's nonzero ones) at the command ``r_big``
+    (the largest the loop sees, where adaptation is fastest) for every plant segment.
     """
     law = loop.law
-    r_big = schedule.values[np.argmax(np.linalg.norm(schedule.values, axis=1))]
     check_step(dt, np.linalg.eigvals(law.reference.A_m), "reference model A_m")
     for t0, plant in plant_segments(loop.plant, failures):
         A_cl = plant.A + (plant.B * plant.Lambda) @ law.nominal.K_x
         check_step(dt, np.linalg.eigvals(A_cl), f"plant with its nominal loop from t = {t0:g} s")
         if law.gains.adaptive:
-            eigs = np.linalg.eigvals(las_matrix(loop, r_big, plant=plant))
-            check_step(dt, eigs, f"adaptive loop (LAS at the largest command) from t = {t0:g} s")
+            eigs = np.linalg.eigvals(rlas_matrix(loop, r_big, plant=plant)[0])
+            check_step(dt, eigs, f"adaptive loop (RLAS at the largest command) from t = {t0:g} s")
 
 
 def simulate(
@@ -123,12 +124,17 @@ def simulate(
     t_final = nsteps * dt
     schedules = [c.to_schedule(t_final, lay.l) for c in commands]
     if check_dt:
-        seen: set[int] = set()
-        for lp, sch, fl in zip(loops, schedules, fails, strict=True):
-            key = hash((id(lp), sch.values.tobytes(), tuple(id(f) for f in fl)))
+        biggest: dict[int, Array] = {}
+        for lp, sch in zip(loops, schedules, strict=True):
+            r = sch.values[np.argmax(np.linalg.norm(sch.values, axis=1))]
+            if id(lp) not in biggest or np.linalg.norm(r) > np.linalg.norm(biggest[id(lp)]):
+                biggest[id(lp)] = r
+        seen: set[tuple] = set()
+        for lp, fl in zip(loops, fails, strict=True):
+            key = (id(lp), tuple((f.time, _bytes(f)) for f in fl))
             if key not in seen:
                 seen.add(key)
-                check_loop_step(lp, sch, fl, dt)
+                check_loop_step(lp, biggest[id(lp)], fl, dt)
     if metrics_from is None:
         t_metric = np.array([min((f.time for f in fl), default=0.0) for fl in fails])
     else:
@@ -155,6 +161,11 @@ def _allocate(size: int, n_save: int, lay) -> dict[str, np.ndarray]:
     }
 
 
+def _bytes(event: ParameterChange) -> bytes:
+    return b"|".join(b"-" if v is None else np.asarray(v).tobytes()
+                     for v in (event.A, event.Lambda, event.f, event.d))  # fmt: skip
+
+
 def _law_key(loop: ClosedLoop) -> tuple:
     """Scenarios with equal keys share one law and can run as lanes of one kernel chunk."""
     law, g = loop.law, loop.law.gains
@@ -167,8 +178,11 @@ def _law_key(loop: ClosedLoop) -> tuple:
 
 def _run_chunk(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes) -> None:
     groups: dict[tuple, list[int]] = {}
+    keys: dict[int, tuple] = {}
     for i, lp in enumerate(loops):
-        groups.setdefault(_law_key(lp), []).append(i)
+        if id(lp) not in keys:
+            keys[id(lp)] = _law_key(lp)
+        groups.setdefault(keys[id(lp)], []).append(i)
     for idx in groups.values():
         part = {k: v[idx] for k, v in out.items()}
         _run_group([loops[i] for i in idx], [schedules[i] for i in idx], [fails[i] for i in idx],
