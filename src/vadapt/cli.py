@@ -206,6 +206,18 @@ def reproduce(
     console.print(f"wrote {len(figs)} figures and {out / 'summary.md'} ({len(rows)} rows)")
 
 
+@app.command()
+def bench(
+    quick: Annotated[bool, typer.Option("--quick", help="Smaller sweeps (a few minutes).")] = False,
+    json_out: JsonFlag = False,
+    out: Annotated[Path, typer.Option("--out", help="Folder for bench.json and the plot.")] = Path("out"),
+) -> None:
+    """Benchmark the simulator against python-control and SciPy at equal accuracy."""
+    from vadapt.benchmark import main as bench_main
+
+    bench_main([*(["--quick"] if quick else []), *(["--json"] if json_out else []), "--out", str(out)])
+
+
 def main() -> None:
     """Entry point that never shows a traceback for a vadapt error."""
     try:

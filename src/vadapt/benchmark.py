@@ -1,0 +1,352 @@
+"""``vadapt bench``: the simulator against python-control and SciPy, in one run, at equal accuracy.
+
+The workload is the chapter-5 closed loop (transport aircraft, adaptive allocation with TSH,
+125 states) under random single-actuator lock failures and random pilot doublets over 30 s.
+
+Every method is checked against one reference: SciPy's DOP853 at rtol 1e-10 on a hand-written
+NumPy right-hand side, integrated piecewise between command switches. That right-hand side is
+what a user would write for ``solve_ivp`` or ``control.nlsys``; it is deliberately independent
+of vadapt's compiled law, so the deviations also cross-check vadapt. The baselines get the
+loosest tolerance (from a ladder) whose deviation is no larger than vadapt's at ``dt`` = 2 ms.
+Timings are medians over repeats in this process; ratios are against python-control.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+import timeit
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vadapt.control.commands import Doublets, Schedule
+from vadapt.plants.failures import ParameterChange
+from vadapt.plants.transport import adaptive_loop, failure_event, load_transport, lock_at_fraction
+from vadapt.sim.closed_loop import ClosedLoop
+from vadapt.sim.simulate import simulate
+
+T_FINAL = 30.0
+DT = 0.002
+SAMPLE = 0.01  # s between compared samples
+TOLERANCES = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One scenario: a lock failure and a doublet command."""
+
+    failure: ParameterChange
+    command: Schedule
+
+
+def cases(count: int, seed: int = 0, t_final: float = T_FINAL) -> tuple[ClosedLoop, list[Case]]:
+    """``count`` random single-actuator locks (at 2-8 s on a 10 ms grid, -80..80 % of travel)
+    with a pair of doublets on a random pilot channel."""
+    model = load_transport()
+    loop = adaptive_loop(model, tsh=True)
+    rng = np.random.default_rng(seed)
+    names = model.actuator_names
+    amplitude = {0: 0.1, 1: 0.1, 2: 0.1, 3: 0.1}
+    out = []
+    for _ in range(count):
+        act = names[int(rng.integers(len(names)))]
+        fail = failure_event(model, round(float(rng.uniform(2.0, 8.0)), 2),
+                             lock_at_fraction(model, act, float(rng.uniform(-0.8, 0.8))))  # fmt: skip
+        ch = int(rng.integers(4))
+        cmd = Doublets(float(rng.uniform(0.3, 1.0)) * amplitude[ch], 2.0, (1.0, 12.0), channel=ch)
+        out.append(Case(fail, cmd.to_schedule(t_final, 4)))
+    return loop, out
+
+
+def numpy_rhs(loop: ClosedLoop, case: Case):
+    """The closed loop (5.1), (5.4), (5.10)-(5.14) written by hand in NumPy: the baseline RHS."""
+    law, g = loop.law, loop.law.gains
+    n, m, l = law.n, law.m, law.l
+    p = n + l + 1
+    A_m, B_m, B_s, BsTP = law.reference.A_m, law.reference.B_m, g.B_s, g.B_s.T @ law.P
+    Gu, Gw, Gl = g.Gamma_u, g.Gamma_omega, g.Gamma_lambda
+    Kx, Kr = law.nominal.K_x, law.nominal.K_r
+    lo, hi = law.saturation.u_min, law.saturation.u_max
+    before, after = loop.plant, case.failure.apply(loop.plant)
+
+    def rhs(t: float, z: np.ndarray) -> np.ndarray:
+        pl = after if t >= case.failure.time else before
+        r = case.command(t)
+        x, xm, ed = z[:n], z[n : 2 * n], z[2 * n : 3 * n]
+        Th = z[3 * n : 3 * n + m * p].reshape(m, p)
+        lh = z[3 * n + m * p :]
+        omega = np.concatenate([x, r, [1.0]])
+        u_c = Kx @ x + Kr @ r + Th @ omega
+        u = np.clip(u_c, lo, hi)
+        du = u - u_c
+        s = BsTP @ (x - xm - ed)
+        return np.concatenate([
+            pl.A @ x + pl.B @ (pl.Lambda * u + pl.f),
+            A_m @ xm + B_m @ r,
+            A_m @ ed + B_s @ (lh * du),
+            (-np.outer(Gu @ s, Gw.T @ omega)).ravel(),
+            Gl @ (du * s),
+        ])  # fmt: skip
+
+    return rhs
+
+
+def _breaks(case: Case) -> np.ndarray:
+    t = np.r_[0.0, case.command.times, case.failure.time, T_FINAL]
+    return np.unique(t[(t >= 0) & (t <= T_FINAL)])
+
+
+def reference(loop: ClosedLoop, case: Case, t_eval: np.ndarray) -> np.ndarray:
+    """DOP853, rtol 1e-10, piecewise between switches: (samples, states)."""
+    from scipy.integrate import solve_ivp
+
+    rhs = numpy_rhs(loop, case)
+    z = loop.initial_state()
+    out = np.empty((t_eval.size, z.size))
+    b = _breaks(case)
+    for t0, t1 in itertools.pairwise(b):
+        sel = (t_eval >= t0) & (t_eval <= t1)
+        # inputs are constant on [t0, t1): keep the solver's last stage off the next switch
+        sol = solve_ivp(lambda t, y, t0=t0, t1=t1: rhs(min(max(t, t0), t1 - 1e-9), y), (t0, t1), z,
+                        method="DOP853", rtol=1e-10, atol=1e-12, dense_output=True)  # fmt: skip
+        out[sel] = sol.sol(t_eval[sel]).T
+        z = sol.y[:, -1]
+    return out
+
+
+def run_scipy(loop: ClosedLoop, case: Case, t_eval: np.ndarray, rtol: float) -> np.ndarray:
+    """What a user writes: one ``solve_ivp`` RK45 call over the horizon."""
+    from scipy.integrate import solve_ivp
+
+    sol = solve_ivp(numpy_rhs(loop, case), (0.0, T_FINAL), loop.initial_state(), method="RK45",
+                    rtol=rtol, atol=rtol * 1e-2, t_eval=t_eval)  # fmt: skip
+    return sol.y.T
+
+
+def run_python_control(loop: ClosedLoop, case: Case, t_eval: np.ndarray, rtol: float | None) -> np.ndarray:
+    """``control.nlsys`` + ``input_output_response`` (default tolerances when ``rtol`` is None)."""
+    import control as ct
+
+    rhs = numpy_rhs(loop, case)
+    z0 = loop.initial_state()
+    sys_ = ct.nlsys(lambda t, x, u, params: rhs(t, x), None, states=z0.size, inputs=0, outputs=z0.size)
+    kw = {} if rtol is None else {"solve_ivp_kwargs": {"rtol": rtol, "atol": rtol * 1e-2}}
+    res = ct.input_output_response(sys_, T=t_eval, X0=z0, **kw)
+    return np.asarray(res.states).T
+
+
+def run_vadapt(loop: ClosedLoop, batch: list[Case], *, save: str = "metrics", dt: float = DT,
+               t_final: float = T_FINAL):  # fmt: skip
+    """The batched simulator."""
+    return simulate(loop, [c.command for c in batch], [[c.failure] for c in batch], t_final=t_final,
+                    dt=dt, save=save, save_every=max(1, round(SAMPLE / dt)))  # fmt: skip
+
+
+def _stats(seconds: list[float]) -> dict[str, float]:
+    return {"median": float(np.median(seconds)), "min": float(np.min(seconds)), "max": float(np.max(seconds))}
+
+
+def _timed(fn, repeats: int) -> tuple[list[float], object]:
+    out, times = None, []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return times, out
+
+
+def machine() -> dict:
+    """CPU model and core count."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": model, "cores": os.cpu_count(), "python": platform.python_version()}
+
+
+def peak_memory_mb(batch: int) -> float:
+    """Peak RSS (MB) of a fresh process simulating ``batch`` scenarios, metrics only."""
+    code = ("import resource; from vadapt.benchmark import cases, run_vadapt; "
+            f"loop, cs = cases({batch}, seed=5); run_vadapt(loop, cs); "
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return int(out.stdout.strip().splitlines()[-1]) / 1024.0
+
+
+def startup_seconds() -> float:
+    """Wall time of a second ``vadapt simulate`` of a small scenario (kernels cached on disk)."""
+    from vadapt.experiments.chapter3 import example_path
+
+    text = Path(example_path()).read_text().replace("t_final = 100.0", "t_final = 5.0")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "small.toml"
+        path.write_text(text)
+        exe = str(Path(sys.executable).with_name("vadapt"))
+        subprocess.run([exe, "simulate", str(path), "--json"], capture_output=True, check=True)
+        t0 = time.perf_counter()
+        subprocess.run([exe, "simulate", str(path), "--json"], capture_output=True, check=True)
+        return time.perf_counter() - t0
+
+
+def law_latency_us(loop: ClosedLoop) -> float:
+    """Median wall time of one ``AdaptiveLaw.evaluate`` call from Python (us)."""
+    law = loop.law
+    st, x, r = law.initial_state(), np.zeros(law.n), np.zeros(law.l)
+    law.evaluate(x, r, st)
+    runs = [timeit.timeit(lambda: law.evaluate(x, r, st), number=2000) / 2000 for _ in range(5)]
+    return float(np.median(runs) * 1e6)
+
+
+def run(*, batch: int = 1000, accuracy_cases: int = 3, repeats: int = 3, quick: bool = False,
+        out_dir: Path | None = None) -> dict:  # fmt: skip
+    """Run the whole benchmark; return the JSON-ready result."""
+    import numba
+
+    loop, cs = cases(batch)
+    t_eval = np.arange(0.0, T_FINAL + 1e-9, SAMPLE)
+    acc = cs[:accuracy_cases]
+    refs = [reference(loop, c, t_eval) for c in acc]
+
+    def deviation(trajs) -> float:
+        return float(max(np.nanmax(np.abs(t - r)) for t, r in zip(trajs, refs, strict=True)))
+
+    full = run_vadapt(loop, acc, save="full")
+    vad_traj = [np.concatenate([full.x[i], full.x_m[i], full.e_delta[i],
+                                full.theta[i].values.reshape(t_eval.size, -1), full.lambda_hat[i]], axis=1)
+                for i in range(len(acc))]  # fmt: skip
+    dev_vadapt = deviation(vad_traj)
+    results = []
+    threads_all = numba.config.NUMBA_NUM_THREADS
+    run_vadapt(loop, cs[:2])  # compile / load cache outside the timing
+    for threads in sorted({1, threads_all}):
+        numba.set_num_threads(threads)
+        times, _ = _timed(lambda: run_vadapt(loop, cs), repeats)
+        results.append({"method": "vadapt", "batch": batch, "threads": threads,
+                        "seconds_per_scenario": _stats([t / batch for t in times]),
+                        "max_deviation": dev_vadapt, "settings": f"RK4, dt = {DT * 1e3:g} ms"})  # fmt: skip
+    numba.set_num_threads(threads_all)
+
+    def ladder(fn) -> tuple[float, float]:
+        for tol in TOLERANCES:
+            d = deviation([fn(c, tol) for c in acc[:1]])
+            if d <= dev_vadapt:
+                return tol, d
+        return TOLERANCES[-1], d
+
+    for name, fn in (("python-control", lambda c, tol: run_python_control(loop, c, t_eval, tol)),
+                     ("scipy", lambda c, tol: run_scipy(loop, c, t_eval, tol))):  # fmt: skip
+        tol, _ = ladder(fn)
+        times, trajs = [], []
+        for c in acc:
+            t0 = time.perf_counter()
+            trajs.append(fn(c, tol))
+            times.append(time.perf_counter() - t0)
+        results.append({"method": name, "batch": len(acc), "threads": 1,
+                        "seconds_per_scenario": _stats(times), "max_deviation": deviation(trajs),
+                        "settings": f"RK45, rtol = {tol:g}, atol = {tol * 1e-2:g}"})  # fmt: skip
+    t0 = time.perf_counter()
+    default = run_python_control(loop, acc[0], t_eval, None)
+    results.append({"method": "python-control (default tolerances)", "batch": 1, "threads": 1,
+                    "seconds_per_scenario": _stats([time.perf_counter() - t0]),
+                    "max_deviation": float(np.nanmax(np.abs(default - refs[0]))),
+                    "settings": "RK45, solve_ivp defaults"})  # fmt: skip
+    pc = next(r for r in results if r["method"] == "python-control")["seconds_per_scenario"]["median"]
+    for r in results:
+        r["ratio_to_python_control"] = pc / r["seconds_per_scenario"]["median"]
+    extra = {
+        "law_evaluation_us": law_latency_us(loop),
+        "second_simulate_wall_s": startup_seconds(),
+        "peak_memory_mb": {str(b): peak_memory_mb(b) for b in ((10_000,) if quick else (100_000,))},
+        "scaling": scaling(loop, quick=quick, out_dir=out_dir),
+    }
+    return {"machine": machine(), "workload": f"chapter-5 lock failure + doublets, {T_FINAL:g} s",
+            "results": results, **extra}  # fmt: skip
+
+
+def scaling(loop: ClosedLoop, *, quick: bool, out_dir: Path | None) -> dict:
+    """Seconds per scenario vs batch size (30 s horizon) and vs horizon (batch 1000)."""
+    batches = (1, 10, 100, 1000) if quick else (1, 10, 100, 1000, 10_000, 100_000)
+    horizons = (10.0, 30.0, 100.0) if quick else (10.0, 30.0, 100.0, 300.0)
+    by_batch, by_horizon = {}, {}
+    _, cs = cases(max(batches), seed=9)
+    for b in batches:
+        t, _ = _timed(lambda b=b: run_vadapt(loop, cs[:b]), 1)
+        by_batch[b] = t[0] / b
+    for h in horizons:
+        _, ch = cases(200 if quick else 1000, seed=11, t_final=h)
+        t, _ = _timed(lambda ch=ch, h=h: run_vadapt(loop, ch, t_final=h), 1)
+        by_horizon[h] = t[0] / len(ch)
+    if out_dir is not None:
+        from vadapt.experiments.plotting import figure, save
+
+        fig, ax = figure(1, 2, width=10, height=3.6)
+        ax[0, 0].loglog(list(by_batch), np.array(list(by_batch.values())) * 1e3, "o-")
+        ax[0, 0].set_xlabel("batch size [scenarios]")
+        ax[0, 0].set_ylabel("time per scenario [ms]")
+        ax[0, 1].plot(list(by_horizon), np.array(list(by_horizon.values())) * 1e3, "o-")
+        ax[0, 1].set_xlabel("horizon [s]")
+        ax[0, 1].set_ylabel("time per scenario [ms]")
+        save(fig, out_dir, "bench_scaling", "vadapt: cost vs batch size (30 s) and horizon")
+    return {"seconds_per_scenario_by_batch": {str(k): v for k, v in by_batch.items()},
+            "seconds_per_scenario_by_horizon_s": {str(k): v for k, v in by_horizon.items()}}  # fmt: skip
+
+
+def print_table(res: dict) -> None:
+    """Rich table of the results."""
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    m = res["machine"]
+    table = Table(title=f"{res['workload']} on {m['cpu']} ({m['cores']} cores)")
+    for col in ("method", "threads", "batch", "s/scenario median", "min", "max", "x python-control",
+                "max deviation", "settings"):  # fmt: skip
+        table.add_column(col)
+    for r in res["results"]:
+        s = r["seconds_per_scenario"]
+        table.add_row(r["method"], str(r["threads"]), str(r["batch"]), f"{s['median'] * 1e3:.3f} ms",
+                      f"{s['min'] * 1e3:.3f} ms", f"{s['max'] * 1e3:.3f} ms", f"{r['ratio_to_python_control']:.1f}",
+                      f"{r['max_deviation']:.2e}", r["settings"])  # fmt: skip
+    con.print(table)
+    con.print(f"one law evaluation from Python: {res['law_evaluation_us']:.2f} us (median)")
+    con.print(f"second `vadapt simulate` (small scenario): {res['second_simulate_wall_s']:.2f} s wall")
+    for b, mb in res["peak_memory_mb"].items():
+        con.print(f"peak memory, {b} scenarios, metrics only: {mb:.0f} MB")
+    for k, v in res["scaling"]["seconds_per_scenario_by_batch"].items():
+        con.print(f"batch {k}: {v * 1e3:.3f} ms per scenario")
+    for k, v in res["scaling"]["seconds_per_scenario_by_horizon_s"].items():
+        con.print(f"horizon {k} s: {v * 1e3:.3f} ms per scenario")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m vadapt.benchmark [--quick] [--json] [--out DIR]``."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="smaller sweeps (about 2 minutes)")
+    ap.add_argument("--json", action="store_true", help="print JSON")
+    ap.add_argument("--out", type=Path, default=Path("out"), help="folder for bench_scaling.png")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    res = run(quick=args.quick, out_dir=args.out)
+    (args.out / "bench.json").write_text(json.dumps(res, indent=2))
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print_table(res)
+
+
+if __name__ == "__main__":
+    main()

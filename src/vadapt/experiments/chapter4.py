@@ -1,0 +1,313 @@
+"""Chapter 4, section 4.4: TSH on the unstable two-input plant (4.43), figs 4-3 to 4-8.
+
+Plant (4.43) ``A_p = [[1, 1], [0, 1]]``, ``B_p = Lambda = I``, ``f = 0``; reference model
+``A_m = [[-1, 1], [0, -2]]``, ``B_m = I``; ``u_max_1 = u_max_2 = 2.5``; constant ``r = [-1, 1]``
+from t = 0; zero initial gains, ``lambda_hat(0) = [1, 1]``. The thesis gives no Gamma or Q;
+ERRATA 13's ``Gamma_x = Gamma_r = Gamma_f = Gamma_lambda = 0.5 I``, ``Q = I`` is used (in the law's
+parameterisation ``Gamma_u = 0.5 I``, ``Gamma_omega = I``). The example is dimensionless: states,
+inputs and commands are in "units", time in seconds.
+
+Three claims are checked over 40 s: TSH with rectangular saturation converges, without TSH the
+loop diverges, and TSH with the elliptical ``E_s`` diverges. Theorem 4.2's quantities are
+computed for the elliptical loop (the theorem's setting) at the example's initial conditions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from matplotlib.figure import Figure
+from matplotlib.patches import Ellipse, Rectangle
+
+from vadapt.analysis.bounds import (
+    UNITS,
+    Theorem42,
+    empirical_region,
+    lyapunov_weights,
+    theorem_4_2,
+)
+from vadapt.control.commands import Constant
+from vadapt.control.law import adaptive_law
+from vadapt.control.nominal import ideal_gains
+from vadapt.control.saturation import SaturationKind, saturation
+from vadapt.experiments.summary import SummaryRow
+from vadapt.models.gains import adaptive_gains
+from vadapt.models.plant import ReferenceModel, linear_plant
+from vadapt.sim.closed_loop import ClosedLoop
+from vadapt.sim.closed_loop import closed_loop as build_loop
+from vadapt.sim.simulate import simulate
+
+A_P = np.array([[1.0, 1.0], [0.0, 1.0]])
+A_M = np.array([[-1.0, 1.0], [0.0, -2.0]])
+U_MAX = 2.5
+COMMAND = (-1.0, 1.0)
+RATE = 0.5
+T_FINAL = 40.0
+DT = 0.01
+DIVERGENCE_BOUND = 1e3
+CONVERGED_FRACTION = 0.01
+SECTION = "4.4 TSH, plant (4.43)"
+NOTES = (
+    "Gamma_x = Gamma_r = Gamma_f = Gamma_lambda = 0.5 I, Q = I (ERRATA 13); zero initial gains, "
+    "lambda_hat(0) = [1, 1]; RK4, dt = 0.01 s"
+)
+
+#: The three simulated cases: name -> (TSH on, saturation kind).
+CASES: dict[str, tuple[bool, SaturationKind]] = {
+    "TSH, rectangular R_s": (True, "rectangular"),
+    "no TSH, rectangular R_s": (False, "rectangular"),
+    "TSH, elliptical E_s": (True, "elliptical"),
+}
+
+
+def example_loop(*, tsh: bool = True, kind: SaturationKind = "rectangular") -> ClosedLoop:
+    """The closed loop of section 4.4 with TSH on or off and the given saturation function."""
+    plant = linear_plant(A_P, np.eye(2), n_commands=2)
+    reference = ReferenceModel(A_M, np.eye(2), ("r1", "r2"))
+    gains = adaptive_gains(
+        B_s=np.eye(2), n_commands=2, Q=1.0, Gamma_u=RATE, Gamma=1.0, Gamma_lambda=RATE,
+        lambda_hat0=1.0, tsh=tsh,
+    )  # fmt: skip
+    law = adaptive_law(reference, gains, sat=saturation(kind, 2, u_max=U_MAX))
+    return build_loop(plant, law)
+
+
+def simulate_cases() -> xr.Dataset:
+    """Simulate :data:`CASES` (in that order, one scenario each) over ``T_FINAL`` = 40 s."""
+    loops = [example_loop(tsh=tsh, kind=kind) for tsh, kind in CASES.values()]
+    return simulate(
+        loops, Constant(list(COMMAND)), t_final=T_FINAL, dt=DT, divergence_bound=DIVERGENCE_BOUND
+    )
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one simulated case did (norms in state units, times in s)."""
+
+    diverged: bool
+    t_diverged: float
+    error_peak: float
+    error_final: float
+    last_saturated: float
+
+    @property
+    def converged(self) -> bool:
+        """No divergence and ``||e(t_final)|| < 1 %`` of its peak."""
+        return not self.diverged and self.error_final < CONVERGED_FRACTION * self.error_peak
+
+    def describe(self) -> str:
+        """The measured outcome, in words with units."""
+        if self.diverged:
+            return (
+                f"diverges: ||x|| > {DIVERGENCE_BOUND:g} state units at t = "
+                f"{self.t_diverged:.2f} s"
+            )
+        verdict = "converges" if self.converged else "bounded, not converged"
+        return (
+            f"{verdict}: ||e({T_FINAL:g} s)|| = {self.error_final:.2e} state units "
+            f"(peak {self.error_peak:.2f} state units)"
+        )
+
+
+def outcome(ds: xr.Dataset, scenario: int) -> Outcome:
+    """Read the :class:`Outcome` of one scenario of :func:`simulate_cases`."""
+    sel = ds.isel(scenario=scenario)
+    e = np.linalg.norm((sel.x - sel.x_m).values, axis=-1)
+    u, u_c = sel.u.values, sel.u_c.values
+    saturated = np.any((u != u_c) & np.isfinite(u), axis=-1)
+    return Outcome(
+        diverged=bool(sel.diverged),
+        t_diverged=float(sel.t_diverged),
+        error_peak=float(np.nanmax(e)),
+        error_final=float(e[-1]),
+        last_saturated=float(ds.time.values[saturated].max()) if saturated.any() else 0.0,
+    )
+
+
+def initial_theorem_4_2() -> tuple[Theorem42, float]:
+    """Theorem 4.2 on the elliptical loop at the example's initial conditions.
+
+    Returns the quantities at ``K_max = sqrt(V(t0) gamma_max / lambda_min)``, the smallest gain
+    error bound condition (ii) allows, and ``V(t0)`` (dimensionless).
+    """
+    loop = example_loop(kind="elliptical")
+    law, plant = loop.law, loop.plant
+    weights = lyapunov_weights(loop)
+    V0 = weights.value(
+        plant.x0,
+        law.gains.Theta0 - ideal_gains(plant, law.reference, law.nominal),
+        plant.Lambda - law.gains.lambda_hat0,
+    )
+    K_max = float(np.sqrt(V0 / weights.gain_weight))
+    return theorem_4_2(loop, r_max=float(np.linalg.norm(COMMAND)), K_max=K_max), V0
+
+
+def best_margin(region: Theorem42, loop: ClosedLoop) -> float:
+    """Largest ``x_max / (rho x_min)`` over ``K_max`` in ``(0, q_min / (3 P_B))``: a region exists
+    for some ``K_max`` only if it exceeds 1 (dimensionless)."""
+    K = np.linspace(1e-3, 1 - 1e-3, 400) * region.q_min / (3 * region.P_B)
+    ratios = []
+    for k in K:
+        r = theorem_4_2(loop, r_max=region.r_max, K_max=float(k))
+        ratios.append(r.x_max / (r.rho * r.x_min))
+    return float(max(ratios))
+
+
+def _error_axes(fig: Figure, ds: xr.Dataset, cases: list[str], title: str) -> None:
+    ax = fig.add_subplot()
+    names = list(CASES)
+    for name in cases:
+        sel = ds.isel(scenario=names.index(name))
+        e = np.linalg.norm((sel.x - sel.x_m).values, axis=-1)
+        ax.semilogy(ds.time.values, np.where(e > 0, e, np.nan), label=name)
+        if bool(sel.diverged):
+            ax.axvline(float(sel.t_diverged), color="0.5", ls=":", lw=1)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("||e|| = ||x - x_m||_2 (state units)")
+    ax.set_title(title)
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+
+
+def _inputs_axes(fig: Figure, ds: xr.Dataset, name: str, title: str) -> None:
+    ax = fig.add_subplot()
+    sel = ds.isel(scenario=list(CASES).index(name))
+    t = ds.time.values
+    for i, color in enumerate(("C0", "C1")):
+        ax.plot(t, sel.u_c.values[:, i], color=color, lw=0.8, ls="--", label=f"u_c{i + 1} commanded")
+        ax.plot(t, sel.u.values[:, i], color=color, lw=1.5, label=f"u{i + 1} actual")
+    for level in (-U_MAX, U_MAX):
+        ax.axhline(level, color="k", lw=0.8, ls=":")
+    ax.set_ylim(-4 * U_MAX, 4 * U_MAX)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("input (units)")
+    ax.set_title(title)
+    ax.legend(loc="upper right", fontsize="small")
+
+
+def _phase_axes(fig: Figure, ds: xr.Dataset, name: str, title: str) -> None:
+    ax = fig.add_subplot()
+    sel = ds.isel(scenario=list(CASES).index(name))
+    ax.plot(sel.u_c.values[:, 0], sel.u_c.values[:, 1], color="0.7", lw=0.8, label="u_c commanded")
+    ax.plot(sel.u.values[:, 0], sel.u.values[:, 1], color="C0", lw=1.2, label="u actual")
+    if CASES[name][1] == "rectangular":
+        boundary = Rectangle((-U_MAX, -U_MAX), 2 * U_MAX, 2 * U_MAX, fill=False, color="k", ls="--")
+    else:
+        boundary = Ellipse((0, 0), 2 * U_MAX, 2 * U_MAX, fill=False, color="k", ls="--")
+    ax.add_patch(boundary)
+    lim = 2 * U_MAX
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(-lim, lim)
+    ax.set_aspect("equal")
+    ax.set_xlabel("u1 (units)")
+    ax.set_ylabel("u2 (units)")
+    ax.set_title(title)
+    ax.legend(loc="upper right", fontsize="small")
+
+
+def _figures(ds: xr.Dataset, out_dir: Path) -> list[Path]:
+    rect, no_tsh, ellip = CASES
+    specs = [
+        ("fig4-3", _error_axes, ([rect, no_tsh], "Fig 4-3: tracking error with and without TSH")),
+        ("fig4-4", _inputs_axes, (rect, "Fig 4-4: control activity with TSH")),
+        ("fig4-5", _inputs_axes, (no_tsh, "Fig 4-5: control activity without TSH")),
+        ("fig4-6", _error_axes, ([rect, ellip], "Fig 4-6: rectangular vs elliptical saturation")),
+        ("fig4-7", _phase_axes, (rect, "Fig 4-7: input phase plot, rectangular R_s")),
+        ("fig4-8", _phase_axes, (ellip, "Fig 4-8: input phase plot, elliptical E_s")),
+    ]
+    paths = []
+    for stem, draw, args in specs:
+        fig = Figure(figsize=(6.4, 4.4), layout="constrained")
+        draw(fig, ds, *args)
+        path = out_dir / f"{stem}.png"
+        fig.savefig(path, dpi=120)
+        paths.append(path)
+    return paths
+
+
+def _claim_rows(ds: xr.Dataset) -> list[SummaryRow]:
+    thesis = {
+        "TSH, rectangular R_s": "converges asymptotically to zero (figs 4-3, 4-6)",
+        "no TSH, rectangular R_s": "becomes unbounded (fig 4-3)",
+        "TSH, elliptical E_s": "becomes unbounded (fig 4-6)",
+    }
+    rows = [
+        SummaryRow(SECTION, f"{name}: ||e|| over 40 s", thesis[name], outcome(ds, k).describe(), NOTES)
+        for k, name in enumerate(CASES)
+    ]
+    last = outcome(ds, 0).last_saturated
+    rows.append(
+        SummaryRow(
+            SECTION,
+            "TSH, rectangular R_s: last instant with u != u_c (fig 4-4)",
+            "within the limits after t = 10 s",
+            f"t = {last:.2f} s",
+            NOTES,
+        )
+    )
+    return rows
+
+
+def _theorem_rows(region: Theorem42, V0: float) -> list[SummaryRow]:
+    section = "4.3 Theorem 4.2 on (4.43) with E_s"
+    notes = "proof-consistent formulas (ERRATA 6, docs/bounds.md); r_max = ||r|| = sqrt(2) units"
+    rows = [
+        SummaryRow(section, "V(t0) of (4.20), zero initial gains", "not printed",
+                   f"{V0:.4g} (dimensionless)", notes),
+        SummaryRow(section, "K_max = sqrt(V(t0) gamma_max / lambda_min)", "not printed",
+                   f"{region.K_max:.4g} {UNITS['K_max']}", notes),
+    ]  # fmt: skip
+    for key in ("q_min", "rho", "P_B", "beta", "a_0", "x_min", "x_max", "K_max_bar"):
+        value = getattr(region, key)
+        rows.append(SummaryRow(section, key, "not printed", f"{value:.4g} {UNITS[key]}", notes))
+    rows.append(
+        SummaryRow(section, "conditions hold at t0", "not stated",
+                   f"{region.conditions_hold} (3 P_B K_max = {3 * region.P_B * region.K_max:.3g}"
+                   f" vs q_min = {region.q_min:.3g}, units of Q)", notes)
+    )  # fmt: skip
+    rows.append(
+        SummaryRow(section, "max over K_max of x_max / (rho x_min)", "not stated",
+                   f"{best_margin(region, example_loop(kind='elliptical')):.3g} (dimensionless; "
+                   "< 1: no start is certified for any K_max)", notes)
+    )  # fmt: skip
+    return rows
+
+
+def _empirical_rows(region: Theorem42) -> list[SummaryRow]:
+    radii = np.arange(0.25, 4.01, 0.25)
+    found = {
+        kind: empirical_region(
+            example_loop(kind=kind), region if kind == "elliptical" else None,
+            Constant(list(COMMAND)), radii=radii, n_directions=16, seed=4, t_final=20.0, dt=DT,
+        )
+        for kind in ("rectangular", "elliptical")
+    }
+    rect, ellip = found["rectangular"], found["elliptical"]
+    notes = (
+        "ideal initial gains, lambda_hat(0) = [1, 1]; 16 random x(t0) per radius, radii 0.25 to "
+        "4 state units step 0.25, 20 s, seed 4; radius = largest sampled one with no divergence"
+    )
+    section = "4.3 Remark 4.3: region of bounded starts"
+    return [
+        SummaryRow(section, "largest sampled ||x(t0)|| found bounded, R_s vs E_s",
+                   "R_s bounded for a larger set of initial conditions than E_s",
+                   f"R_s {rect.empirical_radius:.2f} state units, E_s {ellip.empirical_radius:.2f}"
+                   f" state units: R_s larger = {rect.empirical_radius > ellip.empirical_radius}",
+                   notes),
+        SummaryRow(section, "conservatism certified / empirical radius (E_s)", "not stated",
+                   f"{ellip.conservatism:.3g} (dimensionless; certified radius "
+                   f"{ellip.certified_radius:.3g} state units at K_max = {region.K_max:.3g} gain "
+                   "units)", notes),
+    ]  # fmt: skip
+
+
+def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
+    """Write figs 4-3 to 4-8 into ``out_dir``; return the summary rows and the figure paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ds = simulate_cases()
+    region, V0 = initial_theorem_4_2()
+    rows = _claim_rows(ds) + _theorem_rows(region, V0) + _empirical_rows(region)
+    return rows, _figures(ds, out_dir)
