@@ -89,3 +89,24 @@ def test_non_hurwitz_reference_in_file(tmp_path):
     text = BASE.replace("[adaptive]", "[reference]\nA_m = [[-1.0, 0.0], [0.0, 1.0]]\n\n[adaptive]")
     with pytest.raises(ScenarioError.__mro__[1], match="not Hurwitz"):
         load_scenario(_write(tmp_path, text))
+
+
+def _example(name: str) -> str:
+    return str(Path(example_path()).with_name(name))
+
+
+def test_chapter4_scenario_files_reproduce_the_claims():
+    rect = json.loads(_run("simulate", _example("chapter4_rectangular.toml"), "--json").output)
+    ellip = json.loads(_run("simulate", _example("chapter4_elliptical.toml"), "--json").output)
+    assert rect["diverged"] is False and rect["error_final"] < 0.01
+    assert ellip["diverged"] is True
+
+
+def test_bounds_json_keys():
+    data = json.loads(_run("bounds", _example("chapter4_elliptical.toml"), "--json").output)
+    assert data["theorem"] == "4.2" and isinstance(data["conditions_hold"], bool)
+    for key in ("x_min", "x_max", "K_max_bar", "rho", "P_B", "a_0", "beta"):
+        assert key in data
+    assert data["V0"] == pytest.approx(30.0)  # ||Theta*||^2 / 0.5 with zero initial gains
+    res = _run("bounds", _example("chapter4_rectangular.toml"))
+    assert res.exit_code == 2 and "elliptical" in res.output

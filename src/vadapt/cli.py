@@ -207,6 +207,54 @@ def reproduce(
 
 
 @app.command()
+def bounds(
+    scenario: Path,
+    json_out: JsonFlag = False,
+    k_max: Annotated[float | None, typer.Option("--k-max", help="Gain-error bound (default: "
+                                                "from V(t0) of the scenario).")] = None,
+    r_max: Annotated[float | None, typer.Option("--r-max", help="Command-norm bound (default: "
+                                                "the largest command).")] = None,
+) -> None:
+    """Boundedness regions of Theorems 4.1 (scalar) / 4.2 (multi-input, elliptical) for a scenario."""
+    from vadapt.analysis.bounds import lyapunov_weights, theorem_4_1, theorem_4_2
+    from vadapt.control.nominal import ideal_gains
+    from vadapt.scenario import load_scenario
+
+    try:
+        sc = load_scenario(scenario)
+        loop = sc.loop
+        law, plant = loop.law, loop.plant
+        sched = sc.command.to_schedule(sc.t_final, law.l)
+        r_big = float(np.linalg.norm(sched.values, axis=1).max()) if r_max is None else r_max
+        theta_tilde0 = law.gains.Theta0 - ideal_gains(plant, law.reference, law.nominal)
+        lambda_tilde0 = plant.Lambda - law.gains.lambda_hat0
+        weights = lyapunov_weights(loop)
+        V0 = weights.value(plant.x0, theta_tilde0, lambda_tilde0)
+        K = float(np.sqrt(V0 / weights.gain_weight)) if k_max is None else k_max
+        if law.n == 1 and law.m == 1:
+            region = theorem_4_1(loop, r_max=r_big, k_max=K)
+        else:
+            region = theorem_4_2(loop, r_max=r_big, K_max=K)
+        res = {k: (_num(v) if isinstance(v, float) else v) for k, v in region.as_dict().items()}
+        res |= {"V0": V0, "holds_for_initial_conditions": region.holds_for(plant.x0, theta_tilde0,
+                                                                           lambda_tilde0)}  # fmt: skip
+    except VadaptError as exc:
+        _fail(exc)
+    if json_out:
+        typer.echo(json.dumps(res, indent=2))
+        return
+    from vadapt.analysis.bounds import UNITS
+
+    table = Table(title=f"Theorem {res['theorem']} for {sc.name}")
+    table.add_column("quantity")
+    table.add_column("value")
+    for key, value in res.items():
+        unit = UNITS.get(key, "")
+        table.add_row(key, f"{value:.4g} {unit}" if isinstance(value, float) else str(value))
+    console.print(table)
+
+
+@app.command()
 def bench(
     quick: Annotated[bool, typer.Option("--quick", help="Smaller sweeps (a few minutes).")] = False,
     json_out: JsonFlag = False,

@@ -8,7 +8,10 @@ from pathlib import Path
 from vadapt.errors import ScenarioError
 from vadapt.experiments.summary import SummaryRow, write_summary
 
-CHAPTERS = {"chapter3": "vadapt.experiments.chapter3"}
+CHAPTERS = {
+    "chapter3": "vadapt.experiments.chapter3",
+    "chapter4": "vadapt.experiments.chapter4",
+}
 
 
 def chapters_for(target: str) -> list[str]:
