@@ -249,7 +249,8 @@ def _parse(data: dict, name: str) -> Scenario:
     pt = _Table(top.get("plant", {}, kind=dict), "plant")
     plant, info = _plant(pt)
     sat_kind = pt.get("saturation", "none", kind=str)
-    sat = saturation(sat_kind, plant.m, u_min=pt.array("u_min"), u_max=pt.array("u_max"))
+    sat = saturation(sat_kind, plant.m, u_min=pt.array("u_min"), u_max=pt.array("u_max"),
+                     rate_max=pt.array("rate_max"), rate_bandwidth=pt.number("rate_bandwidth", np.inf))  # fmt: skip
     pt.done()
     rt = _Table(top.get("reference", {}, kind=dict), "reference")
     nt = _Table(top.get("nominal", {}, kind=dict), "nominal")

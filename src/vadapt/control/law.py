@@ -53,15 +53,17 @@ def _matvec_add(out, M, v, sign):
 def law_rhs(
     x, r, xm, ed, Th, lh,
     Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn, Krn, umin, umax,
-    sat_kind, adaptive, tsh, adapt_lambda,
+    sat_kind, adaptive, tsh, adapt_lambda, u_actual, use_actual,
     work, u_c, u, dxm, ded, dTh, dlh,
 ):  # fmt: skip
     """Evaluate the adaptive law for L lanes (scenarios) at once; the lane axis is last.
 
     States: ``x``, ``xm``, ``ed`` (n, L), ``r`` (l, L), ``Th`` (m, p, L), ``lh`` (m, L); the gains
-    are shared by the lanes. Writes ``u_c``, ``u = sat(u_c)`` (m, L) and the derivatives ``dxm``,
+    are shared by the lanes. Writes ``u_c``, ``u`` (m, L) and the derivatives ``dxm``,
     ``ded``, ``dTh``, ``dlh`` in place. ``work`` is scratch of shape ``(2 p + 3 m + n, L)``.
-    Keeping the lanes innermost lets every inner loop vectorise across scenarios.
+    ``u = sat(u_c)``, or ``u = u_actual`` when ``use_actual`` (rate-limited actuators with a
+    state of their own). Keeping the lanes innermost lets every inner loop vectorise across
+    scenarios.
     """
     n, L = x.shape
     l = r.shape[0]
@@ -89,7 +91,12 @@ def law_rhs(
         for j in range(p):
             for b in range(L):
                 u_c[i, b] += Th[i, j, b] * omega[j, b]
-    saturate(sat_kind, u_c, umin, umax, u)
+    if use_actual:
+        for i in range(m):
+            for b in range(L):
+                u[i, b] = u_actual[i, b]
+    else:
+        saturate(sat_kind, u_c, umin, umax, u)
     for i in range(m):
         for b in range(L):
             du[i, b] = u[i, b] - u_c[i, b]
@@ -163,7 +170,7 @@ def law_step(packed, flags, x, r, state, out):
         packed[o2:o3].reshape(n, m), packed[o3:o4].reshape(m, n), packed[o4:o5].reshape(m, m),
         packed[o5:o6].reshape(p, p), packed[o6:o7].reshape(m, m), packed[o7:o8].reshape(m, n),
         packed[o8:o9].reshape(m, l), packed[o9:o10], packed[o10:o], flags[3], flags[4] != 0,
-        flags[5] != 0, flags[6] != 0, work, out[m : 2 * m].reshape(m, 1), out[:m].reshape(m, 1),
+        flags[5] != 0, flags[6] != 0, work[:m], False, work, out[m : 2 * m].reshape(m, 1), out[:m].reshape(m, 1),
         dv[:n], dv[n : 2 * n],
         dv[2 * n : 2 * n + m * p].reshape(m, p, 1), dv[2 * n + m * p :],
     )  # fmt: skip

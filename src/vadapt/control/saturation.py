@@ -32,11 +32,18 @@ class Saturation:
     kind: SaturationKind
     u_min: Array
     u_max: Array
+    rate_max: Array | None = None
+    rate_bandwidth: float = np.inf
 
     @property
     def code(self) -> int:
         """Integer code used by the compiled kernels."""
         return KIND_CODE[self.kind]
+
+    @property
+    def rate_limited(self) -> bool:
+        """Whether the actuators have rate limits (and so a state of their own)."""
+        return self.rate_max is not None
 
 
 def saturation(
@@ -45,12 +52,35 @@ def saturation(
     *,
     u_min: ArrayLike | None = None,
     u_max: ArrayLike | None = None,
+    rate_max: ArrayLike | None = None,
+    rate_bandwidth: float = np.inf,
 ) -> Saturation:
     """Create a validated :class:`Saturation` for ``m`` actuators.
 
-    Raises :class:`~vadapt.errors.ModelError` for an unknown kind, ``u_min >= u_max``, or a
-    non-positive or asymmetric elliptical limit.
+    With ``rate_max`` (units/s, one per actuator) each actuator gets a position state ``delta``
+    that follows the magnitude-limited command at a limited rate (chapter 6)::
+
+        delta_dot = clip(a (sat(u_c) - delta), -rate_max, rate_max),   u = delta
+
+    with ``a = rate_bandwidth`` (1/s): a finite ``a`` is the fast first-order filter on the input
+    rate, ``a = inf`` the simple integrator ``delta_dot = rate_max sign(sat(u_c) - delta)``.
+    TSH then hedges ``Delta_u = delta - u_c``, the rate and magnitude deficiency together.
+
+    Raises :class:`~vadapt.errors.ModelError` for an unknown kind, ``u_min >= u_max``, a
+    non-positive or asymmetric elliptical limit, or a non-positive rate limit or bandwidth.
     """
+    sat = _magnitude(kind, m, u_min, u_max)
+    if rate_max is None:
+        return sat
+    rate = as_vector("rate_max", rate_max, m)
+    if np.any(rate <= 0):
+        raise ModelError(f"rate_max = {rate.tolist()} must be > 0 (units/s) for every actuator")
+    if not rate_bandwidth > 0:
+        raise ModelError(f"rate_bandwidth = {rate_bandwidth} must be > 0 (1/s), or inf for an integrator")
+    return Saturation(sat.kind, sat.u_min, sat.u_max, rate, float(rate_bandwidth))
+
+
+def _magnitude(kind: str, m: int, u_min: ArrayLike | None, u_max: ArrayLike | None) -> Saturation:
     if kind not in KIND_CODE:
         raise ModelError(f"saturation kind {kind!r} is unknown; use one of {sorted(KIND_CODE)}")
     if kind == "none":
@@ -107,3 +137,17 @@ def saturate(kind: int, u_c: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, o
         for i in range(m):
             for b in range(L):
                 out[i, b] = u_c[i, b]
+
+
+@nb.njit(cache=True)
+def actuator_rate(target: np.ndarray, delta: np.ndarray, rate_max: np.ndarray, bandwidth: float,
+                  out: np.ndarray):  # fmt: skip
+    """``out = clip(a (target - delta), -rate_max, rate_max)`` for (m, L) lanes; ``a = inf`` gives
+    ``rate_max sign(target - delta)`` (see :func:`saturation`)."""
+    m, L = delta.shape
+    for i in range(m):
+        rm = rate_max[i]
+        for b in range(L):
+            err = target[i, b] - delta[i, b]
+            v = bandwidth * err if np.isfinite(bandwidth) else (rm if err > 0 else (-rm if err < 0 else 0.0))
+            out[i, b] = min(max(v, -rm), rm)

@@ -27,11 +27,12 @@ class ClosedLoop:
     @property
     def layout(self) -> StateLayout:
         """Closed-loop state layout."""
-        return StateLayout(self.plant.n, self.plant.m, self.law.l)
+        return StateLayout(self.plant.n, self.plant.m, self.law.l, self.law.saturation.rate_limited)
 
     def initial_state(self) -> Array:
-        """``[x0, x_m0 = 0, e_Delta = 0, Theta0, lambda_hat0]``."""
-        return np.concatenate([self.plant.x0, self.law.initial_state()])
+        """``[x0, x_m0 = 0, e_Delta = 0, Theta0, lambda_hat0]`` (+ actuators at 0, the trim)."""
+        act = np.zeros(self.plant.m if self.law.saturation.rate_limited else 0)
+        return np.concatenate([self.plant.x0, self.law.initial_state(), act])
 
     @property
     def command_names(self) -> tuple[str, ...]:

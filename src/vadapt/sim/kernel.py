@@ -15,6 +15,7 @@ import numba as nb
 import numpy as np
 
 from vadapt.control.law import _matvec_add, law_rhs
+from vadapt.control.saturation import actuator_rate, saturate
 
 # Columns of the per-scenario metrics array.
 ERR_SQ_SUM, ERR_MAX, ERR_FINAL, ERR_COUNT = 0, 1, 2, 3
@@ -25,23 +26,31 @@ def closed_loop_rhs(
     y, dy, r, n, m, l,
     A, Bp, lam, f, d, E,
     Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn, Krn, umin, umax, sat_kind, adaptive, tsh, adapt_lambda,
-    work, u_c, u, pu,
+    rate_max, rate_bw, work, u_c, u, pu,
 ):  # fmt: skip
     """``dy = F(y, r)`` for L lanes (``y`` is (N, L)); also leaves ``u_c`` and ``u`` (m, L).
 
     Plant (5.1): ``x_dot = A x + B (Lambda u + f) + E r + d`` with per-lane ``A`` (n, n, L),
-    ``lam``, ``f`` (m, L), ``d`` (n, L) and shared ``Bp``, ``E``.
+    ``lam``, ``f`` (m, L), ``d`` (n, L) and shared ``Bp``, ``E``. With rate-limited actuators
+    (``rate_max`` of length m, else empty) ``u`` is the actuator state ``delta`` of
+    :func:`vadapt.control.saturation.saturation`.
     """
     L = y.shape[1]
     p = n + l + 1
     o_th = 3 * n
     o_lh = 3 * n + m * p
+    o_act = o_lh + m
     x = y[:n]
+    has_act = rate_max.shape[0] > 0
     law_rhs(
-        x, r, y[n : 2 * n], y[2 * n : 3 * n], y[o_th:o_lh].reshape(m, p, L), y[o_lh:],
+        x, r, y[n : 2 * n], y[2 * n : 3 * n], y[o_th:o_lh].reshape(m, p, L), y[o_lh:o_act],
         Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn, Krn, umin, umax, sat_kind, adaptive, tsh, adapt_lambda,
-        work, u_c, u, dy[n : 2 * n], dy[2 * n : 3 * n], dy[o_th:o_lh].reshape(m, p, L), dy[o_lh:],
+        y[o_act:] if has_act else u, has_act, work, u_c, u, dy[n : 2 * n], dy[2 * n : 3 * n],
+        dy[o_th:o_lh].reshape(m, p, L), dy[o_lh:o_act],
     )  # fmt: skip
+    if has_act:
+        saturate(sat_kind, u_c, umin, umax, pu)
+        actuator_rate(pu, y[o_act:], rate_max, rate_bw, dy[o_act:])
     for i in range(m):
         for b in range(L):
             pu[i, b] = lam[i, b] * u[i, b] + f[i, b]
@@ -72,7 +81,7 @@ def rk4_batch(
     y0, dt, nsteps, save_every, n, m, l, lanes,
     seg_t, seg_A, seg_lam, seg_f, seg_d, Bp, E,
     Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn, Krn, umin, umax, sat_kind, adaptive, tsh, adapt_lambda,
-    cmd_t, cmd_v, t_metric, div_bound,
+    rate_max, rate_bw, cmd_t, cmd_v, t_metric, div_bound,
     Y, U, UC, metrics, sat_steps, t_div,
 ):  # fmt: skip
     """Integrate every scenario of a batch sharing one law; write samples, metrics, divergence.
@@ -137,7 +146,7 @@ def rk4_batch(
                     r[j, lane] = cmd_v[b, q, j] if q >= 0 else 0.0
             closed_loop_rhs(
                 y, kk, r, n, m, l, A, Bp, lam, f, d, E, Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn, Krn,
-                umin, umax, sat_kind, adaptive, tsh, adapt_lambda, work, u_c, u, pu,
+                umin, umax, sat_kind, adaptive, tsh, adapt_lambda, rate_max, rate_bw, work, u_c, u, pu,
             )  # fmt: skip
             if k % save_every == 0 and isave < T:
                 for lane in range(L):
@@ -173,7 +182,8 @@ def rk4_batch(
             for stage in range(3):
                 closed_loop_rhs(
                     yt, kk, r, n, m, l, A, Bp, lam, f, d, E, Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn,
-                    Krn, umin, umax, sat_kind, adaptive, tsh, adapt_lambda, work, u_c, u, pu,
+                    Krn, umin, umax, sat_kind, adaptive, tsh, adapt_lambda, rate_max, rate_bw, work,
+                    u_c, u, pu,
                 )  # fmt: skip
                 wa = dt / 3.0 if stage < 2 else dt / 6.0
                 wy = h2 if stage == 0 else dt

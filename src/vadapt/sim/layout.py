@@ -1,6 +1,7 @@
 """The named layout of the closed-loop state vector (no hand-indexing elsewhere).
 
-``z = [x (n), x_m (n), e_Delta (n), vec(Theta) (m p, row-major), lambda_hat (m)]``.
+``z = [x (n), x_m (n), e_Delta (n), vec(Theta) (m p, row-major), lambda_hat (m), delta (m)]``,
+the actuator positions ``delta`` only for rate-limited actuators.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ class StateLayout:
     n: int
     m: int
     l: int
+    actuators: bool = False
 
     @property
     def p(self) -> int:
@@ -25,8 +27,8 @@ class StateLayout:
 
     @property
     def size(self) -> int:
-        """Total state length 3 n + m p + m."""
-        return 3 * self.n + self.m * self.p + self.m
+        """Total state length 3 n + m p + m (+ m actuator positions)."""
+        return 3 * self.n + self.m * self.p + self.m * (2 if self.actuators else 1)
 
     @property
     def x(self) -> slice:
@@ -51,12 +53,18 @@ class StateLayout:
     @property
     def lambda_hat(self) -> slice:
         """Effectiveness estimate ``lambda_hat`` (5.14)."""
-        return slice(3 * self.n + self.m * self.p, self.size)
+        start = 3 * self.n + self.m * self.p
+        return slice(start, start + self.m)
+
+    @property
+    def actuator(self) -> slice:
+        """Actuator positions ``delta`` of rate-limited actuators (empty otherwise)."""
+        return slice(self.lambda_hat.stop, self.size)
 
     @property
     def controller(self) -> slice:
         """The law's own state ``[x_m, e_Delta, vec(Theta), lambda_hat]``."""
-        return slice(self.n, self.size)
+        return slice(self.n, self.lambda_hat.stop)
 
     def theta_of(self, z: np.ndarray) -> np.ndarray:
         """``Theta`` (``(..., m, p)``) from states ``z`` (``(..., size)``)."""

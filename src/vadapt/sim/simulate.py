@@ -57,6 +57,8 @@ def check_loop_step(loop: ClosedLoop, r_big: Array, failures: Sequence[Parameter
     """
     law = loop.law
     check_step(dt, np.linalg.eigvals(law.reference.A_m), "reference model A_m")
+    if law.saturation.rate_limited and np.isfinite(law.saturation.rate_bandwidth):
+        check_step(dt, np.array([-law.saturation.rate_bandwidth]), "actuator rate filter")
     for t0, plant in plant_segments(loop.plant, failures):
         A_cl = plant.A + (plant.B * plant.Lambda) @ law.nominal.K_x
         check_step(dt, np.linalg.eigvals(A_cl), f"plant with its nominal loop from t = {t0:g} s")
@@ -172,7 +174,9 @@ def _law_key(loop: ClosedLoop) -> tuple:
     arrays = (loop.plant.B, loop.plant.E, law.reference.A_m, law.reference.B_m, g.B_s, law.P,
               g.Gamma_u, g.Gamma_omega, g.Gamma_lambda, law.nominal.K_x, law.nominal.K_r,
               law.saturation.u_min, law.saturation.u_max)  # fmt: skip
-    flags = (law.saturation.code, g.adaptive, g.tsh, g.adapt_lambda)
+    sat = law.saturation
+    flags = (sat.code, g.adaptive, g.tsh, g.adapt_lambda, sat.rate_bandwidth,
+             b"" if sat.rate_max is None else sat.rate_max.tobytes())  # fmt: skip
     return (*flags, *(a.tobytes() for a in arrays))
 
 
@@ -220,7 +224,8 @@ def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
         law.reference.A_m, law.reference.B_m, g.B_s, law.BsTP, g.Gamma_u, g.Gamma_omega,
         g.Gamma_lambda, law.nominal.K_x, law.nominal.K_r, law.saturation.u_min,
         law.saturation.u_max, law.saturation.code, g.adaptive, g.tsh, g.adapt_lambda,
-        cmd_t, cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound),
+        law.saturation.rate_max if law.saturation.rate_limited else np.zeros(0),
+        float(law.saturation.rate_bandwidth), cmd_t, cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound),
         out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
     )  # fmt: skip
 

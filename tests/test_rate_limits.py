@@ -1,0 +1,58 @@
+"""Rate-limited actuators: the rate limit holds, the limits recover the instantaneous case, and
+the chapter-6 claim on the (4.43) example."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from vadapt.control.law import adaptive_law
+from vadapt.control.saturation import saturation
+from vadapt.errors import ModelError
+from vadapt.experiments.rate_limits import BANDWIDTH, case
+from vadapt.sim.closed_loop import closed_loop
+from vadapt.sim.simulate import simulate
+
+
+def test_rate_limit_is_respected():
+    sc = case(True, BANDWIDTH, rate=2.0)
+    ds = simulate(sc.loop, sc.command, t_final=5.0, dt=0.002)
+    rate = np.abs(np.diff(ds.u[0].values, axis=0)) / 0.002
+    assert np.nanmax(rate) <= 2.0 * (1 + 1e-9)
+    assert np.nanmax(rate) > 1.9  # the limit is reached
+    assert np.nanmax(np.abs(ds.u[0].values)) <= 2.5 + 1e-12
+
+
+def test_fast_unlimited_actuator_recovers_instantaneous_saturation():
+    """As the filter gets faster (no rate limit) the trajectory tends to the instantaneous one, O(1/a)."""
+    base = case(True, BANDWIDTH)
+    law = base.loop.law
+    plain = closed_loop(base.loop.plant, adaptive_law(law.reference, law.gains, law.nominal,
+                                                      replace(law.saturation, rate_max=None)))  # fmt: skip
+    ref = simulate(plain, base.command, t_final=5.0, dt=1e-4, save_every=100).x[0].values
+    errors = []
+    for a in (1e3, 1e4):
+        fast = case(True, a, rate=1e9)
+        x = simulate(fast.loop, fast.command, t_final=5.0, dt=1e-4, save_every=100).x[0].values
+        errors.append(np.abs(x - ref).max())
+    assert errors[1] < 2e-3
+    assert errors[1] < 0.2 * errors[0]
+
+
+def test_chapter6_claim_tsh_with_filter_converges_without_tsh_diverges():
+    outcomes = {}
+    for tsh in (True, False):
+        sc = case(tsh, BANDWIDTH)
+        ds = simulate(sc.loop, sc.command, t_final=sc.t_final, dt=sc.dt, save="metrics")
+        outcomes[tsh] = (bool(ds.diverged[0]), float(ds.error_final[0]))
+    assert outcomes[True][0] is False and outcomes[True][1] < 1e-4
+    assert outcomes[False][0] is True
+
+
+def test_bad_rate_limits():
+    with pytest.raises(ModelError, match="rate_max"):
+        saturation("rectangular", 2, u_max=[1, 1], rate_max=[1, 0])
+    with pytest.raises(ModelError, match="rate_bandwidth"):
+        saturation("rectangular", 2, u_max=[1, 1], rate_max=[1, 1], rate_bandwidth=0.0)
