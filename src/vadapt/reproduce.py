@@ -11,6 +11,7 @@ from vadapt.experiments.summary import SummaryRow, write_summary
 CHAPTERS = {
     "chapter3": "vadapt.experiments.chapter3",
     "chapter4": "vadapt.experiments.chapter4",
+    "chapter5": "vadapt.experiments.chapter5",
     "chapter6": "vadapt.experiments.rate_limits",
 }
 

@@ -183,9 +183,13 @@ def _nominal(t: _Table, plant: LinearPlant, info: dict, l: int) -> NominalGains:
     raise ScenarioError(f"key 'nominal.kind' = {kind!r}; use 'none', 'gains', 'lq' or 'lq_pi'")
 
 
-def _command(t: _Table) -> Command:
+def _command(t: _Table, names: tuple[str, ...]) -> Command:
     kind = t.get("kind", None, kind=str)
-    ch = int(t.get("channel", 0, kind=int))
+    ch = t.get("channel", 0, kind=(int, str))
+    if isinstance(ch, str):
+        if ch not in names:
+            raise ScenarioError(f"key 'command.channel' = {ch!r} is not a command; use one of {', '.join(names)}")
+        ch = names.index(ch)
     if kind == "constant":
         value = t.get("value", None, kind=(int, float, list))
         if value is None:
@@ -212,12 +216,14 @@ def _command(t: _Table) -> Command:
 
 
 def _failures(items: list, plant: LinearPlant, info: dict) -> tuple[ParameterChange, ...]:
-    out = []
-    for i, raw in enumerate(items):
+    out: list[ParameterChange] = []
+    for i, raw in enumerate(sorted(items, key=lambda r: r.get("time", 0.0) if isinstance(r, dict) else 0.0)):
         t = _Table(raw, f"failures[{i}]")
         time = t.number("time")
         label = t.get("label", None, kind=str)
-        if info["model"] == "short_period":
+        if info["model"] == "transport":
+            ev = _transport_failure(t, info["transport"], time, out[-1] if out else None)
+        elif info["model"] == "short_period":
             unc = ShortPeriodUncertainty(**{k: t.number(k, getattr(ShortPeriodUncertainty(), k))
                                             for k in _SP_UNCERTAINTY})  # fmt: skip
             ev = short_period_failure(time, unc, info["derivatives"], integrator=info["integrator"])
@@ -232,21 +238,8 @@ def _failures(items: list, plant: LinearPlant, info: dict) -> tuple[ParameterCha
     return tuple(out)
 
 
-def parse_scenario(data: dict, *, name: str = "scenario") -> Scenario:
-    """Build a :class:`Scenario` from a parsed TOML document."""
-    try:
-        return _parse(data, name)
-    except ScenarioError:
-        raise
-    except VadaptError as exc:
-        raise type(exc)(f"{name}: {exc}") from exc
-
-
-def _parse(data: dict, name: str) -> Scenario:
-    top = _Table(data, "scenario")
-    title = top.get("name", name, kind=str)
-    description = top.get("description", "", kind=str)
-    pt = _Table(top.get("plant", {}, kind=dict), "plant")
+def _linear_loops(top: _Table, pt: _Table) -> tuple[ClosedLoop, ClosedLoop, dict]:
+    """Short-period or general linear plant with ``[nominal]``, ``[reference]``, ``[adaptive]``."""
     plant, info = _plant(pt)
     sat_kind = pt.get("saturation", "none", kind=str)
     sat = saturation(sat_kind, plant.m, u_min=pt.array("u_min"), u_max=pt.array("u_max"),
@@ -281,8 +274,68 @@ def _parse(data: dict, name: str) -> Scenario:
     fixed = adaptive_law(reference, replace(gains, adaptive=False, tsh=False, adapt_lambda=False),
                          nominal, sat)  # fmt: skip
     baseline = closed_loop(plant, fixed)
+    return loop, baseline, info
+
+
+def _transport_failure(t: _Table, model, time: float, after: ParameterChange | None) -> ParameterChange:
+    """``[[failures]]`` of the transport: an actuator failure and/or a new ``A``; cumulative, so
+    several failures (at the same or different times) all stay in force."""
+    from vadapt.plants.transport import actuator_failure, failure_event
+
+    actuator = t.get("actuator", None, kind=str)
+    A = t.array("A")
+    failures = []
+    if actuator is not None:
+        kind = t.get("kind", "lock", kind=str)
+        values = {k: t.get(k, None, kind=(int, float)) for k in ("position", "fraction", "effectiveness")}
+        failures.append(actuator_failure(model, actuator, kind, **{k: float(v) for k, v in values.items()
+                                                                   if v is not None}))  # fmt: skip
+    return failure_event(model, time, *failures, A=A, after=after)
+
+
+def _transport(top: _Table, pt: _Table) -> tuple[ClosedLoop, ClosedLoop, dict]:
+    """``[plant] model = "transport"`` (chapter 5) with ``[controller]``."""
+    from vadapt.plants.transport import adaptive_loop, fixed_allocation_loop, load_transport, nominal_loop
+
+    model = load_transport(pt.get("variant", "thesis", kind=str))
+    pt.done()
+    for key in ("reference", "nominal", "adaptive"):
+        if key in top.data:
+            raise ScenarioError(f"section [{key}] does not apply to model 'transport'; use [controller]")
+    ctl = _Table(top.get("controller", {}, kind=dict), "controller")
+    kind = ctl.get("kind", "adaptive", kind=str)
+    tsh = ctl.get("tsh", True, kind=bool)
+    ctl.done()
+    builders = {"adaptive": lambda: adaptive_loop(model, tsh=tsh), "nominal": lambda: nominal_loop(model),
+                "fixed_allocation": lambda: fixed_allocation_loop(model)}  # fmt: skip
+    if kind not in builders:
+        raise ScenarioError(f"key 'controller.kind' = {kind!r}; use one of {', '.join(builders)}")
+    return builders[kind](), nominal_loop(model), {"model": "transport", "transport": model}
+
+
+def parse_scenario(data: dict, *, name: str = "scenario") -> Scenario:
+    """Build a :class:`Scenario` from a parsed TOML document."""
+    try:
+        return _parse(data, name)
+    except ScenarioError:
+        raise
+    except VadaptError as exc:
+        raise type(exc)(f"{name}: {exc}") from exc
+
+
+def _parse(data: dict, name: str) -> Scenario:
+    top = _Table(data, "scenario")
+    title = top.get("name", name, kind=str)
+    description = top.get("description", "", kind=str)
+    pt = _Table(top.get("plant", {}, kind=dict), "plant")
+    if pt.data.get("model") == "transport":
+        pt.get("model")
+        loop, baseline, info = _transport(top, pt)
+    else:
+        loop, baseline, info = _linear_loops(top, pt)
+    plant = loop.plant
     ct = _Table(top.get("command", {"kind": "constant", "value": 0.0}, kind=dict), "command")
-    command = _command(ct)
+    command = _command(ct, loop.law.reference.command_names)
     ct.done()
     failures = _failures(top.get("failures", [], kind=list), plant, info)
     st = _Table(top.get("simulation", {}, kind=dict), "simulation")

@@ -22,6 +22,11 @@ class SummaryRow:
     notes: str = ""
 
 
+def _cell(text: str) -> str:
+    """A markdown table cell: ``|`` escaped, no line breaks."""
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
 def write_summary(rows: Iterable[SummaryRow], path: Path, figures: Iterable[Path] = ()) -> None:
     """Write ``summary.md``: one table per section, then the list of figures."""
     rows = list(rows)
@@ -38,7 +43,8 @@ def write_summary(rows: Iterable[SummaryRow], path: Path, figures: Iterable[Path
     for name, items in sections.items():
         lines += [f"## {name}", "", "| quantity | thesis | computed | assumptions / notes |",
                   "|---|---|---|---|"]  # fmt: skip
-        lines += [f"| {r.quantity} | {r.thesis} | {r.computed} | {r.notes} |" for r in items]
+        lines += ["| " + " | ".join(_cell(c) for c in (r.quantity, r.thesis, r.computed, r.notes)) + " |"
+                  for r in items]  # fmt: skip
         lines.append("")
     figs = sorted(Path(f).name for f in figures)
     if figs:
