@@ -110,3 +110,13 @@ def test_bounds_json_keys():
     assert data["V0"] == pytest.approx(30.0)  # ||Theta*||^2 / 0.5 with zero initial gains
     res = _run("bounds", _example("chapter4_rectangular.toml"))
     assert res.exit_code == 2 and "elliptical" in res.output
+
+
+def test_design_json():
+    res = _run("design", str(example_path()), "--maxiter", "3", "--json")
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.output)
+    assert {"margin", "worst_corner", "Gamma_omega_diag", "Q_diag"} <= set(data["design"])
+    assert "verification" in data
+    bad = _run("design", str(example_path()), "--range", "lambda_scale=a:b")
+    assert bad.exit_code == 2 and "NAME=LO:HI" in bad.output

@@ -255,6 +255,46 @@ def bounds(
 
 
 @app.command()
+def design(
+    scenario: Path,
+    spec: Annotated[str, typer.Option("--spec", help="Spec name: thesis-3.10 or mil-f-8785c-A1 ...")] = "thesis-3.10",
+    tau_max: Annotated[float | None, typer.Option("--tau-max", help="Max first-order time constant (s).")] = None,
+    n_alpha: Annotated[float | None, typer.Option("--n-alpha", help="n/alpha (g/rad) for MIL specs.")] = None,
+    delta_c: Annotated[list[float] | None, typer.Option("--delta-c", help="Command level (rad); repeat.")] = None,
+    ranges: Annotated[list[str] | None, typer.Option("--range", help="NAME=LO:HI uncertainty range, e.g. "
+                                                     "lambda_scale=0.5:1 or A[1,0]=-3.3:0; repeat.")] = None,
+    seed: Annotated[int, typer.Option(help="Optimiser seed.")] = 0,
+    maxiter: Annotated[int, typer.Option(help="Optimiser generations.")] = 30,
+    json_out: JsonFlag = False,
+) -> None:
+    """Synthesise Gamma and Q so every RLAS in the uncertainty box meets the spec (largest margin)."""
+    from vadapt.analysis.design import design_json
+    from vadapt.analysis.specs import get_spec
+    from vadapt.scenario import load_scenario
+
+    try:
+        sc = load_scenario(scenario)
+        box = {}
+        for item in ranges or []:
+            name, _, span = item.partition("=")
+            lo, _, hi = span.partition(":")
+            try:
+                box[name.strip()] = (float(lo), float(hi))
+            except ValueError:
+                raise VadaptError(f"--range {item!r} must look like NAME=LO:HI with numbers") from None
+        res = design_json(sc, get_spec(spec, n_alpha=n_alpha, tau_max=tau_max), commands=delta_c,
+                          ranges=box or None, seed=seed, maxiter=maxiter)  # fmt: skip
+    except VadaptError as exc:
+        _fail(exc)
+    if json_out:
+        typer.echo(json.dumps(res, indent=2, default=float))
+        return
+    d = res["design"]
+    console.print(f"[bold]{res['scenario']}[/bold]: design for spec {spec}")
+    console.print_json(json.dumps({k: d[k] for k in d if k not in ("corners",)}, default=float))
+
+
+@app.command()
 def bench(
     quick: Annotated[bool, typer.Option("--quick", help="Smaller sweeps (a few minutes).")] = False,
     json_out: JsonFlag = False,

@@ -13,6 +13,7 @@ CHAPTERS = {
     "chapter4": "vadapt.experiments.chapter4",
     "chapter5": "vadapt.experiments.chapter5",
     "chapter6": "vadapt.experiments.rate_limits",
+    "beyond": "vadapt.experiments.beyond",
 }
 
 

@@ -1,0 +1,211 @@
+"""``theta_xc`` without iteration: the set of admissible limits and the worst RLAS over it (section 2.5).
+
+The thesis estimates ``theta_xc`` by simulating and iterating (fig 2-1) and asks for "methods for
+analytically estimating theta_xc, or bounding its effect on the RLAS". Two facts bound it:
+
+- the proof of Theorem 2.2: the gain error converges to ``theta_c`` with ``omega_mc^T theta_c = 0``
+  (m inputs: ``Theta_c omega_mc = 0``);
+- Theorem 2.1: ``V`` (2.10) never increases and ``e -> 0``, so the limit obeys
+  ``V(theta_c) = theta_c^T lambda_delta Gamma^{-1} theta_c <= V(t0)``. With m inputs
+  ``V(Theta) = Tr(Gamma_omega^{-1} Theta^T Gamma_u^{-1} Lambda Theta)`` (analysis/lyapunov.py;
+  ``Gamma_u`` commuting with ``Lambda``), plus ``lambda_tilde`` terms in ``V(t0)`` when
+  ``lambda_hat`` adapts.
+
+``V(t0)`` is known before any simulation (``e(t0)``, ``Theta(t0) - Theta*``), so the admissible
+set -- an ellipsoid in the hyperplane ``Theta_c omega_mc = 0`` -- is too. Rows of inputs with
+``Lambda_ii = 0`` carry no weight in ``V`` and no effect on the RLAS (``B Lambda Theta_xc``); they are
+left out. :func:`worst_modes` samples and optimises the RLAS (2.15) over the set.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import null_space
+from scipy.optimize import minimize
+
+from vadapt.analysis.design import spec_margin
+from vadapt.analysis.modes import modal_table
+from vadapt.analysis.rlas import rlas
+from vadapt.analysis.specs import ModeSpec
+from vadapt.control.nominal import ideal_gains
+from vadapt.models.plant import LinearPlant
+from vadapt.models.validation import Array
+from vadapt.sim.closed_loop import ClosedLoop
+
+
+@dataclass(frozen=True)
+class AdmissibleSet:
+    """``{Theta_c : Theta_c omega_mc = 0, V(Theta_c) <= level}`` as the image of the unit ball.
+
+    ``vec(Theta_c[rows]) = basis @ z`` with ``||z|| <= 1`` (row-major ``vec``); the other rows are 0.
+    """
+
+    omega_mc: Array
+    level: float
+    rows: Array
+    basis: Array
+    weight: Array
+    m: int
+    n: int
+
+    @property
+    def p(self) -> int:
+        """Regressor length."""
+        return self.omega_mc.size
+
+    @property
+    def dim(self) -> int:
+        """Dimension of ``z``."""
+        return self.basis.shape[1]
+
+    def theta_c(self, z: Array) -> Array:
+        """``Theta_c`` (m x p) of a point ``z`` of the unit ball."""
+        out = np.zeros((self.m, self.p))
+        out[self.rows] = (self.basis @ z).reshape(self.rows.size, self.p)
+        return out
+
+    def theta_xc(self, z: Array) -> Array:
+        """Its state-feedback block ``Theta_xc`` (m x n)."""
+        return self.theta_c(z)[:, : self.n]
+
+    def radius(self, theta_c: Array) -> float:
+        """``sqrt(V(Theta_c) / level)``: <= 1 inside the Lyapunov level set."""
+        v = np.asarray(theta_c, dtype=float).reshape(self.m, self.p)[self.rows].ravel()
+        return float(np.sqrt(v @ self.weight @ v / self.level))
+
+    def radius_xc(self, theta_xc: Array) -> tuple[float, float]:
+        """``(r, residual)`` of a ``Theta_xc`` against the set's projection on the ``x`` block.
+
+        ``r = min ||z||`` over the ``z`` whose ``Theta_xc`` equals the given one (<= 1: admissible);
+        ``residual`` is how far the given block is from any ``Theta_xc`` of the hyperplane.
+        """
+        S = self.basis.reshape(self.rows.size, self.p, self.dim)[:, : self.n].reshape(-1, self.dim)
+        target = np.asarray(theta_xc, dtype=float).reshape(self.m, self.n)[self.rows].ravel()
+        z, *_ = np.linalg.lstsq(S, target, rcond=None)
+        return float(np.linalg.norm(z)), float(np.linalg.norm(S @ z - target))
+
+    def sample(self, count: int, seed: int = 0) -> Array:
+        """``count`` points ``z``: half on the boundary sphere, half uniform inside the ball."""
+        rng = np.random.default_rng(seed)
+        u = rng.standard_normal((count, self.dim))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        inside = rng.uniform(size=(count, 1)) ** (1.0 / self.dim)
+        inside[: count // 2] = 1.0
+        return u * inside
+
+
+def admissible_set(
+    loop: ClosedLoop,
+    r_c: float | Array,
+    *,
+    plant: LinearPlant,
+    e0: Array | None = None,
+    theta0: Array | None = None,
+) -> AdmissibleSet:
+    """The admissible limits ``Theta_c`` for a constant command ``r_c`` after the failure ``plant``.
+
+    ``V(t0)`` (2.10) is evaluated at ``e0`` (default ``x0 - x_m0 = x0``) and ``theta0`` (default
+    ``Theta0``), against ``Theta*`` of ``plant`` (a failure at t0, or before any adaptation).
+    """
+    law = loop.law
+    g = law.gains
+    m, n, p = law.m, law.n, law.p
+    r = np.atleast_1d(np.asarray(r_c, dtype=float))
+    omega_mc = np.r_[law.reference.steady_state(r), r, 1.0]
+    e0 = loop.plant.x0 if e0 is None else np.asarray(e0, dtype=float)
+    theta0 = g.Theta0 if theta0 is None else np.asarray(theta0, dtype=float).reshape(m, p)
+    tilde0 = theta0 - ideal_gains(plant, law.reference, law.nominal)
+    M = np.linalg.inv(g.Gamma_u) @ np.diag(plant.Lambda)
+    W_full = np.kron(0.5 * (M + M.T), np.linalg.inv(g.Gamma_omega).T)
+    W_full = 0.5 * (W_full + W_full.T)
+    level = float(e0 @ law.P @ e0 + tilde0.ravel() @ W_full @ tilde0.ravel())
+    if g.adapt_lambda:
+        lt = plant.Lambda - g.lambda_hat0
+        level += float(lt @ np.linalg.solve(g.Gamma_lambda, lt))
+    rows = np.flatnonzero(plant.Lambda > 0)
+    keep = (rows[:, None] * p + np.arange(p)).ravel()
+    W = W_full[np.ix_(keep, keep)]
+    N = null_space(np.kron(np.eye(rows.size), omega_mc[None, :]))
+    L = np.linalg.cholesky(N.T @ W @ N)
+    basis = np.sqrt(level) * N @ np.linalg.inv(L).T
+    return AdmissibleSet(omega_mc, level, rows, basis, W, m, n)
+
+
+def mode_summary(eigenvalues: Array) -> dict[str, float]:
+    """Quantities bounded over the set: the smallest damping ratio of an oscillatory mode, the
+    smallest and largest ``omega_n`` (rad/s) of an oscillatory mode, and the slowest decay rate
+    ``sigma_min = min(-Re lambda)`` (1/s; the slowest time constant is ``1/sigma_min`` s).
+    """
+    osc = [md for md in modal_table(eigenvalues) if md.kind == "oscillatory"]
+    return {
+        "zeta_min": min((-md.eigenvalue.real / md.omega_n for md in osc), default=np.inf),
+        "omega_n_min": min((md.omega_n for md in osc), default=np.inf),
+        "omega_n_max": max((md.omega_n for md in osc), default=-np.inf),
+        "sigma_min": float(np.min(-np.real(eigenvalues))),
+    }
+
+
+# quantity -> +1 to find its minimum over the set, -1 its maximum
+_WORST = {"zeta_min": 1.0, "omega_n_min": 1.0, "omega_n_max": -1.0, "sigma_min": 1.0}
+
+
+def worst_modes(
+    aset: AdmissibleSet,
+    loop: ClosedLoop,
+    *,
+    plant: LinearPlant,
+    spec: ModeSpec | None = None,
+    samples: int = 2000,
+    seed: int = 0,
+) -> dict:
+    """The worst RLAS (2.15) over the admissible set, by sampling then SLSQP from the best sample.
+
+    For each quantity of :func:`mode_summary` (and, with ``spec``, the spec margin of
+    :func:`vadapt.analysis.design.spec_margin`) returns the worst value, the ``Theta_xc`` where it
+    occurs and the modes there.
+    """
+    r_c = aset.omega_mc[aset.n : aset.p - 1]
+
+    def model(z: Array):
+        return rlas(loop, r_c, plant=plant, theta_xc=aset.theta_xc(z))
+
+    def quantity(z: Array, name: str) -> float:
+        m = model(z)
+        if name == "margin":
+            return spec_margin(spec, m.modes)
+        return mode_summary(m.eigenvalues)[name]
+
+    names = dict(_WORST) | ({"margin": 1.0} if spec is not None else {})
+    Z = aset.sample(samples, seed)
+    table = [mode_summary(model(z).eigenvalues) | ({"margin": quantity(z, "margin")} if spec else {}) for z in Z]
+    ball = {"type": "ineq", "fun": lambda z: 1.0 - z @ z, "jac": lambda z: -2.0 * z}
+    out = {}
+    for name, sign in names.items():
+        values = np.array([sign * row[name] for row in table])
+        if not np.isfinite(values).any():
+            continue
+        z0 = Z[int(np.nanargmin(values))]
+        res = minimize(lambda z, nm=name, s=sign: s * quantity(z, nm), z0, method="SLSQP",
+                       constraints=[ball], options={"maxiter": 100})  # fmt: skip
+        z = res.x if res.fun <= sign * quantity(z0, name) and res.x @ res.x <= 1.0 + 1e-9 else z0
+        m = model(z)
+        out[name] = {"value": quantity(z, name), "theta_xc": aset.theta_xc(z).tolist(),
+                     "modes": [md.as_dict() for md in m.modes]}  # fmt: skip
+    return out
+
+
+def compare_with_iterated(
+    aset: AdmissibleSet, worst: dict, loop: ClosedLoop, *, plant: LinearPlant, theta_xc: Array
+) -> dict:
+    """Where an iterated ``theta_xc`` (fig 2-1) lies in the set and whether the worst modes bound its RLAS."""
+    r_c = aset.omega_mc[aset.n : aset.p - 1]
+    summary = mode_summary(rlas(loop, r_c, plant=plant, theta_xc=theta_xc).eigenvalues)
+    radius, residual = aset.radius_xc(theta_xc)
+    bounded = {}
+    for name, sign in _WORST.items():
+        if name in worst and np.isfinite(summary[name]):
+            bounded[name] = bool(sign * summary[name] >= sign * worst[name]["value"] - 1e-9)
+    return {"radius": radius, "residual": residual, "inside": bool(radius <= 1.0 + 1e-9),
+            "iterated": summary, "bounded": bounded}
