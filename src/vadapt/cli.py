@@ -18,6 +18,13 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Design and verify adaptive flight controllers (MRAC, RLAS, TSH).")  # fmt: skip
 console = Console()
 
+
+def _register_campaign() -> None:
+    from vadapt.campaign.cli import campaign_app, report
+
+    app.add_typer(campaign_app, name="campaign")
+    app.command("report")(report)
+
 JsonFlag = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")]
 
 
@@ -304,6 +311,9 @@ def bench(
     from vadapt.benchmark import main as bench_main
 
     bench_main([*(["--quick"] if quick else []), *(["--json"] if json_out else []), "--out", str(out)])
+
+
+_register_campaign()
 
 
 def main() -> None:

@@ -1,0 +1,156 @@
+"""Command line of campaigns: ``vadapt campaign run|search`` (:data:`campaign_app`) and ``vadapt report``.
+
+Errors print as one line on stderr with exit code 2. ``python -m vadapt.campaign.cli`` runs the
+same commands (``campaign run ...``, ``report ...``) on their own.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    Task,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+from rich.text import Text
+
+from vadapt.errors import VadaptError
+
+campaign_app = typer.Typer(add_completion=False, no_args_is_help=True,
+                           help="Failure campaigns: run a scenario space, search for the worst case.")  # fmt: skip
+console = Console()
+
+
+def _fail(exc: Exception) -> None:
+    typer.echo(f"error: {exc}", err=True)
+    raise typer.Exit(2)
+
+
+class _Rate(ProgressColumn):
+    """Scenarios per second."""
+
+    def render(self, task: Task) -> Text:
+        return Text("-- scenarios/s" if task.speed is None else f"{task.speed:.1f} scenarios/s")
+
+
+@campaign_app.command("run")
+def run(
+    campaign: Annotated[Path, typer.Argument(help="Campaign file (TOML, docs/campaigns.md).")],
+    out: Annotated[Path, typer.Option("--out", help="Results folder (created, or resumed).")],
+    scheduler: Annotated[str | None, typer.Option(
+        "--scheduler", help="Dask scheduler, tcp://HOST:PORT (default: run locally).")] = None,
+) -> None:
+    """Run a campaign into a results folder; rerun the same command to resume after a kill."""
+    from vadapt.campaign.execute import run_campaign
+    from vadapt.campaign.space import load_campaign
+    from vadapt.campaign.store import ResultStore
+
+    command = ["vadapt", "campaign", "run", str(campaign), "--out", str(out)]
+    try:
+        camp = load_campaign(campaign)
+        store = ResultStore.create(out, camp, command)
+        start = time.perf_counter()
+        if console.is_terminal:
+            columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                       TextColumn("scenarios"), _Rate(), TimeElapsedColumn(), TextColumn("ETA"),
+                       TimeRemainingColumn())  # fmt: skip
+            with Progress(*columns, console=console) as bar:
+                task = bar.add_task(camp.name, total=camp.size)
+                summary = run_campaign(camp, store, scheduler=scheduler,
+                                       progress=lambda n: bar.update(task, completed=n))  # fmt: skip
+        else:
+            summary = run_campaign(camp, store, scheduler=scheduler)
+        df = store.read()
+    except VadaptError as exc:
+        _fail(exc)
+    seconds = time.perf_counter() - start
+    console.print(f"{summary.scenarios} scenarios in {out}: {summary.computed} run in {seconds:.1f} s, "
+                  f"{summary.resumed} already done")  # fmt: skip
+    table = Table(title="verdict per spec")
+    for col in ("spec", "passed", "pass rate", "worst robustness"):
+        table.add_column(col)
+    for spec in camp.specs:
+        passed = df[f"pass.{spec.name}"]
+        table.add_row(spec.name, f"{int(passed.sum())} / {len(df)}", f"{100 * passed.mean():.1f} %",
+                      f"{df[f'robustness.{spec.name}'].min():.4g} {spec.units}")  # fmt: skip
+    console.print(table)
+
+
+@campaign_app.command("search")
+def search(
+    campaign: Annotated[Path, typer.Argument(help="Campaign file (TOML).")],
+    spec: Annotated[str, typer.Option("--spec", help="Name of the spec whose robustness to minimise.")],
+    budget: Annotated[int, typer.Option(
+        "--budget", help="Simulations for the optimiser (as many again for the random baseline).")] = 200,
+    out: Annotated[Path, typer.Option("--out", help="Worst scenario found (scenario TOML).")] = Path("worst.toml"),
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the optimiser and the random baseline.")] = 0,
+    json_out: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
+) -> None:
+    """Worst-case search: differential evolution vs uniform random sampling at the same budget."""
+    from vadapt.campaign.search import worst_case, write_worst
+    from vadapt.campaign.space import load_campaign
+
+    try:
+        camp = load_campaign(campaign)
+        start = time.perf_counter()
+        result = worst_case(camp, spec, budget, seed=seed)
+        path = write_worst(camp, result, out)
+    except VadaptError as exc:
+        _fail(exc)
+    seconds = time.perf_counter() - start
+    if json_out:
+        typer.echo(json.dumps(result.as_dict() | {"worst_scenario_file": str(path), "seconds": seconds}, indent=2))
+        return
+    units = result.spec.units
+    table = Table(title=f"worst case of {spec} ({result.spec.describe()}), {seconds:.1f} s")
+    for col in ("method", "simulations", "worst robustness", "first violation at"):
+        table.add_column(col)
+    for o in (result.optimiser, result.random):
+        hit = "none found" if o.first_violation is None else f"simulation {o.first_violation}"
+        table.add_row(o.method, str(o.evaluations), f"{o.robustness:.4g} {units}", hit)
+    console.print(table)
+    console.print(f"worst scenario written to {path} (replay: vadapt simulate {path})")
+
+
+def report(
+    results: Annotated[Path, typer.Argument(help="Results folder of `vadapt campaign run`.")],
+    out: Annotated[Path, typer.Option("--out", help="HTML file to write.")] = Path("report.html"),
+    worst: Annotated[int, typer.Option("--worst", help="Worst scenarios listed per spec.")] = 3,
+) -> None:
+    """Write the self-contained HTML verification report of a campaign's results."""
+    from vadapt.campaign.report import render_report
+
+    try:
+        path = render_report(results, out, worst=worst)
+    except VadaptError as exc:
+        _fail(exc)
+    console.print(f"report written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
+
+
+def main() -> None:
+    """``python -m vadapt.campaign.cli``: the campaign commands and ``report`` on their own."""
+    app = typer.Typer(add_completion=False, no_args_is_help=True)
+    app.add_typer(campaign_app, name="campaign")
+    app.command("report")(report)
+    try:
+        app()
+    except VadaptError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

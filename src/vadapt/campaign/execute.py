@@ -1,0 +1,141 @@
+"""Running a campaign: parameters -> batched simulation -> metrics, robustness and verdicts.
+
+Both executors cut the campaign into the same chunks (``run.chunk`` scenarios each) and run each
+chunk with :func:`run_chunk`: one call of the batched simulator per group of scenarios that
+share dimensions and time settings. The local executor runs the chunks in this process (the
+compiled simulator spreads each batch over all cores); the Dask executor submits them to a
+``distributed`` cluster. Every scenario's result depends on its parameters only, so both give
+identical rows. Rows are written to the :class:`~vadapt.campaign.store.ResultStore` as chunks
+finish, in this process only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from vadapt.campaign import CampaignError
+from vadapt.campaign.space import Campaign
+from vadapt.campaign.specs import Trace, traces
+from vadapt.campaign.store import ResultStore
+from vadapt.errors import VadaptError
+from vadapt.sim.simulate import simulate
+
+Progress = Callable[[int], None]
+# result column -> Trace attribute
+METRICS = {"diverged": "diverged", "t_diverged_s": "t_diverged", "t_fail_s": "t_fail", "error_rms": "error_rms",
+           "error_max": "error_max", "error_final": "error_final", "saturated_fraction": "saturated_fraction"}
+
+
+def simulate_params(campaign: Campaign, params: Sequence[dict[str, Any]], names: Sequence[str]) -> list[Trace]:
+    """Simulate the scenarios of ``params`` (batched), sampled every ``campaign.sample_dt`` s."""
+    scenarios = [campaign.scenario(p, name=n) for p, n in zip(params, names, strict=True)]
+    groups: dict[tuple, list[int]] = {}
+    for i, sc in enumerate(scenarios):
+        every = max(1, round(campaign.sample_dt / sc.dt))
+        groups.setdefault((sc.loop.layout, sc.t_final, sc.dt, sc.divergence_bound, every), []).append(i)
+    out: list[Trace | None] = [None] * len(scenarios)
+    for (_, t_final, dt, bound, every), idx in groups.items():
+        batch = [scenarios[i] for i in idx]
+        try:
+            ds = simulate([s.loop for s in batch], [s.command for s in batch], [list(s.failures) for s in batch],
+                          t_final=t_final, dt=dt, save="full", save_every=every, divergence_bound=bound)  # fmt: skip
+        except VadaptError as exc:
+            shown = ", ".join(names[i] for i in idx[:3]) + (", ..." if len(idx) > 3 else "")
+            raise CampaignError(f"{shown}: {exc}") from None
+        for i, trace in zip(idx, traces(ds, batch), strict=True):
+            out[i] = trace
+    return out
+
+
+def evaluate(campaign: Campaign, params: Sequence[dict[str, Any]], first: int = 0) -> dict[str, np.ndarray]:
+    """Result columns for scenarios ``first, first + 1, ...`` with parameters ``params``.
+
+    Columns: ``scenario``; ``param.<key>`` per dimension; metrics ``diverged``,
+    ``t_diverged_s``, ``t_fail_s``, ``error_rms``, ``error_max``, ``error_final`` (state units),
+    ``saturated_fraction`` (-); per spec ``robustness.<name>``, ``pass.<name>``, ``detail.<name>``.
+    """
+    index = np.arange(first, first + len(params), dtype=np.int64)
+    runs = simulate_params(campaign, params, [f"scenario {i}" for i in index])
+    cols: dict[str, np.ndarray] = {"scenario": index}
+    for d in campaign.dimensions:
+        cols[f"param.{d.key}"] = np.array([p[d.key] for p in params], dtype=d.dtype)
+    for col, attr in METRICS.items():
+        cols[col] = np.array([getattr(t, attr) for t in runs])
+    for spec in campaign.specs:
+        evals = [spec.evaluate(t) for t in runs]
+        rob = np.array([e.robustness for e in evals], dtype=float)
+        cols[f"robustness.{spec.name}"] = rob
+        cols[f"pass.{spec.name}"] = rob > 0
+        cols[f"detail.{spec.name}"] = np.array([e.detail for e in evals], dtype=object)
+    return cols
+
+
+def chunk_count(campaign: Campaign) -> int:
+    """Number of chunks of ``campaign``."""
+    return math.ceil(campaign.size / campaign.chunk)
+
+
+def run_chunk(campaign: Campaign, chunk: int) -> pa.Table:
+    """The result rows of chunk number ``chunk`` (scenarios ``chunk * run.chunk`` on)."""
+    first = chunk * campaign.chunk
+    params = campaign.parameters[first : first + campaign.chunk]
+    return pa.table(evaluate(campaign, params, first))
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What a run did: scenarios in all, found already done, computed now."""
+
+    scenarios: int
+    resumed: int
+    computed: int
+
+
+def run_campaign(campaign: Campaign, store: ResultStore, *, scheduler: str | None = None,
+                 progress: Progress | None = None) -> RunSummary:  # fmt: skip
+    """Run every chunk not yet in ``store``: locally, or on the Dask scheduler at ``scheduler``.
+
+    ``progress(n)`` is called with the number of scenarios finished so far (resumed included).
+    """
+    todo = sorted(set(range(chunk_count(campaign))) - store.done())
+    resumed = campaign.size - sum(_rows(campaign, c) for c in todo)
+    done = resumed
+    progress = progress or (lambda n: None)
+    progress(done)
+    for chunk, table in (_local(campaign, todo) if scheduler is None else _dask(campaign, todo, scheduler)):
+        store.write(chunk, table)
+        done += table.num_rows
+        progress(done)
+    return RunSummary(campaign.size, resumed, done - resumed)
+
+
+def _rows(campaign: Campaign, chunk: int) -> int:
+    return min(campaign.chunk, campaign.size - chunk * campaign.chunk)
+
+
+def _local(campaign: Campaign, todo: Sequence[int]):
+    for chunk in todo:
+        yield chunk, run_chunk(campaign, chunk)
+
+
+def _dask(campaign: Campaign, todo: Sequence[int], scheduler: str):
+    from distributed import Client, as_completed
+
+    try:
+        client = Client(scheduler, timeout="20s")
+    except (OSError, TimeoutError) as exc:
+        raise CampaignError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+    with client:
+        remote = client.scatter(campaign, broadcast=True)
+        futures = {
+            client.submit(run_chunk, remote, c, key=f"vadapt-{campaign.fingerprint[:16]}-chunk-{c}"): c
+            for c in todo
+        }
+        for future in as_completed(futures):
+            yield futures[future], future.result()

@@ -1,0 +1,160 @@
+"""Worst-case search (falsification, as in S-TaLiRo / PSY-TaLiRo) over a campaign's space.
+
+The search minimises one spec's robustness with SciPy's ``differential_evolution`` over the box
+of the campaign's dimensions (``uniform``: its range; ``normal``: its clip range or mean +- 3
+std; numeric ``grid``: the interval it spans; ``values``, ``seeds`` and integer grids: the index
+of a value, an integer variable). Each generation is one batched simulation. The same number of
+simulations, drawn uniformly at random from the same box, is the baseline it is compared with.
+Dimensions with a single value stay fixed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+from scipy.optimize import differential_evolution
+
+from vadapt.campaign import CampaignError
+from vadapt.campaign.execute import evaluate
+from vadapt.campaign.space import Campaign, Dimension
+from vadapt.campaign.specs import Spec
+
+_CAP = 1e6  # robustness values are clipped to +-_CAP (NaN: +_CAP) for the optimiser
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One method's result: its worst scenario and the best-so-far robustness after each simulation."""
+
+    method: str
+    params: dict[str, Any]
+    robustness: float
+    history: np.ndarray
+
+    @property
+    def evaluations(self) -> int:
+        """Simulations used."""
+        return int(self.history.size)
+
+    @property
+    def first_violation(self) -> int | None:
+        """Number of simulations until the first violation (robustness <= 0), or None."""
+        hit = np.flatnonzero(self.history <= 0)
+        return int(hit[0]) + 1 if hit.size else None
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Optimiser vs uniform random sampling at the same simulation budget."""
+
+    spec: Spec
+    seed: int
+    optimiser: Outcome
+    random: Outcome
+
+    def as_dict(self) -> dict:
+        """JSON-ready summary."""
+        def one(o: Outcome) -> dict:
+            return {"method": o.method, "evaluations": o.evaluations, "worst_robustness": o.robustness,
+                    "first_violation_at": o.first_violation, "worst_params": o.params}  # fmt: skip
+
+        return {"spec": self.spec.name, "kind": self.spec.kind, "robustness_units": self.spec.units,
+                "seed": self.seed, "optimiser": one(self.optimiser), "random": one(self.random)}  # fmt: skip
+
+
+class _Objective:
+    """Robustness of a batch of search points; keeps every evaluation in order."""
+
+    def __init__(self, campaign: Campaign, dims: list[Dimension], fixed: dict[str, Any]) -> None:
+        self.campaign, self.dims, self.fixed = campaign, dims, fixed
+        self.params: list[dict[str, Any]] = []
+        self.values: list[float] = []
+
+    def decode(self, x: np.ndarray) -> dict[str, Any]:
+        point = self.fixed | {d.key: d.decode(v) for d, v in zip(self.dims, x, strict=True)}
+        return {d.key: point[d.key] for d in self.campaign.dimensions}
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        """``X`` is (n_dims, n_points), as ``differential_evolution(vectorized=True)`` passes it."""
+        params = [self.decode(x) for x in np.atleast_2d(X.T)]
+        rob = []
+        for start in range(0, len(params), self.campaign.chunk):
+            part = params[start : start + self.campaign.chunk]
+            rob.extend(evaluate(self.campaign, part)[f"robustness.{self.campaign.specs[0].name}"])
+        self.params += params
+        self.values += rob
+        return np.nan_to_num(np.clip(rob, -_CAP, _CAP), nan=_CAP)
+
+    def outcome(self, method: str) -> Outcome:
+        energy = np.nan_to_num(np.asarray(self.values, dtype=float), nan=np.inf)
+        k = int(np.argmin(energy))
+        return Outcome(method, self.params[k], float(self.values[k]), np.minimum.accumulate(energy))
+
+
+def _problem(campaign: Campaign, spec: str) -> tuple[Campaign, list[Dimension], dict[str, Any]]:
+    """The campaign reduced to ``spec``, the dimensions to search and the fixed values of the others."""
+    chosen = [s for s in campaign.specs if s.name == spec]
+    if not chosen:
+        raise CampaignError(f"--spec {spec!r} is not a spec of the campaign; its specs: "
+                            f"{', '.join(s.name for s in campaign.specs)}")  # fmt: skip
+    dims = [d for d in campaign.dimensions if d.bounds()[0] < d.bounds()[1]]
+    if not dims:
+        raise CampaignError("the campaign's space has no dimension with more than one value to search")
+    fixed = {d.key: d.decode(d.bounds()[0]) for d in campaign.dimensions}
+    return dataclasses.replace(campaign, specs=tuple(chosen)), dims, fixed
+
+
+def optimise(campaign: Campaign, spec: str, budget: int, *, seed: int = 0) -> Outcome:
+    """Minimise ``spec``'s robustness by differential evolution in at most ``budget`` simulations."""
+    one, dims, fixed = _problem(campaign, spec)
+    popsize = max(1, budget // (10 * len(dims)))
+    population = max(5, popsize * len(dims))
+    if budget < 2 * population:
+        raise CampaignError(f"--budget {budget} is too small: give at least {2 * population} simulations")
+    objective = _Objective(one, dims, fixed)
+    differential_evolution(
+        objective, [d.bounds() for d in dims], popsize=popsize, maxiter=budget // population - 1, seed=seed,
+        polish=False, tol=0.0, integrality=[d.choice for d in dims], vectorized=True, updating="deferred",
+    )  # fmt: skip
+    return objective.outcome("differential evolution")
+
+
+def random_search(campaign: Campaign, spec: str, budget: int, *, seed: int = 0) -> Outcome:
+    """``budget`` scenarios drawn uniformly from the search box; the one of lowest robustness."""
+    one, dims, fixed = _problem(campaign, spec)
+    rng = np.random.default_rng(seed)
+    lo, hi = np.array([d.bounds() for d in dims]).T
+    X = lo + (hi - lo) * rng.random((budget, len(dims)))
+    for j, d in enumerate(dims):
+        if d.choice:
+            X[:, j] = rng.integers(0, len(d.values), budget)
+    objective = _Objective(one, dims, fixed)
+    objective(X.T)
+    return objective.outcome("uniform random")
+
+
+def worst_case(campaign: Campaign, spec: str, budget: int, *, seed: int = 0) -> SearchResult:
+    """:func:`optimise`, then :func:`random_search` with as many simulations as it used."""
+    opt = optimise(campaign, spec, budget, seed=seed)
+    rnd = random_search(campaign, spec, opt.evaluations, seed=seed)
+    return SearchResult(next(s for s in campaign.specs if s.name == spec), seed, opt, rnd)
+
+
+def write_worst(campaign: Campaign, result: SearchResult, path: str | Path) -> Path:
+    """Write the worst scenario found as a scenario TOML file that ``vadapt simulate`` replays."""
+    worst = min((result.optimiser, result.random), key=lambda o: o.robustness)
+    data = campaign.scenario_data(worst.params)
+    shown = ", ".join(f"{k} = {v!r}" for k, v in worst.params.items())
+    data["name"] = f"{campaign.name}: worst case of spec {result.spec.name}"
+    data["description"] = (f"found by {worst.method} (seed {result.seed}, {worst.evaluations} simulations): "
+                           f"robustness {worst.robustness:.6g} {result.spec.units}; {shown}")  # fmt: skip
+    header = (f"# Worst case of spec '{result.spec.name}' ({result.spec.describe()}) found by vadapt campaign "
+              f"search.\n# Replay: vadapt simulate {Path(path).name}\n")  # fmt: skip
+    path = Path(path)
+    path.write_text(header + tomli_w.dumps(data))
+    return path

@@ -1,0 +1,332 @@
+"""Campaign files: a base scenario plus the space of scenarios to cover (docs/campaigns.md).
+
+Every scenario of a campaign is the base scenario's TOML document with some keys replaced,
+then validated by :func:`vadapt.scenario.parse_scenario`. Keys are paths into that document
+(``"failures.0.lambda_alpha"``, ``"command.seed"``, ``"failures.0.actuator"``), so a campaign
+works for every plant model and failure kind the scenario format has. A dimension is one of:
+
+- ``grid = [...]`` numbers, ``values = [...]`` strings, booleans or numbers (categorical),
+  ``seeds = N`` (0 .. N-1) or ``seeds = [...]``: crossed with each other (full factorial);
+- ``uniform = [low, high]``, ``normal = [mean, std]`` (optional ``clip = [low, high]``):
+  drawn ``samples`` times per grid cell with ``numpy.random.default_rng(seed)``.
+
+Scenario ``i`` is cell ``i // samples`` of the factorial (first dimension slowest) with draw
+``i`` of the random dimensions: the same campaign file always gives the same scenarios.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vadapt.campaign import CampaignError, Table
+from vadapt.campaign.specs import Spec, parse_specs, signal_names
+from vadapt.errors import VadaptError
+from vadapt.scenario import Scenario, parse_scenario
+
+CROSSED = ("grid", "values", "seeds")
+RANDOM = ("uniform", "normal")
+
+
+@dataclass(frozen=True)
+class Dimension:
+    """One axis of the space: the scenario key it sets and how its values are chosen."""
+
+    key: str
+    kind: str
+    values: tuple = ()
+    low: float = math.nan
+    high: float = math.nan
+    clip: tuple[float, float] | None = None
+
+    @property
+    def random(self) -> bool:
+        """True for ``uniform`` and ``normal`` (drawn, not crossed)."""
+        return self.kind in RANDOM
+
+    @property
+    def dtype(self) -> str:
+        """NumPy dtype of this dimension's column in the results."""
+        if self.random:
+            return "float64"
+        first = self.values[0]
+        return {bool: "bool", int: "int64", float: "float64", str: "object"}[type(first)]
+
+    def draw(self, rng: np.random.Generator, size: int) -> np.ndarray:
+        """``size`` draws (``uniform``: ``low``, ``high``; ``normal``: mean ``low``, std ``high``)."""
+        if self.kind == "uniform":
+            return rng.uniform(self.low, self.high, size)
+        x = rng.normal(self.low, self.high, size)
+        return x if self.clip is None else np.clip(x, *self.clip)
+
+    @property
+    def choice(self) -> bool:
+        """True if a search picks one of ``values`` (categories, seeds, integer grids)."""
+        return not self.random and not (self.kind == "grid" and self.dtype == "float64")
+
+    def bounds(self) -> tuple[float, float]:
+        """Box of this dimension for a search: a value range, or indices of ``values``."""
+        if self.kind == "uniform":
+            return self.low, self.high
+        if self.kind == "normal":
+            return self.clip or (self.low - 3 * self.high, self.low + 3 * self.high)
+        if self.choice:
+            return 0.0, float(len(self.values) - 1)
+        return float(min(self.values)), float(max(self.values))
+
+    def decode(self, x: float) -> Any:
+        """The scenario value at search coordinate ``x``."""
+        return self.values[round(x)] if self.choice else float(x)
+
+    def describe(self) -> str:
+        """One line, with the values or the distribution."""
+        if self.kind == "uniform":
+            return f"uniform on [{self.low:g}, {self.high:g}]"
+        if self.kind == "normal":
+            clip = "" if self.clip is None else f", clipped to [{self.clip[0]:g}, {self.clip[1]:g}]"
+            return f"normal, mean {self.low:g}, std {self.high:g}{clip}"
+        return f"{self.kind}: {', '.join(map(str, self.values))}"
+
+
+def assign(data: dict, key: str, value: Any, where: str) -> None:
+    """Set the dotted ``key`` of a scenario document in place (list entries by index)."""
+    parts = key.split(".")
+    node: Any = data
+    for depth, part in enumerate(parts):
+        last = depth == len(parts) - 1
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise CampaignError(
+                    f"key '{where}': '{'.'.join(parts[:depth]) or key}' has {len(node)} entries, "
+                    f"so '{part}' is not one of its indices 0..{len(node) - 1}"
+                )
+            part = int(part)
+        elif not isinstance(node, dict):
+            raise CampaignError(f"key '{where}': '{'.'.join(parts[:depth])}' is a value, not a table")
+        if last:
+            node[part] = value
+        else:
+            if isinstance(node, dict) and part not in node:
+                node[part] = {}
+            node = node[part]
+
+
+def _numbers(t: Table, kind: str, size: int | None = None) -> list:
+    values = t.get(kind, kind=list)
+    if not values:
+        raise CampaignError(f"key '{t.key(kind)}' is empty: give at least one value")
+    if any(isinstance(v, bool) or not isinstance(v, int | float) for v in values):
+        raise CampaignError(f"key '{t.key(kind)}' must hold numbers, got {values!r}")
+    if size is not None and len(values) != size:
+        raise CampaignError(f"key '{t.key(kind)}' must be [low, high] (2 numbers), got {values!r}")
+    if not all(math.isfinite(v) for v in values):
+        raise CampaignError(f"key '{t.key(kind)}' must hold finite numbers, got {values!r}")
+    return values if all(isinstance(v, int) for v in values) else [float(v) for v in values]
+
+
+def _range(t: Table, key: str, values: list) -> tuple[float, float]:
+    low, high = (float(v) for v in values)
+    if not low < high:
+        raise CampaignError(
+            f"key '{t.key(key)}' = [{low:g}, {high:g}] is an inverted or empty range: low must be < high"
+        )
+    return low, high
+
+
+def _dimension(key: str, data: Any) -> Dimension:
+    t = Table(data, f'space."{key}"')
+    kinds = [k for k in (*CROSSED, *RANDOM) if k in t.data]
+    if len(kinds) != 1:
+        raise CampaignError(
+            f"key '{t.path}' needs exactly one of {', '.join((*CROSSED, *RANDOM))}; got {kinds or 'none'}"
+        )
+    kind = kinds[0]
+    if kind == "grid":
+        dim = Dimension(key, kind, tuple(_numbers(t, kind)))
+    elif kind == "values":
+        values = t.get(kind, kind=list)
+        types = {type(v) for v in values}
+        if not values:
+            raise CampaignError(f"key '{t.key(kind)}' is empty: give at least one value")
+        if types <= {int, float} and float in types:
+            values = [float(v) for v in values]
+        elif len(types) != 1 or not types <= {str, bool, int, float}:
+            raise CampaignError(
+                f"key '{t.key(kind)}' must hold strings, booleans or numbers of one kind, got {values!r}"
+            )
+        dim = Dimension(key, kind, tuple(values))
+    elif kind == "seeds":
+        seeds = t.get(kind, kind=(int, list))
+        seeds = list(range(seeds)) if isinstance(seeds, int) else seeds
+        if not seeds:
+            raise CampaignError(f"key '{t.key(kind)}' is empty: give a count >= 1 or a list of seeds")
+        if any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
+            raise CampaignError(f"key '{t.key(kind)}' must be a count or a list of integers >= 0, got {seeds!r}")
+        dim = Dimension(key, kind, tuple(seeds))
+    elif kind == "uniform":
+        dim = Dimension(key, kind, (), *_range(t, kind, _numbers(t, kind, 2)))
+    else:
+        mean, std = (float(v) for v in _numbers(t, kind, 2))
+        if not std > 0:
+            raise CampaignError(f"key '{t.key(kind)}' = [{mean:g}, {std:g}]: the std (second) must be > 0")
+        clip = t.get("clip", None, kind=list)
+        dim = Dimension(key, kind, (), mean, std, None if clip is None else _range(t, "clip", _numbers(t, "clip", 2)))
+    t.done()  # "clip" of a dimension other than normal is an unknown key
+    return dim
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A validated campaign: the base scenario document, the space, the specs, run settings."""
+
+    name: str
+    description: str
+    base: dict
+    dimensions: tuple[Dimension, ...]
+    samples: int
+    seed: int
+    chunk: int
+    sample_dt: float
+    specs: tuple[Spec, ...]
+    source: dict
+
+    @property
+    def size(self) -> int:
+        """Number of scenarios."""
+        return math.prod(len(d.values) for d in self.dimensions if not d.random) * self.samples
+
+    @cached_property
+    def parameters(self) -> list[dict[str, Any]]:
+        """The parameters of every scenario, in index order (``{key: value}``)."""
+        crossed = [d for d in self.dimensions if not d.random]
+        random = [d for d in self.dimensions if d.random]
+        rng = np.random.default_rng(self.seed)
+        draws = {d.key: d.draw(rng, self.size) for d in random}
+        cells = itertools.product(*(d.values for d in crossed))
+        rows = []
+        for c, cell in enumerate(cells):
+            for s in range(self.samples):
+                i = c * self.samples + s
+                row = dict(zip((d.key for d in crossed), cell, strict=True))
+                row |= {k: float(v[i]) for k, v in draws.items()}
+                rows.append({d.key: row[d.key] for d in self.dimensions})
+        return rows
+
+    def scenario_data(self, params: dict[str, Any]) -> dict:
+        """The scenario TOML document for ``params`` (a deep copy of the base, keys replaced)."""
+        data = copy.deepcopy(self.base)
+        for key, value in params.items():
+            assign(data, key, value, f'space."{key}"')
+        return data
+
+    def scenario(self, params: dict[str, Any], name: str = "scenario") -> Scenario:
+        """The validated :class:`Scenario` for ``params``."""
+        try:
+            return parse_scenario(self.scenario_data(params), name=name)
+        except VadaptError as exc:
+            shown = ", ".join(f"{k} = {v!r}" for k, v in params.items())
+            raise CampaignError(f"{name} ({shown}): {exc}") from None
+
+    @cached_property
+    def fingerprint(self) -> str:
+        """SHA-256 of what decides the results: the campaign document (less the path of its base
+        scenario) and the base scenario document."""
+        source = {k: v for k, v in self.source.items() if k != "scenario"}
+        text = json.dumps({"campaign": source, "base": self.base}, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    @cached_property
+    def signals(self) -> list[str]:
+        """Signal names available to the specs."""
+        return signal_names(self.scenario(self.parameters[0]))
+
+
+def parse_campaign(data: dict, base: dict) -> Campaign:
+    """Validate a campaign document against its base scenario document."""
+    top = Table(data, "")
+    name = top.get("name", "campaign", kind=str)
+    description = top.get("description", "", kind=str)
+    top.require("scenario", kind=str)
+    seed = top.get("seed", 0, kind=int)
+    samples = top.get("samples", 1, kind=int)
+    if samples < 1:
+        raise CampaignError(f"key 'samples' = {samples} must be >= 1 (draws per grid cell)")
+    run = Table(top.get("run", {}, kind=dict), "run")
+    chunk = run.get("chunk", 64, kind=int)
+    if chunk < 1:
+        raise CampaignError(f"key 'run.chunk' = {chunk} must be >= 1 (scenarios per chunk)")
+    sample_dt = run.get("sample_dt", 0.05, kind=float)
+    if not (math.isfinite(sample_dt) and sample_dt > 0):
+        raise CampaignError(f"key 'run.sample_dt' = {sample_dt!r} must be a positive time in s")
+    run.done()
+    fixed = Table(top.get("set", {}, kind=dict), "set")
+    base = copy.deepcopy(base)
+    for key in fixed.data:
+        assign(base, key, fixed.get(key, kind=(str, int, float, bool, list, dict)), f'set."{key}"')
+    fixed.done()
+    try:
+        parse_scenario(copy.deepcopy(base), name="base scenario")
+    except VadaptError as exc:
+        raise CampaignError(f"key 'scenario' (with [set] applied): {exc}") from None
+    space = Table(top.get("space", {}, kind=dict), "space")
+    if not space.data:
+        raise CampaignError(
+            "key 'space' is empty: give at least one dimension, e.g. "
+            "\"failures.0.lambda_alpha\" = { uniform = [-1.5, 0.0] }"
+        )
+    dims = tuple(_dimension(key, space.get(key, kind=dict)) for key in space.data)
+    space.done()
+    if samples > 1 and not any(d.random for d in dims):
+        raise CampaignError(f"key 'samples' = {samples} needs a uniform or normal dimension to draw from")
+    probe = Campaign(name, description, base, dims, samples, seed, chunk, sample_dt, (), data)
+    for dim in dims:
+        _check_dimension(probe, dim)
+    specs = parse_specs(top.get("specs", None, kind=dict), probe.signals)
+    top.done()
+    return Campaign(name, description, base, dims, samples, seed, chunk, sample_dt, specs, data)
+
+
+def _check_dimension(probe: Campaign, dim: Dimension) -> None:
+    """Parse the base scenario with ``dim`` at each of its values (or range ends), others at scenario 0."""
+    first = probe.parameters[0]
+    probes = dim.values if not dim.random else dim.bounds() if dim.kind == "uniform" or dim.clip else (dim.low,)
+    where = f'space."{dim.key}"'
+    for value in probes:
+        try:
+            data = probe.scenario_data(first | {dim.key: value})
+            parse_scenario(data, name="scenario")
+        except CampaignError:
+            raise
+        except VadaptError as exc:
+            raise CampaignError(f"key '{where}' = {value!r}: {exc}") from None
+
+
+def load_campaign(path: str | Path, *, base: str | Path | None = None) -> Campaign:
+    """Read a campaign file; its base scenario is ``scenario`` (relative to the file) or ``base``."""
+    path = Path(path)
+    data = _read_toml(path, "campaign")
+    if base is None:
+        ref = data.get("scenario")
+        if not isinstance(ref, str):
+            raise CampaignError(f"{path}: key 'scenario' is required (the base scenario file, a string)")
+        base = path.parent / ref
+    return parse_campaign(data, _read_toml(Path(base), "base scenario"))
+
+
+def _read_toml(path: Path, what: str) -> dict:
+    if not path.is_file():
+        raise CampaignError(f"{what} file {str(path)!r} does not exist; give a path to a .toml file")
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise CampaignError(f"{path}: not valid TOML ({exc})") from None

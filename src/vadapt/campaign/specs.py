@@ -1,0 +1,448 @@
+"""Named specifications a campaign scenario is judged by, each with a robustness value.
+
+A specification maps one simulated scenario (a :class:`Trace`) to a robustness value:
+positive when it is met, negative when it is violated, its size the margin (in the units of
+:attr:`Spec.units`). A scenario passes a spec when its robustness is > 0; 0 is the boundary and
+counts as a failure. Kinds (TOML ``[specs.NAME] kind = ...``, docs/campaigns.md):
+
+- ``envelope``: ``|signal| < bound`` from ``t_fail + delay`` on (until ``t_fail + until``)
+- ``peak_error``: peak of ``||x - x_m||_2`` after the failure below ``bound``
+- ``reconverge``: ``|signal|`` back below ``tolerance`` for good within ``within`` s of the failure
+- ``saturation``: fraction of time saturated after the failure at most ``max_fraction``
+- ``divergence``: the state stays below the scenario's divergence bound
+- ``rlas``: the RLAS (2.15) modes meet a flying-qualities spec (vadapt.analysis.specs)
+- ``stl``: a signal temporal logic formula monitored with rtamt (discrete time)
+
+Signals (sampled every ``run.sample_dt`` s): ``e_<state>`` (= x - x_m), ``x_<state>``,
+``xm_<state>``, ``u_<input>``, ``uc_<input>``, ``r_<command>`` and ``e_norm`` (= ||x - x_m||_2).
+After a divergence every signal is held at the scenario's divergence bound, so a diverged
+scenario violates every bound on a signal.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+import xarray as xr
+
+from vadapt.analysis.modes import Mode
+from vadapt.analysis.rlas import estimate_theta_xc, final_plant, rlas
+from vadapt.analysis.specs import ModeSpec, get_spec
+from vadapt.campaign import CampaignError, Table
+from vadapt.errors import VadaptError
+from vadapt.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class Trace:
+    """One simulated scenario as the specs see it (times in s)."""
+
+    scenario: Scenario
+    time: np.ndarray
+    signals: dict[str, np.ndarray]
+    t_fail: float
+    t_final: float
+    t_diverged: float
+    error_rms: float
+    error_max: float
+    error_final: float
+    saturated_fraction: float
+    peak_state: float
+    divergence_bound: float
+
+    @property
+    def diverged(self) -> bool:
+        """True if the scenario diverged (``t_diverged`` is then its time, s)."""
+        return bool(np.isfinite(self.t_diverged))
+
+
+def _families(scenario: Scenario) -> dict[str, tuple[str, ...]]:
+    """Signal prefix -> the names it is followed by."""
+    states, inputs = scenario.loop.plant.state_names, scenario.loop.plant.input_names
+    return {"e": states, "x": states, "xm": states, "u": inputs, "uc": inputs, "r": scenario.loop.command_names}
+
+
+def signal_names(scenario: Scenario) -> list[str]:
+    """The signal names specs and STL formulas may use for ``scenario``."""
+    return [*(f"{p}_{name}" for p, names in _families(scenario).items() for name in names), "e_norm"]
+
+
+def traces(ds: xr.Dataset, scenarios: Sequence[Scenario]) -> list[Trace]:
+    """Split a ``save="full"`` simulation of ``scenarios`` into one :class:`Trace` each."""
+    time = ds.time.values
+    out = []
+    for b, sc in enumerate(scenarios):
+        bound = sc.divergence_bound
+        x, x_m = ds.x.values[b], ds.x_m.values[b]
+        u, u_c, r = ds.u.values[b], ds.u_c.values[b], ds.r.values[b]
+        e = x - x_m
+        columns = {"e": e, "x": x, "xm": x_m, "u": u, "uc": u_c, "r": r}
+        signals = {f"{p}_{name}": columns[p][:, j] for p, names in _families(sc).items()
+                   for j, name in enumerate(names)}  # fmt: skip
+        signals["e_norm"] = np.linalg.norm(e, axis=1)
+        signals = {k: np.where(np.isnan(v), bound, v) for k, v in signals.items()}
+        t_div = float(ds.t_diverged.values[b])
+        peak = float(np.nanmax(np.linalg.norm(x, axis=1), initial=0.0))
+        error_max = float(ds.error_max.values[b])
+        out.append(Trace(
+            scenario=sc, time=time, signals=signals, t_fail=float(ds.metrics_from.values[b]),
+            t_final=float(ds.attrs["t_final_s"]), t_diverged=t_div,
+            error_rms=float(ds.error_rms.values[b]),
+            error_max=max(error_max, bound) if np.isfinite(t_div) else error_max,
+            error_final=float(ds.error_final.values[b]),
+            saturated_fraction=float(ds.saturated_fraction.values[b].max(initial=0.0)),
+            peak_state=peak, divergence_bound=bound,
+        ))  # fmt: skip
+    return out
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """A spec's robustness for one scenario and a one-line detail (JSON for ``rlas``)."""
+
+    robustness: float
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class Spec:
+    """Base of the specifications: a name, a kind, a unit of robustness."""
+
+    name: str
+    kind: ClassVar[str] = ""
+    units: ClassVar[str] = ""
+
+    def evaluate(self, trace: Trace) -> Evaluation:
+        """Robustness of ``trace`` (> 0: met)."""
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        """One line saying what the spec requires, with units."""
+        raise NotImplementedError
+
+
+def _signal(t: Table, signals: Sequence[str]) -> str:
+    name = t.get("signal", "e_norm", kind=str)
+    if name not in signals:
+        raise CampaignError(f"key '{t.key('signal')}' = {name!r} is not a signal; use one of {', '.join(signals)}")
+    return name
+
+
+def _positive(t: Table, key: str, default: float | None = None) -> float:
+    value = t.get(key, default, kind=float)
+    if value is None:
+        raise CampaignError(f"key '{t.key(key)}' is required (a number)")
+    if not (math.isfinite(value) and value > 0):
+        raise CampaignError(f"key '{t.key(key)}' = {value!r} must be a finite number > 0")
+    return value
+
+
+@dataclass(frozen=True)
+class Envelope(Spec):
+    """``|signal| < bound`` on ``[t_fail + delay, t_fail + until]`` (``until`` default: the horizon)."""
+
+    signal: str = "e_norm"
+    bound: float = 0.05
+    delay: float = 0.0
+    until: float = math.inf
+    kind: ClassVar[str] = "envelope"
+    units: ClassVar[str] = "signal units"
+
+    @classmethod
+    def from_table(cls, name: str, t: Table, signals: Sequence[str]) -> Envelope:
+        """Read ``signal``, ``bound``, ``delay`` (s), ``until`` (s)."""
+        spec = cls(name, _signal(t, signals), _positive(t, "bound"), t.get("delay", 0.0, kind=float),
+                   t.get("until", math.inf, kind=float))  # fmt: skip
+        if spec.delay < 0 or not spec.until > spec.delay:
+            raise CampaignError(
+                f"key '{t.key('until')}' = {spec.until:g} s must be after '{t.key('delay')}' = {spec.delay:g} s >= 0"
+            )
+        return spec
+
+    def evaluate(self, trace: Trace) -> Evaluation:
+        """``bound - max |signal|`` over the window."""
+        t = trace.time - trace.t_fail
+        window = (t >= self.delay - 1e-9) & (t <= self.until + 1e-9)
+        if not window.any():
+            return Evaluation(math.nan, f"window starts after the horizon {trace.t_final:g} s")
+        s = np.abs(trace.signals[self.signal][window])
+        k = int(np.argmax(s))
+        return Evaluation(self.bound - float(s[k]),
+                          f"max |{self.signal}| = {s[k]:.4g} at t = {trace.time[window][k]:.2f} s")  # fmt: skip
+
+    def describe(self) -> str:
+        """One line."""
+        end = "" if math.isinf(self.until) else f" until t_fail + {self.until:g} s"
+        return f"|{self.signal}| < {self.bound:g} from t_fail + {self.delay:g} s{end}"
+
+
+@dataclass(frozen=True)
+class PeakError(Spec):
+    """Peak of ``||x - x_m||_2`` after the failure (every step, not only samples) below ``bound``."""
+
+    bound: float = 1.0
+    kind: ClassVar[str] = "peak_error"
+    units: ClassVar[str] = "state units (rad, rad/s)"
+
+    @classmethod
+    def from_table(cls, name: str, t: Table, signals: Sequence[str]) -> PeakError:
+        """Read ``bound``."""
+        return cls(name, _positive(t, "bound"))
+
+    def evaluate(self, trace: Trace) -> Evaluation:
+        """``bound - peak ||e||``."""
+        return Evaluation(self.bound - trace.error_max, f"peak ||e|| = {trace.error_max:.4g}")
+
+    def describe(self) -> str:
+        """One line."""
+        return f"peak ||x - x_m||_2 after the failure < {self.bound:g}"
+
+
+@dataclass(frozen=True)
+class Reconverge(Spec):
+    """``|signal|`` below ``tolerance`` for good within ``within`` s of the failure."""
+
+    signal: str = "e_norm"
+    tolerance: float = 0.05
+    within: float = 10.0
+    kind: ClassVar[str] = "reconverge"
+    units: ClassVar[str] = "s"
+
+    @classmethod
+    def from_table(cls, name: str, t: Table, signals: Sequence[str]) -> Reconverge:
+        """Read ``signal``, ``tolerance``, ``within`` (s)."""
+        return cls(name, _signal(t, signals), _positive(t, "tolerance"), _positive(t, "within"))
+
+    def evaluate(self, trace: Trace) -> Evaluation:
+        """``within - t_reconverge``; a scenario not back by the horizon has robustness <= 0."""
+        after = trace.time >= trace.t_fail - 1e-9
+        t = trace.time[after] - trace.t_fail
+        outside = np.flatnonzero(np.abs(trace.signals[self.signal][after]) >= self.tolerance)
+        if outside.size == 0:
+            return Evaluation(self.within, "t_reconverge = 0 s")
+        if outside[-1] == t.size - 1:
+            return Evaluation(min(self.within - t[-1], 0.0), f"not back within tolerance by t = {trace.t_final:g} s")
+        t_rc = float(t[outside[-1] + 1])
+        return Evaluation(self.within - t_rc, f"t_reconverge = {t_rc:.2f} s")
+
+    def describe(self) -> str:
+        """One line."""
+        return f"|{self.signal}| < {self.tolerance:g} for good within {self.within:g} s of the failure"
+
+
+@dataclass(frozen=True)
+class Saturation(Spec):
+    """Fraction of steps saturated after the failure (worst input) at most ``max_fraction``."""
+
+    max_fraction: float = 0.2
+    kind: ClassVar[str] = "saturation"
+    units: ClassVar[str] = "-"
+
+    @classmethod
+    def from_table(cls, name: str, t: Table, signals: Sequence[str]) -> Saturation:
+        """Read ``max_fraction`` (0 to 1)."""
+        value = t.require("max_fraction", kind=float)
+        if not 0 <= value < 1:
+            raise CampaignError(f"key '{t.key('max_fraction')}' = {value!r} must be in [0, 1)")
+        return cls(name, value)
+
+    def evaluate(self, trace: Trace) -> Evaluation:
+        """``max_fraction - saturated fraction``."""
+        return Evaluation(self.max_fraction - trace.saturated_fraction,
+                          f"saturated {100 * trace.saturated_fraction:.1f} % of the time")  # fmt: skip
+
+    def describe(self) -> str:
+        """One line."""
+        return f"saturated at most {100 * self.max_fraction:g} % of the time after the failure"
+
+
+@dataclass(frozen=True)
+class Divergence(Spec):
+    """No divergence: ``log10(bound / max ||x||)`` decades of margin, or minus the horizon lost."""
+
+    kind: ClassVar[str] = "divergence"
+    units: ClassVar[str] = "-"
+
+    @classmethod
+    def from_table(cls, name: str, t: Table, signals: Sequence[str]) -> Divergence:
+        """No keys."""
+        return cls(name)
+
+    def evaluate(self, trace: Trace) -> Evaluation:
+        """> 0: decades between the peak ||x|| and the bound; < 0: -(t_final - t_diverged) / t_final."""
+        if trace.diverged:
+            return Evaluation(-(trace.t_final - trace.t_diverged) / trace.t_final,
+                              f"diverged at t = {trace.t_diverged:.2f} s")  # fmt: skip
+        margin = math.log10(trace.divergence_bound / max(trace.peak_state, 1e-300))
+        return Evaluation(margin, f"peak ||x|| = {trace.peak_state:.4g}")
+
+    def describe(self) -> str:
+        """One line."""
+        return "no divergence (||x|| stays below the scenario's divergence bound)"
+
+
+def mode_margin(spec: ModeSpec, mode: Mode) -> float:
+    """Smallest relative margin of ``mode`` to the limits of ``spec`` (-); -1 for an unstable mode."""
+    if not mode.stable:
+        return -1.0
+    if mode.kind == "oscillatory":
+        return min(mode.zeta / spec.zeta_min - 1, 1 - mode.zeta / spec.zeta_max,
+                   mode.omega_n / spec.omega_min - 1, 1 - mode.omega_n / spec.omega_max)  # fmt: skip
+    return 1 - mode.tau / spec.tau_max
+
+
+@dataclass(frozen=True)
+class Rlas(Spec):
+    """The RLAS (2.15) of the failed plant meets a flying-qualities spec.
+
+    ``spec``, ``delta_c`` default to the scenario's ``[rlas]``; ``theta_xc = "auto"`` takes the
+    scenario's ``rlas.theta_xc`` or else iterates it (fig 2-1), as ``vadapt rlas`` does;
+    ``"zero"`` uses ``theta_xc = 0`` (fast).
+    """
+
+    spec: str | None = None
+    delta_c: float | None = None
+    theta_xc: str = "auto"
+    kind: ClassVar[str] = "rlas"
+    units: ClassVar[str] = "-"
+
+    @classmethod
+    def from_table(cls, name: str, t: Table, signals: Sequence[str]) -> Rlas:
+        """Read ``spec``, ``delta_c`` (rad), ``theta_xc``."""
+        spec = cls(name, t.get("spec", None, kind=str), t.get("delta_c", None, kind=float),
+                   t.get("theta_xc", "auto", kind=str))  # fmt: skip
+        if spec.theta_xc not in ("auto", "zero"):
+            raise CampaignError(f"key '{t.key('theta_xc')}' = {spec.theta_xc!r}; use 'auto' or 'zero'")
+        if spec.spec is not None:
+            try:
+                get_spec(spec.spec, n_alpha=1.0)
+            except VadaptError as exc:
+                raise CampaignError(f"key '{t.key('spec')}': {exc}") from None
+        return spec
+
+    def evaluate(self, trace: Trace) -> Evaluation:
+        """Smallest :func:`mode_margin` over the RLAS modes; detail: the modal table as JSON."""
+        sc = trace.scenario
+        dc = self.delta_c if self.delta_c is not None else sc.rlas.delta_c[0]
+        if self.theta_xc == "zero":
+            theta = np.zeros((sc.loop.law.m, sc.loop.law.n))
+        elif sc.rlas.theta_xc is not None:
+            theta = sc.rlas.theta_xc
+        else:
+            theta = estimate_theta_xc(sc.loop, dc, sc.failures, dt=sc.dt).theta_xc
+        limits = get_spec(self.spec or sc.rlas.spec, n_alpha=sc.rlas.n_alpha, tau_max=sc.rlas.tau_max)
+        modes = rlas(sc.loop, dc, plant=final_plant(sc.loop, sc.failures), theta_xc=theta).modes
+        margins = [mode_margin(limits, md) for md in modes]
+        rows = [{k: v for k, v in md.as_dict().items() if k != "eigenvalue"} | {"margin": mg}
+                for md, mg in zip(modes, margins, strict=True)]  # fmt: skip
+        detail = json.dumps({"spec": limits.name, "delta_c": dc, "modes": rows})
+        return Evaluation(min(margins, default=math.inf), detail)
+
+    def describe(self) -> str:
+        """One line."""
+        return f"RLAS modes meet {self.spec or 'the scenario spec'} (theta_xc: {self.theta_xc})"
+
+
+class _QuietRtamt(logging.Filter):
+    """Drops rtamt's warning about implicitly declared variables (checked here instead)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "implicitely declared" not in record.getMessage()
+
+
+logging.getLogger().addFilter(_QuietRtamt())
+_rtamt_cache = threading.local()  # parsed monitors, per thread (a Dask worker may run several)
+
+
+@dataclass(frozen=True)
+class Stl(Spec):
+    """An STL formula over the signals, monitored offline by rtamt (discrete time).
+
+    ``origin = "failure"`` (default) puts the formula's time 0 at the first failure (samples
+    before it are dropped); ``"start"`` at the start of the simulation.
+    """
+
+    formula: str = ""
+    origin: str = "failure"
+    signals: tuple[str, ...] = field(default=(), repr=False)
+    kind: ClassVar[str] = "stl"
+    units: ClassVar[str] = "signal units"
+
+    @classmethod
+    def from_table(cls, name: str, t: Table, signals: Sequence[str]) -> Stl:
+        """Read ``formula``, ``origin``; parse the formula now."""
+        spec = cls(name, t.require("formula", kind=str), t.get("origin", "failure", kind=str), tuple(signals))
+        if spec.origin not in ("failure", "start"):
+            raise CampaignError(f"key '{t.key('origin')}' = {spec.origin!r}; use 'failure' or 'start'")
+        try:
+            monitor = spec._monitor(1.0)
+        except Exception as exc:  # rtamt raises plain exceptions for syntax errors
+            message = " ".join(str(exc).split())
+            raise CampaignError(f"key '{t.key('formula')}' is not valid STL: {message}") from None
+        unknown = sorted(set(monitor.ast.vars) - set(signals) - {monitor.ast.out_var})
+        if unknown:
+            raise CampaignError(
+                f"key '{t.key('formula')}' uses unknown signal {unknown[0]!r}; signals: {', '.join(signals)}"
+            )
+        return spec
+
+    def _monitor(self, sample_dt: float):
+        import rtamt
+
+        monitor = rtamt.StlDiscreteTimeSpecification()
+        for name in self.signals:
+            monitor.declare_var(name, "float")
+        monitor.spec = self.formula
+        monitor.set_sampling_period(sample_dt, "s", 0.1)
+        monitor.parse()
+        return monitor
+
+    def evaluate(self, trace: Trace) -> Evaluation:
+        """rtamt's robustness at the origin."""
+        dt = round(float(trace.time[1] - trace.time[0]), 12)
+        monitors = _rtamt_cache.__dict__.setdefault("monitors", {})
+        key = (self.formula, self.signals, dt)
+        if key not in monitors:
+            monitors[key] = self._monitor(dt)
+        start = trace.t_fail if self.origin == "failure" else 0.0
+        keep = trace.time >= start - 1e-9
+        time = np.round(trace.time[keep] - trace.time[keep][0], 9)
+        data = {"time": time.tolist()} | {k: v[keep].tolist() for k, v in trace.signals.items()}
+        rob = float(monitors[key].evaluate(data)[0][1])
+        return Evaluation(rob, f"robustness at t = {start:g} s")
+
+    def describe(self) -> str:
+        """One line."""
+        return f"STL: {self.formula} (time 0 at the {'first failure' if self.origin == 'failure' else 'start'})"
+
+
+KINDS: dict[str, type[Spec]] = {
+    cls.kind: cls for cls in (Envelope, PeakError, Reconverge, Saturation, Divergence, Rlas, Stl)
+}
+
+
+def parse_specs(data: Any, signals: Sequence[str]) -> tuple[Spec, ...]:
+    """Read the ``[specs]`` table (``[specs.NAME] kind = ...``); default: a ``divergence`` spec."""
+    if data is None:
+        return (Divergence("divergence"),)
+    top = Table(data, "specs")
+    if not top.data:
+        raise CampaignError("key 'specs' is empty: give at least one [specs.NAME] table, or leave it out")
+    out = []
+    for name in top.data:
+        if not name.replace("_", "").replace("-", "").isalnum():
+            raise CampaignError(f"key 'specs.{name}': a spec name may use letters, digits, '_' and '-' only")
+        t = Table(top.get(name, kind=dict), f"specs.{name}")
+        kind = t.require("kind", kind=str)
+        if kind not in KINDS:
+            raise CampaignError(f"key '{t.key('kind')}' = {kind!r} is unknown; use one of {', '.join(KINDS)}")
+        out.append(KINDS[kind].from_table(name, t, signals))
+        t.done()
+    return tuple(out)

@@ -1,0 +1,306 @@
+"""Campaigns: file validation, local and Dask runs, resume after SIGKILL, worst-case search, HTML report."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from vadapt.campaign import CampaignError
+from vadapt.campaign.cli import campaign_app
+from vadapt.campaign.execute import run_campaign
+from vadapt.campaign.search import random_search, worst_case, write_worst
+from vadapt.campaign.space import load_campaign
+from vadapt.campaign.store import ResultStore
+from vadapt.experiments.chapter3 import example_path
+from vadapt.scenario import load_scenario
+from vadapt.sim.simulate import simulate
+
+# rtamt's ANTLR runtime imports typing.io
+pytestmark = pytest.mark.filterwarnings("ignore:typing.io is deprecated:DeprecationWarning")
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+# 48 scenarios in 16 chunks of 3: long enough to be killed mid-run, short enough for CI.
+CAMPAIGN = f"""
+name = "test campaign"
+scenario = "{example_path()}"
+seed = 7
+samples = 8
+
+[set]
+"simulation.t_final" = 20.0
+"failures.0.time" = 2.0
+
+[space]
+"failures.0.lambda_alpha" = {{ uniform = [-1.5, 0.0] }}
+"failures.0.lambda_delta" = {{ grid = [0.5, 1.0] }}
+"command.amplitude" = {{ normal = [0.1, 0.02], clip = [0.05, 0.15] }}
+"command.seed" = {{ seeds = [0, 5, 9] }}
+
+[specs.envelope]
+kind = "envelope"
+signal = "e_alpha"
+bound = 0.05
+delay = 5.0
+until = 15.0
+
+[specs.stl]
+kind = "stl"
+formula = "always[5:15](abs(e_alpha) < 0.05)"
+
+[specs.peak]
+kind = "peak_error"
+bound = 0.15
+
+[specs.reconverge]
+kind = "reconverge"
+tolerance = 0.05
+within = 10.0
+
+[specs.divergence]
+kind = "divergence"
+
+[specs.fq]
+kind = "rlas"
+theta_xc = "zero"
+
+[run]
+chunk = 3
+"""
+
+# A violating region built on purpose: peak error > 0.29 only in the corner of strong pitch
+# instability, weak elevator and large commands (about 0.1 % of the box, measured with 4000
+# uniform samples), while the peak error grows smoothly towards that corner.
+CORNER = f"""
+name = "constructed corner"
+scenario = "{example_path()}"
+
+[set]
+"simulation.t_final" = 20.0
+"failures.0.time" = 2.0
+
+[space]
+"failures.0.lambda_alpha" = {{ uniform = [-2.0, 0.0] }}
+"failures.0.lambda_delta" = {{ uniform = [0.3, 1.0] }}
+"command.amplitude" = {{ uniform = [0.02, 0.2] }}
+
+[specs.peak]
+kind = "peak_error"
+bound = 0.29
+
+[run]
+chunk = 60
+"""
+
+
+def _write(folder: Path, text: str, name: str = "campaign.toml") -> Path:
+    path = folder / name
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def campaign_file(tmp_path_factory) -> Path:
+    return _write(tmp_path_factory.mktemp("campaign"), CAMPAIGN)
+
+
+@pytest.fixture(scope="module")
+def local(campaign_file, tmp_path_factory) -> tuple[ResultStore, pd.DataFrame]:
+    """The test campaign run locally, uninterrupted."""
+    campaign = load_campaign(campaign_file)
+    store = ResultStore.create(tmp_path_factory.mktemp("local") / "results", campaign, ["test"])
+    summary = run_campaign(campaign, store)
+    assert (summary.scenarios, summary.resumed, summary.computed) == (48, 0, 48)
+    return store, store.read()
+
+
+@pytest.mark.parametrize(
+    ("change", "key"),
+    [
+        (("seed = 7", "seed = 7\ncolour = 1"), "'colour'"),
+        (("[run]", "[run]\nlanes = 4"), "'run.lanes'"),
+        (('clip = [0.05, 0.15]', 'clip = [0.05, 0.15], mode = "x"'), "'space.\"command.amplitude\".mode'"),
+        (("samples = 8", 'samples = "8"'), "'samples'"),
+        (("chunk = 3", "chunk = 3.5"), "'run.chunk'"),
+        (("uniform = [-1.5, 0.0]", "uniform = [0.0, -1.5]"), "'space.\"failures.0.lambda_alpha\".uniform'"),
+        (("uniform = [-1.5, 0.0]", 'uniform = ["a", "b"]'), "'space.\"failures.0.lambda_alpha\".uniform'"),
+        (("grid = [0.5, 1.0]", "grid = []"), "'space.\"failures.0.lambda_delta\".grid'"),
+        (("normal = [0.1, 0.02]", "normal = [0.1, -0.02]"), "'space.\"command.amplitude\".normal'"),
+        (("failures.0.lambda_alpha", "failures.0.lambda_x"), "'space.\"failures.0.lambda_x\"'"),
+        (("failures.0.lambda_alpha", "failures.3.lambda_alpha"), "'space.\"failures.3.lambda_alpha\"'"),
+        (("grid = [0.5, 1.0]", "grid = [0.5, -1.0]"), "'space.\"failures.0.lambda_delta\"'"),
+        (('kind = "divergence"', 'kind = "vibes"'), "'specs.divergence.kind'"),
+        (("bound = 0.15", "bound = -0.15"), "'specs.peak.bound'"),
+        (("always[5:15]", "always[5:15]("), "'specs.stl.formula'"),
+        (("abs(e_alpha) < 0.05)", "abs(e_beta) < 0.05)"), "'specs.stl.formula'"),
+    ],
+)
+def test_malformed_campaign_is_one_line_naming_the_key(tmp_path, change, key):
+    path = _write(tmp_path, CAMPAIGN.replace(*change, 1))
+    with pytest.raises(CampaignError) as err:
+        load_campaign(path)
+    message = str(err.value)
+    assert key in message and "\n" not in message, message
+    res = CliRunner().invoke(campaign_app, ["run", str(path), "--out", str(tmp_path / "out")])
+    assert res.exit_code == 2 and res.output.strip().count("\n") == 0 and key in res.output
+
+
+def test_empty_space_is_an_error(tmp_path):
+    text = re.sub(r"\[space\].*?\n\n", "[space]\n\n", CAMPAIGN, flags=re.S)
+    with pytest.raises(CampaignError, match="key 'space' is empty"):
+        load_campaign(_write(tmp_path, text))
+
+
+def test_local_run_rows_and_specs(campaign_file, local):
+    store, df = local
+    campaign = load_campaign(campaign_file)
+    assert df.scenario.tolist() == list(range(48))
+    assert len(list(store.chunks.glob("*.parquet"))) == 16
+    params = pd.DataFrame(campaign.parameters)
+    for key in params:
+        assert df[f"param.{key}"].tolist() == params[key].tolist()
+    assert sorted(set(df["param.command.seed"])) == [0, 5, 9]
+    assert df["param.command.amplitude"].between(0.05, 0.15).all()
+    for spec in campaign.specs:
+        assert (df[f"pass.{spec.name}"] == (df[f"robustness.{spec.name}"] > 0)).all()
+    # rtamt's robustness of the STL formula equals the envelope computed here on the same samples
+    np.testing.assert_allclose(df["robustness.stl"], df["robustness.envelope"], atol=1e-12)
+    assert 0 < df["pass.envelope"].sum() < 48 and 0 < df["pass.peak"].sum() < 48
+    # one scenario, simulated directly: the envelope robustness is bound - max |e_alpha| on the window
+    row = df.iloc[13]
+    sc = campaign.scenario(campaign.parameters[13])
+    ds = simulate(sc.loop, sc.command, list(sc.failures), t_final=sc.t_final, dt=sc.dt, save_every=10)
+    e = (ds.x - ds.x_m).sel(state="alpha")[0]
+    window = e.where((ds.time >= 7.0 - 1e-9) & (ds.time <= 17.0 + 1e-9), drop=True)
+    assert row["robustness.envelope"] == pytest.approx(0.05 - float(abs(window).max()), abs=1e-12)
+    assert row["error_max"] == pytest.approx(float(ds.error_max[0]))
+
+
+def test_results_of_another_campaign_are_refused(local, tmp_path):
+    other = load_campaign(_write(tmp_path, CAMPAIGN.replace("seed = 7", "seed = 8")))
+    with pytest.raises(CampaignError, match="holds results of another campaign"):
+        ResultStore.create(local[0].root, other, ["test"])
+
+
+def test_resume_after_sigkill(campaign_file, local, tmp_path):
+    out = tmp_path / "results"
+    cmd = [sys.executable, "-m", "vadapt.campaign.cli", "campaign", "run", str(campaign_file), "--out", str(out)]
+    with open(tmp_path / "killed.log", "w") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 120
+        while not list((out / "chunks").glob("chunk-*.parquet")) and time.monotonic() < deadline:
+            assert proc.poll() is None, (tmp_path / "killed.log").read_text()
+            time.sleep(0.01)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    before = {p.name: p.stat() for p in (out / "chunks").glob("chunk-*.parquet")}
+    assert 0 < len(before) < 16, f"{len(before)} of 16 chunks when killed"
+    for name in before:
+        assert pq.read_table(out / "chunks" / name).num_rows == 3  # a chunk exists whole or not at all
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert f"{48 - 3 * len(before)} run" in res.stdout and f"{3 * len(before)} already done" in res.stdout
+    for name, st in before.items():  # finished chunks were not recomputed
+        now = (out / "chunks" / name).stat()
+        assert (now.st_ino, now.st_mtime_ns) == (st.st_ino, st.st_mtime_ns)
+    assert not [p for p in (out / "chunks").iterdir() if not p.name.startswith("chunk-")]
+    resumed = ResultStore(out).read()
+    assert not resumed.scenario.duplicated().any()
+    pd.testing.assert_frame_equal(resumed, local[1])
+
+
+def test_search_beats_random_on_a_constructed_region(tmp_path):
+    campaign = load_campaign(_write(tmp_path, CORNER))
+    result = worst_case(campaign, "peak", 120, seed=0)
+    opt, rnd = result.optimiser, result.random
+    assert opt.evaluations == rnd.evaluations == 120
+    assert opt.robustness < 0 < rnd.robustness, (opt.robustness, rnd.robustness)
+    assert opt.params["failures.0.lambda_alpha"] < -1.2 and opt.params["failures.0.lambda_delta"] < 0.45
+    # random sampling at the same budget usually misses the region: 2 more seeds
+    hits = [random_search(campaign, "peak", 120, seed=s).robustness <= 0 for s in (1, 2)]
+    assert not any(hits), hits
+    # the worst case is a replayable scenario file with the same peak error
+    path = write_worst(campaign, result, tmp_path / "worst.toml")
+    sc = load_scenario(path)
+    ds = simulate(sc.loop, sc.command, list(sc.failures), t_final=sc.t_final, dt=sc.dt, save="metrics")
+    assert 0.29 - float(ds.error_max[0]) == pytest.approx(opt.robustness, abs=1e-12)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_dask_cluster_matches_local(campaign_file, local, tmp_path):
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    dask = [sys.executable, "-m", "dask"]
+    logs = [open(tmp_path / f"{name}.log", "w") for name in ("scheduler", "worker")]
+    procs = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              stdout=logs[0], stderr=subprocess.STDOUT)]  # fmt: skip
+    try:
+        worker = [*dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard"]
+        procs.append(subprocess.Popen(worker, stdout=logs[1], stderr=subprocess.STDOUT))
+        from distributed import Client
+
+        with Client(address, timeout="60s") as client:
+            client.wait_for_workers(1, timeout=60)
+        out = tmp_path / "results"
+        res = CliRunner().invoke(campaign_app, ["run", str(campaign_file), "--out", str(out), "--scheduler", address])
+        assert res.exit_code == 0, res.output
+        pd.testing.assert_frame_equal(ResultStore(out).read(), local[1])
+    finally:
+        for proc in reversed(procs):
+            proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        for log in logs:
+            log.close()
+
+
+def test_report_renders_in_headless_chromium(local, tmp_path):
+    from vadapt.campaign.report import render_report
+
+    store = local[0]
+    page = render_report(store.root, tmp_path / "report.html")
+    text = page.read_text()
+    figures = text.count('<img alt="')
+    assert figures == 2 + len(store.campaign().specs) and text.count('src="data:image/png;base64,') == figures
+    assert "http://" not in text and "https://" not in text
+    for needle in ("vadapt version", "fq", "omega_n", "Worst cases", "vadapt campaign run"):
+        assert needle in text
+    if CHROMIUM is None:
+        pytest.skip("chromium is not installed (apt-get install chromium); the report was written, not rendered")
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-quic",
+             "--no-first-run", "--disable-component-update", "--disable-sync", f"--user-data-dir={tmp_path / 'p'}"]
+    dom = subprocess.run([CHROMIUM, *flags, "--dump-dom", page.as_uri()], capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    body = re.search(r"<body[^>]*>", dom.stdout).group(0)
+    assert f'data-figures="{figures}"' in body and f'data-figures-loaded="{figures}"' in body, body
+    assert "data-errors" not in body, body
+    shot = tmp_path / "report.png"
+    subprocess.run([CHROMIUM, *flags, "--hide-scrollbars", "--window-size=1200,2400", f"--screenshot={shot}",
+                    page.as_uri()], capture_output=True, timeout=120, check=True)  # fmt: skip
+    from matplotlib.image import imread
+
+    pixels = imread(shot)[..., :3]
+    coloured = (pixels.max(axis=2) - pixels.min(axis=2)) > 0.3  # markers and lines of the failure maps
+    assert coloured.mean() > 0.002, coloured.mean()
