@@ -120,3 +120,22 @@ def test_design_json():
     assert "verification" in data
     bad = _run("design", str(example_path()), "--range", "lambda_scale=a:b")
     assert bad.exit_code == 2 and "NAME=LO:HI" in bad.output
+
+
+def test_trim_json_keys():
+    data = json.loads(_run("trim", "B747", "--mach", "0.3", "--altitude-m", "1000", "--json").output)
+    assert {"alpha_rad", "elevator_rad", "throttle", "short_period", "modes"} <= set(data)
+    assert set(data["short_period"]) == {"L_alpha", "L_q", "M_alpha", "M_q", "M_delta"}
+    assert 0.12 < data["alpha_rad"] < 0.17  # about 8.6 deg, as measured before issue 5
+    bad = _run("trim", "NoSuchPlane")
+    assert bad.exit_code == 2 and "Traceback" not in bad.output
+
+
+def test_jsbsim_scenario_severe_failure():
+    path = _example("b747_severe.toml")
+    ad = json.loads(_run("simulate", path, "--json").output)
+    nom = json.loads(_run("simulate", path, "--json", "--baseline").output)
+    assert ad["diverged"] is False and nom["diverged"] is True
+    assert ad["error_final"] < 0.05
+    res = _run("rlas", path)
+    assert res.exit_code == 2 and "linear scenarios" in res.output

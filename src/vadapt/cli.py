@@ -33,6 +33,18 @@ def _fail(exc: Exception) -> None:
     raise typer.Exit(2)
 
 
+def _linear(sc):
+    """The scenario, or a one-line error for a JSBSim scenario (these commands need the linear model)."""
+    from vadapt.scenario import JSBSimScenario
+
+    if isinstance(sc, JSBSimScenario):
+        raise VadaptError(
+            f"{sc.name}: this command analyses linear scenarios; a [plant] kind = 'jsbsim' scenario "
+            "can only be simulated (its RLAS comes from the design model: vadapt reproduce chapter3_nonlinear)"
+        )
+    return sc
+
+
 def _num(v: float) -> float | None:
     v = float(v)
     return v if np.isfinite(v) else None
@@ -46,16 +58,27 @@ def simulate(
     baseline: Annotated[bool, typer.Option(help="Simulate the fixed-gain baseline instead.")] = False,
 ) -> None:
     """Simulate a scenario; print its tracking-error metrics."""
-    from vadapt.scenario import load_scenario
-    from vadapt.sim.simulate import save_trajectory
+    from vadapt.scenario import JSBSimScenario, load_scenario
+    from vadapt.sim.simulate import save_trajectory, trajectory_metrics
     from vadapt.sim.simulate import simulate as run
 
     try:
         sc = load_scenario(scenario)
-        loop = sc.baseline if baseline else sc.loop
-        ds = run(loop, sc.command, list(sc.failures), t_final=sc.t_final, dt=sc.dt,
-                 save="full" if out else "metrics", save_every=sc.save_every,
-                 divergence_bound=sc.divergence_bound)  # fmt: skip
+        if isinstance(sc, JSBSimScenario):
+            ds = sc.run(baseline=baseline)
+            t_from = sc.failure[0] if sc.failure else 0.0
+            met = trajectory_metrics(ds, t_from)
+            sat = {}
+            horizon = float(ds.time.values[-1])
+        else:
+            loop = sc.baseline if baseline else sc.loop
+            ds = run(loop, sc.command, list(sc.failures), t_final=sc.t_final, dt=sc.dt,
+                     save="full" if out else "metrics", save_every=sc.save_every,
+                     divergence_bound=sc.divergence_bound)  # fmt: skip
+            t_from = float(ds.metrics_from[0])
+            met = {k: float(ds[k][0]) for k in ("error_rms", "error_max", "error_final")}
+            sat = dict(zip(ds.input.values.tolist(), ds.saturated_fraction[0].values.tolist(), strict=True))
+            horizon = float(ds.attrs["t_final_s"])
         if out:
             save_trajectory(ds, str(out))
     except VadaptError as exc:
@@ -65,14 +88,11 @@ def simulate(
         "controller": "baseline (fixed gains)" if baseline else "adaptive",
         "diverged": bool(ds.diverged[0]),
         "t_diverged": _num(ds.t_diverged[0]),
-        "t_final": float(ds.attrs["t_final_s"]),
-        "metrics_from": float(ds.metrics_from[0]),
-        "error_rms": _num(ds.error_rms[0]),
-        "error_max": _num(ds.error_max[0]),
-        "error_final": _num(ds.error_final[0]),
-        "saturated_fraction": dict(zip(ds.input.values.tolist(),
-                                       ds.saturated_fraction[0].values.tolist(), strict=True)),
-    }  # fmt: skip
+        "t_final": horizon,
+        "metrics_from": t_from,
+        **{k: _num(v) for k, v in met.items()},
+        "saturated_fraction": sat,
+    }
     if json_out:
         typer.echo(json.dumps(result, indent=2))
         return
@@ -99,7 +119,7 @@ def _rlas_result(scenario: Path, theta_xc: str | None, delta_c: float | None) ->
     from vadapt.analysis.specs import get_spec
     from vadapt.scenario import load_scenario
 
-    sc = load_scenario(scenario)
+    sc = _linear(load_scenario(scenario))
     dc = delta_c if delta_c is not None else sc.rlas.delta_c[0]
     plant = final_plant(sc.loop, sc.failures)
     info: dict = {}
@@ -228,7 +248,7 @@ def bounds(
     from vadapt.scenario import load_scenario
 
     try:
-        sc = load_scenario(scenario)
+        sc = _linear(load_scenario(scenario))
         loop = sc.loop
         law, plant = loop.law, loop.plant
         sched = sc.command.to_schedule(sc.t_final, law.l)
@@ -262,6 +282,32 @@ def bounds(
 
 
 @app.command()
+def trim(
+    aircraft: Annotated[str, typer.Argument(help="JSBSim aircraft name.")] = "B747",
+    mach: Annotated[float, typer.Option("--mach", help="Mach number.")] = 0.3,
+    altitude_m: Annotated[float, typer.Option("--altitude-m", help="Altitude (m).")] = 1000.0,
+    json_out: JsonFlag = False,
+) -> None:
+    """Trim a JSBSim aircraft; print trim values, short-period derivatives and modes."""
+    from vadapt.plants.jsbsim_plant import trim_json
+
+    try:
+        res = trim_json(aircraft, mach, altitude_m)
+    except VadaptError as exc:
+        _fail(exc)
+    if json_out:
+        typer.echo(json.dumps(res, indent=2, default=float))
+        return
+    console.print(f"[bold]{aircraft}[/bold] trimmed at Mach {mach:g}, {altitude_m:g} m")
+    console.print(f"alpha = {res['alpha_rad']:.4f} rad, elevator = {res['elevator_rad']:.4f} rad, "
+                  f"throttle = {res['throttle']:.3f} (0-1)")  # fmt: skip
+    sp = res["short_period"]
+    console.print("short period: " + ", ".join(f"{k} = {v:.4f}" for k, v in sp.items())
+                  + " (1/s; M_alpha 1/s^2, M_delta 1/s^2 per rad)")  # fmt: skip
+    console.print_json(json.dumps(res["modes"], default=float))
+
+
+@app.command()
 def design(
     scenario: Path,
     spec: Annotated[str, typer.Option("--spec", help="Spec name: thesis-3.10 or mil-f-8785c-A1 ...")] = "thesis-3.10",
@@ -280,7 +326,7 @@ def design(
     from vadapt.scenario import load_scenario
 
     try:
-        sc = load_scenario(scenario)
+        sc = _linear(load_scenario(scenario))
         box = {}
         for item in ranges or []:
             name, _, span = item.partition("=")

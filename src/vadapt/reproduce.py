@@ -10,6 +10,7 @@ from vadapt.experiments.summary import SummaryRow, write_summary
 
 CHAPTERS = {
     "chapter3": "vadapt.experiments.chapter3",
+    "chapter3_nonlinear": "vadapt.experiments.chapter3_nonlinear",
     "chapter4": "vadapt.experiments.chapter4",
     "chapter5": "vadapt.experiments.chapter5",
     "chapter6": "vadapt.experiments.rate_limits",
@@ -23,8 +24,12 @@ def chapters_for(target: str) -> list[str]:
         return list(CHAPTERS)
     if target in CHAPTERS:
         return [target]
-    if target.startswith("fig") and f"chapter{target[3:].split('-')[0]}" in CHAPTERS:
-        return [f"chapter{target[3:].split('-')[0]}"]
+    if target.startswith("fig"):
+        chapter, _, number = target[3:].partition("-")
+        if chapter == "3" and number.split("_")[0].isdigit() and int(number.split("_")[0]) >= 8:
+            return ["chapter3_nonlinear"]  # figs 3-8 to 3-17: the JSBSim aircraft
+        if f"chapter{chapter}" in CHAPTERS:
+            return [f"chapter{chapter}"]
     raise ScenarioError(
         f"nothing to reproduce for {target!r}; use 'all', one of {sorted(CHAPTERS)} or a figure "
         "name like 'fig3-4'"

@@ -70,6 +70,66 @@ class Scenario:
         return replace(self, loop=closed_loop(self.loop.plant, new_law))
 
 
+@dataclass(frozen=True)
+class JSBSimScenario:
+    """``[plant] kind = "jsbsim"``: the section 3.5-3.7 design flown on a JSBSim aircraft.
+
+    The aircraft is trimmed at ``mach`` / ``altitude_m``, identified, and given the LQ-PI +
+    adaptive design of :mod:`vadapt.experiments.chapter3_nonlinear`; ``controller`` picks the
+    adaptive loop or the nominal LQ-PI loop; one short-period failure (3.1) may be injected.
+    """
+
+    name: str
+    aircraft: str
+    mach: float
+    altitude_m: float
+    controller: str
+    command: Command
+    failure: tuple[float, ShortPeriodUncertainty] | None
+    t_final: float
+    description: str = ""
+
+    def run(self, *, baseline: bool = False):
+        """Trim, design, fly; return the trajectory (an xarray.Dataset like :func:`simulate`'s)."""
+        from vadapt.experiments.chapter3_nonlinear import make_design, run_jsbsim
+        from vadapt.plants.jsbsim_plant import JSBSimPlant
+
+        plant = JSBSimPlant(self.aircraft)
+        plant.trim(self.mach, self.altitude_m)
+        design = make_design(plant)
+        loop = design.nominal if baseline or self.controller == "nominal" else design.adaptive
+        return run_jsbsim(plant, loop.law, self.command, self.t_final, self.failure)
+
+
+def _jsbsim(top: _Table, pt: _Table, name: str, description: str) -> JSBSimScenario:
+    aircraft = pt.get("aircraft", "B747", kind=str)
+    mach, alt = pt.number("mach", 0.3), pt.number("altitude_m", 1000.0)
+    pt.done()
+    ctl = _Table(top.get("controller", {}, kind=dict), "controller")
+    kind = ctl.get("kind", "adaptive", kind=str)
+    ctl.done()
+    if kind not in ("adaptive", "nominal"):
+        raise ScenarioError(f"key 'controller.kind' = {kind!r}; use 'adaptive' or 'nominal'")
+    ct = _Table(top.get("command", {"kind": "constant", "value": 0.0}, kind=dict), "command")
+    command = _command(ct, ("delta_c",))
+    ct.done()
+    items = top.get("failures", [], kind=list)
+    if len(items) > 1:
+        raise ScenarioError("a jsbsim scenario takes at most one [[failures]] entry")
+    failure = None
+    for raw in items:
+        t = _Table(raw, "failures[0]")
+        unc = ShortPeriodUncertainty(**{k: t.number(k, getattr(ShortPeriodUncertainty(), k))
+                                        for k in _SP_UNCERTAINTY})  # fmt: skip
+        failure = (t.number("time"), unc)
+        t.done()
+    st = _Table(top.get("simulation", {}, kind=dict), "simulation")
+    t_final = st.number("t_final", 30.0)
+    st.done()
+    top.done()
+    return JSBSimScenario(name, aircraft, mach, alt, kind, command, failure, t_final, description)
+
+
 class _Table:
     """A TOML table that remembers which keys were read, to reject unknown ones."""
 
@@ -313,8 +373,8 @@ def _transport(top: _Table, pt: _Table) -> tuple[ClosedLoop, ClosedLoop, dict]:
     return builders[kind](), nominal_loop(model), {"model": "transport", "transport": model}
 
 
-def parse_scenario(data: dict, *, name: str = "scenario") -> Scenario:
-    """Build a :class:`Scenario` from a parsed TOML document."""
+def parse_scenario(data: dict, *, name: str = "scenario") -> Scenario | JSBSimScenario:
+    """Build a :class:`Scenario` (or a :class:`JSBSimScenario`) from a parsed TOML document."""
     try:
         return _parse(data, name)
     except ScenarioError:
@@ -328,6 +388,10 @@ def _parse(data: dict, name: str) -> Scenario:
     title = top.get("name", name, kind=str)
     description = top.get("description", "", kind=str)
     pt = _Table(top.get("plant", {}, kind=dict), "plant")
+    if pt.get("kind", "linear", kind=str) == "jsbsim":
+        return _jsbsim(top, pt, title, description)
+    if pt.data.get("kind", "linear") != "linear":
+        raise ScenarioError(f"key 'plant.kind' = {pt.data['kind']!r}; use 'linear' (default) or 'jsbsim'")
     if pt.data.get("model") == "transport":
         pt.get("model")
         loop, baseline, info = _transport(top, pt)
@@ -361,7 +425,7 @@ def _parse(data: dict, name: str) -> Scenario:
                     rlas, description)  # fmt: skip
 
 
-def load_scenario(path: str | Path) -> Scenario:
+def load_scenario(path: str | Path) -> Scenario | JSBSimScenario:
     """Read and validate a TOML scenario file."""
     path = Path(path)
     if not path.is_file():

@@ -295,3 +295,15 @@ def save_trajectory(ds: xr.Dataset, path: str) -> None:
 def load_trajectory(path: str) -> xr.Dataset:
     """Read a trajectory written by :func:`save_trajectory`."""
     return xr.load_dataset(path, engine="h5netcdf")
+
+
+def trajectory_metrics(ds: xr.Dataset, t_from: float, scenario: int = 0) -> dict[str, float]:
+    """``error_rms``, ``error_max``, ``error_final`` of ``||x - x_m||_2`` from ``t_from`` on, for a
+    saved trajectory (plants stepped from Python, such as JSBSim); NaN samples are dropped."""
+    e = np.linalg.norm((ds.x - ds.x_m).isel(scenario=scenario).values, axis=1)
+    keep = (ds.time.values >= t_from - 1e-12) & np.isfinite(e)
+    e = e[keep]
+    if e.size == 0:
+        return {"error_rms": float("nan"), "error_max": float("nan"), "error_final": float("nan")}
+    final = float("nan") if bool(ds.diverged[scenario]) else float(e[-1])
+    return {"error_rms": float(np.sqrt(np.mean(e**2))), "error_max": float(e.max()), "error_final": final}

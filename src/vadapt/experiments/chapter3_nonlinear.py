@@ -1,0 +1,488 @@
+"""Thesis sections 3.5-3.7 on a nonlinear 6-DoF aircraft: JSBSim's Boeing 747 (figs 3-8 to 3-17).
+
+The design is redone for this aircraft (its short period is slower than the thesis's, 3.2):
+
+1. trim at Mach 0.3, 1000 m and identify the short-period model (3.3) (:mod:`vadapt.plants.jsbsim_plant`);
+2. LQ-PI nominal controller (3.11)-(3.12) with the thesis's weights ``Q = diag(1, 1, 10)``, ``R = 1``;
+3. adaptive augmentation (3.13) and RLAS (3.14): ``Gamma`` and ``Q`` chosen (docs/jsbsim.md) so that the
+   RLAS meets (3.10) over the square wave's command levels, both with ``theta_xc = 0`` and with
+   ``theta_xc`` read from a simulation of the design model (fig 2-1);
+4. moderate and severe failures at t = 7 s under two elevator doublets (figs 3-8 to 3-11); the
+   random-amplitude square wave under the severe failure (from t = 0) against the RLAS at 0-5 s and
+   80-85 s (figs 3-12 to 3-17), and the phugoid's effect on ``q``.
+
+:func:`run_jsbsim` is the closed loop: JSBSim stepped from Python with the one compiled adaptive law
+(:meth:`vadapt.control.law.AdaptiveLaw.evaluate`). Values the thesis prints for its own aircraft are
+shown beside ours in the summary; they are not expected to agree (different aircraft).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from vadapt.analysis.modes import Mode, modal_table
+from vadapt.analysis.rlas import RLAS, estimate_theta_xc, rlas
+from vadapt.analysis.specs import get_spec
+from vadapt.control.commands import Command, Constant, Doublets, SquareWave
+from vadapt.control.law import AdaptiveLaw, adaptive_law
+from vadapt.control.nominal import ideal_gains, lq_pi
+from vadapt.errors import ModelError
+from vadapt.experiments.plotting import figure, save
+from vadapt.experiments.summary import SummaryRow
+from vadapt.models.gains import NominalGains, adaptive_gains
+from vadapt.models.plant import ReferenceModel
+from vadapt.models.validation import Array
+from vadapt.plants.failures import ParameterChange
+from vadapt.plants.jsbsim_plant import JSBSimPlant, Linearisation, TrimPoint
+from vadapt.plants.short_period import (
+    ShortPeriodDerivatives,
+    ShortPeriodUncertainty,
+    short_period_failure,
+    short_period_matrices,
+    short_period_plant,
+)
+from vadapt.sim.closed_loop import ClosedLoop, closed_loop
+from vadapt.sim.layout import StateLayout
+from vadapt.sim.simulate import simulate
+
+SECTION = "Chapter 3: nonlinear 6-DoF aircraft (3.5-3.7), JSBSim B747"
+AIRCRAFT = "B747"
+MACH = 0.3
+ALTITUDE_M = 1000.0
+Q_J = (1.0, 1.0, 10.0)  # LQ-PI weights (3.11)-(3.12), the thesis's
+R_J = 1.0
+GAMMA = 2000.0 * np.array([1.0, 1.0, 1.0, 0.01, 1e-5])  # rates of (2.6) for omega = [alpha, q, e_I, delta_c, 1]
+Q_LYAP = (0.2, 1.0, 2.0)  # Lyapunov weight of (2.6)
+MODERATE = ShortPeriodUncertainty(lambda_alpha=1.0, lambda_q=1.0, lambda_delta=0.5, d_trm=-0.05)
+SEVERE = ShortPeriodUncertainty(lambda_alpha=-0.226, lambda_q=-1.0, lambda_delta=0.5, d_trm=-0.1)
+T_FAIL = 7.0  # s
+DOUBLETS = Doublets(amplitude=0.03, width=2.0, starts=(2.0, 20.0))  # alpha command: rad, s, s
+SQUARE = SquareWave(amplitude=0.03, period=10.0, seed=3)  # alpha command: rad, s
+T_DOUBLETS = 40.0  # s
+T_SQUARE = 100.0  # s
+WINDOW = 5.0  # s, RLAS verification windows (figs 3-14 to 3-17)
+MISMATCH_T1 = (0.0, 20.0, 40.0, 60.0, 80.0)  # s, square-wave windows (each starts at a switch)
+STEP = Constant(0.02)  # rad, constant alpha command of the Theorem 2.2 check
+STEP_T1 = (2.0, 5.0, 10.0, 20.0, 40.0)  # s
+T_STEP = 45.0  # s
+DIVERGENCE_RAD = 0.25  # |alpha - alpha_trim| beyond which a run is a departure
+LAYOUT = StateLayout(n=3, m=1, l=1)
+STATES = ("alpha", "q", "e_I")
+
+
+@dataclass(frozen=True)
+class Design:
+    """The design of 3.5-3.7 for one trimmed aircraft.
+
+    ``adaptive`` and ``nominal`` are the loops on the identified short-period model with the
+    integrator (3.11) (the design model); their laws are the ones flown on the nonlinear aircraft.
+    """
+
+    trim: TrimPoint
+    linear: Linearisation
+    dt: float
+    k_x: Array
+    adaptive: ClosedLoop
+    nominal: ClosedLoop
+
+    @property
+    def derivatives(self) -> ShortPeriodDerivatives:
+        """Identified short-period derivatives (1/s, per rad)."""
+        return self.linear.short_period
+
+    def failure(self, unc: ShortPeriodUncertainty, time: float) -> ParameterChange:
+        """``unc`` of (3.1) at ``time`` (s) as a failure of the design model."""
+        return short_period_failure(time, unc, self.derivatives, integrator=True)
+
+
+def trimmed_plant() -> JSBSimPlant:
+    """A fresh B747 trimmed at Mach 0.3, 1000 m, flaps up (and identified)."""
+    plant = JSBSimPlant(AIRCRAFT)
+    plant.trim(MACH, ALTITUDE_M)
+    return plant
+
+
+def make_design(plant: JSBSimPlant) -> Design:
+    """LQ-PI (3.11)-(3.12) on the identified model (3.3), reference model (3.12), adaptive law (3.13)."""
+    der = plant.identified.short_period
+    A_sp, b_sp = short_period_matrices(der, ShortPeriodUncertainty())
+    A_aug, b_aug, k_x = lq_pi(A_sp, b_sp, Q_J, R_J)
+    reference = ReferenceModel(A_aug + np.outer(b_aug, k_x), np.array([[0.0], [0.0], [-1.0]]), ("delta_c",))
+    nominal = NominalGains(k_x.reshape(1, -1), np.zeros((1, 1)))
+    model = short_period_plant(der, integrator=True)
+
+    def loop(adaptive: bool) -> ClosedLoop:
+        gains = adaptive_gains(B_s=b_aug, n_commands=1, Q=Q_LYAP, Gamma=GAMMA, adaptive=adaptive)
+        return closed_loop(model, adaptive_law(reference, gains, nominal))
+
+    return Design(plant.trim_point, plant.identified, plant.dt, k_x, loop(True), loop(False))
+
+
+def run_jsbsim(
+    plant: JSBSimPlant,
+    law: AdaptiveLaw,
+    command: Command,
+    t_final: float,
+    failure: tuple[float, ShortPeriodUncertainty] | None = None,
+) -> xr.Dataset:
+    """Fly ``law`` on the trimmed ``plant`` (section 3.6), stepping JSBSim from Python.
+
+    Per JSBSim step ``dt``: ``x = [alpha - alpha_trim, q, e_I]`` and the command (its mid-step value,
+    as in :func:`vadapt.sim.simulate.simulate`) are held; :meth:`AdaptiveLaw.evaluate` gives the
+    elevator perturbation ``u`` (held over the step) and the law's state derivative, integrated by RK4
+    with ``x`` held; the integrator state (3.11) ``e_I_dot = alpha - delta_c`` is integrated by the
+    trapezoid rule over the step. ``failure = (time, unc)`` is injected in JSBSim at ``time``.
+    A run whose ``|alpha - alpha_trim|`` exceeds 0.25 rad (or turns non-finite) stops there and is
+    flagged ``diverged``; later samples are NaN. ``plant`` must be trimmed and not yet flown.
+
+    Returns a Dataset like :func:`vadapt.sim.simulate.simulate`'s (``x``, ``x_m``, ``theta``, ``u``,
+    ``r``; one scenario) plus ``airspeed`` (m/s), ``pitch`` (rad), ``altitude`` (m), ``elevator``
+    (surface position, rad).
+    """
+    if plant.time != 0.0:
+        raise ModelError(f"the plant has already flown {plant.time:g} s; give a freshly trimmed JSBSimPlant")
+    if failure is not None:
+        plant.schedule_failure(failure[1], failure[0])
+    dt = plant.dt
+    steps = round(t_final / dt)
+    schedule = command.to_schedule(steps * dt, 1)
+    time = np.arange(steps + 1) * dt
+    Z = np.full((steps + 1, LAYOUT.size), np.nan)
+    extra = np.full((steps + 1, 5), np.nan)  # u, airspeed, pitch, altitude, elevator
+    s = law.initial_state()
+    x = np.r_[plant.short_period_state(), 0.0]
+    t_div = np.nan
+    for k in range(steps + 1):
+        V, _, pitch, _ = plant.state()
+        r = schedule(time[k] + 0.5 * dt)
+        u, _, k1 = law.evaluate(x, r, s)
+        Z[k] = np.r_[x, s]
+        extra[k] = (u[0], V, pitch, plant.altitude_m, plant.elevator_rad)
+        if not (np.isfinite(x[0]) and abs(x[0]) <= DIVERGENCE_RAD):
+            t_div = time[k]
+            break
+        if k == steps:
+            break
+        k2 = law.evaluate(x, r, s + 0.5 * dt * k1)[2]
+        k3 = law.evaluate(x, r, s + 0.5 * dt * k2)[2]
+        k4 = law.evaluate(x, r, s + dt * k3)[2]
+        s = s + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        plant.step(float(u[0]))
+        sp = plant.short_period_state()
+        x = np.r_[sp, x[2] + dt * (0.5 * (x[0] + sp[0]) - r[0])]
+    dims = ("scenario", "time")
+    data = {
+        "x": (("scenario", "time", "state"), Z[None, :, LAYOUT.x]),
+        "x_m": (("scenario", "time", "state"), Z[None, :, LAYOUT.x_m]),
+        "theta": (("scenario", "time", "input", "regressor"), LAYOUT.theta_of(Z)[None]),
+        "u": (("scenario", "time", "input"), extra[None, :, :1]),
+        "r": (("scenario", "time", "command"), schedule(np.minimum(time + 0.5 * dt, steps * dt))[None]),
+        "airspeed": (dims, extra[None, :, 1]),
+        "pitch": (dims, extra[None, :, 2]),
+        "altitude": (dims, extra[None, :, 3]),
+        "elevator": (dims, extra[None, :, 4]),
+        "diverged": ("scenario", np.array([int(np.isfinite(t_div))], dtype=np.int8)),
+        "t_diverged": ("scenario", np.array([t_div])),
+    }
+    coords = {"scenario": [0], "time": time, "state": list(STATES), "input": ["delta"],
+              "command": ["delta_c"], "regressor": [*STATES, "delta_c", "1"]}  # fmt: skip
+    ds = xr.Dataset(data, coords=coords)
+    ds.attrs |= {"dt_s": dt, "aircraft": plant.aircraft,
+                 "failure": "none" if failure is None else f"{failure[1]} at t = {failure[0]:g} s"}  # fmt: skip
+    return ds
+
+
+def closed_loop_phugoid(design: Design) -> Mode:
+    """Phugoid of the 4-state model (section 3.5) under the LQ-PI loop (3.11): alpha held, V and theta free."""
+    A, B = design.linear.A, design.linear.B[:, 0]
+    A5 = np.zeros((5, 5))
+    A5[:4, :4] = A
+    A5[4, 1] = 1.0  # e_I_dot = alpha
+    A5[:4] += np.outer(B, design.k_x @ np.eye(5)[[1, 3, 4]])  # delta = k_x^T [alpha, q, e_I]
+    return next(m for m in modal_table(np.linalg.eigvals(A5)) if m.kind == "oscillatory")
+
+
+def _fmt(v) -> str:
+    return "[" + ", ".join(f"{x:.4g}" for x in np.ravel(v)) + "]"
+
+
+def _modes(modes: list[Mode]) -> str:
+    return "; ".join(m.describe() for m in modes)
+
+
+def _outcome(ds: xr.Dataset, t0: float) -> str:
+    """Divergence time, or the alpha tracking error after ``t0`` (rad)."""
+    if int(ds.diverged[0]):
+        return f"diverged (|alpha - alpha_trim| > {DIVERGENCE_RAD} rad) at t = {float(ds.t_diverged[0]):.1f} s"
+    e = (ds.x - ds.x_m).sel(state="alpha", time=slice(t0, None))[0].values
+    return (
+        f"tracks: RMS(alpha - alpha_m) = {np.sqrt(np.mean(e**2)):.2e} rad, max {np.abs(e).max():.2e} rad after {t0:g} s"
+    )
+
+
+def _theta_star(design: Design, failure: ParameterChange) -> Array:
+    """Ideal gains ``Theta*`` (3.13) of the design model after ``failure``."""
+    law = design.adaptive.law
+    return ideal_gains(failure.apply(design.adaptive.plant), law.reference, law.nominal)
+
+
+def _theta_xc(design: Design, ds: xr.Dataset, failure: ParameterChange, at: float) -> Array:
+    """``Theta_x(at) - Theta_x*`` (1 x 3) of a trajectory: fig 2-1's estimate of ``theta_xc``."""
+    return (ds.theta.isel(scenario=0).sel(time=at, method="nearest").values - _theta_star(design, failure))[:, :3]
+
+
+def _window(ds: xr.Dataset, t1: float) -> xr.Dataset:
+    return ds.isel(scenario=0).sel(time=slice(t1 - 1e-9, t1 + WINDOW + 1e-9))
+
+
+def _rlas_states(design: Design, model: RLAS, ds: xr.Dataset, failure: ParameterChange, t1: float) -> Array:
+    """``x_m + e_rlas`` over the window from ``t1``: the RLAS started from the trajectory (section 2.6)."""
+    win = _window(ds, t1)
+    t = win.time.values
+    delta0 = (win.theta.values[0] - _theta_star(design, failure)) @ model.omega_mc
+    return win.x_m.values + model.propagate((win.x - win.x_m).values[0], delta0, t - t[0])
+
+
+def _mismatch(design: Design, ds: xr.Dataset, failure: ParameterChange, theta_xc: Array, t1: float) -> str:
+    """Section 2.6 / :func:`vadapt.analysis.rlas.verify` on one window: relative and RMS mismatch of ``e``."""
+    level = float(ds.r.sel(time=t1, method="nearest")[0, 0])
+    model = rlas(design.adaptive, level, plant=failure.apply(design.adaptive.plant), theta_xc=theta_xc)
+    win = _window(ds, t1)
+    miss = win.x.values - _rlas_states(design, model, ds, failure, t1)
+    rel = np.linalg.norm(miss) / np.linalg.norm((win.x - win.x_m).values)
+    return f"t1 = {t1:g} s: {rel:.0%} ({np.sqrt(np.mean(np.sum(miss**2, axis=1))):.1e})"
+
+
+def _plot(out_dir: Path, name: str, title: str, ylabel: str, lines: list[tuple]) -> Path:
+    """One figure of ``(t, y, style, label)`` lines."""
+    fig, ax = figure()
+    ax = ax[0, 0]
+    for t, y, style, label in lines:
+        ax.plot(t, y, style, label=label, lw=1.2)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return save(fig, out_dir, name, title)
+
+
+def _dominant_frequency(t: Array, y: Array) -> float:
+    """Frequency (rad/s) of the periodogram peak of ``y`` in 0.03-0.4 rad/s (mean removed)."""
+    w = np.linspace(0.03, 0.4, 741)
+    power = np.abs(np.exp(-1j * np.outer(w, t)) @ (y - y.mean())) ** 2
+    return float(w[np.argmax(power)])
+
+
+def _identification_rows(plant: JSBSimPlant, design: Design, row) -> None:
+    trim, der, lin = design.trim, design.derivatives, design.linear
+    row("trim (Mach 0.3, 1000 m, gear up, flaps 0): alpha, elevator, throttle", "trimmed wings level",
+        f"alpha = {trim.alpha_rad:.4f} rad, elevator = {trim.elevator_rad:.4f} rad, throttle = "
+        f"{trim.throttle:.3f} (0-1), V = {trim.airspeed_mps:.1f} m/s", "JSBSim full trim (do_trim(1))")  # fmt: skip
+    row("short-period derivatives L_alpha, L_q, M_alpha, M_q (1/s), M_delta (1/s^2 per rad)",
+        "0.6582, -0.9705, -3.3105, -1.4741, -3.6764 (the thesis's aircraft)",
+        f"{der.L_alpha:.4f}, {der.L_q:.4f}, {der.M_alpha:.4f}, {der.M_q:.4f}, {der.M_delta:.4f}",
+        "central differences of JSBSim's state derivatives at trim; another aircraft")  # fmt: skip
+    ref = plant.jsbsim_linearisation()
+    row("linearisation vs jsbsim.FGLinearization (4-state A, B in SI)", "not applicable",
+        f"max |difference| = {np.abs(lin.A - ref.A).max():.1e} (A), {np.abs(lin.B - ref.B).max():.1e} (B)",
+        "x = [V m/s, alpha rad, theta rad, q rad/s], elevator in rad")  # fmt: skip
+    ph = lin.modes()["phugoid"]
+    row(
+        "phugoid mode (4-state model, open loop)",
+        "omega_n = 0.122 rad/s (cycle 51.5 s)",
+        f"omega_n = {ph['omega_n']:.3f} rad/s, zeta = {ph['zeta']:.3f} (cycle {2 * np.pi / ph['omega_n']:.1f} s)",
+    )
+    row(
+        "short-period mode (4-state model / approximation (3.3))",
+        "not printed",
+        f"{_modes(lin.longitudinal_modes[-1:])} / {_modes(lin.short_period_modes)}",
+    )
+    row(
+        "LQ-PI gain k_x (3.11)-(3.12), Q = diag(1, 1, 10), R = 1",
+        "[1.2996, 0.5305, 3.1623]",
+        _fmt(design.k_x),
+        "on the B747's short-period model (ERRATA 10); delta = k_x^T [alpha, q, e_I]",
+    )
+    row(
+        "reference model (3.12) modes",
+        "not printed",
+        _modes(modal_table(np.linalg.eigvals(design.adaptive.law.reference.A_m))),
+    )
+
+
+def _design_rows(design: Design, fail0: ParameterChange, theta_xc: Array, row) -> None:
+    plant_sev = fail0.apply(design.adaptive.plant)
+    spec = get_spec("thesis-3.10")
+    row("adaptive design Gamma, Q (2.6)", "Gamma = 100 diag(1, 1, 1, 1, 0.0035), Q = diag(10, 0.5, 0.5)",
+        f"Gamma = 2000 diag(1, 1, 1, 0.01, 1e-5), Q = diag{Q_LYAP}",
+        "omega = [alpha, q, e_I, delta_c, 1]; RLAS in (3.10) at both command levels with theta_xc = 0 and "
+        "iterated, and the JSBSim loop survives the severe failure (docs/jsbsim.md)")  # fmt: skip
+    cases = (
+        ("theta_xc = 0", None),
+        (f"theta_xc = {_fmt(theta_xc)} (fig 2-1: square-wave run of the design model, t = 100 s)", theta_xc),
+    )
+    for label, th in cases:
+        for dc in (0.25 * SQUARE.amplitude, SQUARE.amplitude):
+            model = rlas(design.adaptive, dc, plant=plant_sev, theta_xc=th)
+            verdict = "pass" if spec.check(model.modes)["pass"] else "FAIL"
+            row(f"RLAS modes (3.14), severe failure, delta_c = {dc:g} rad, {label}",
+                "zeta = 0.492, omega_n = 1.48 rad/s, tau = 0.294 s and 124.8 s", _modes(model.modes),
+                f"{spec.name}: {verdict}")  # fmt: skip
+    est = estimate_theta_xc(design.adaptive, SQUARE.amplitude, [fail0], dt=0.01)
+    model = rlas(design.adaptive, SQUARE.amplitude, plant=plant_sev, theta_xc=est.theta_xc)
+    verdict = "pass" if spec.check(model.modes)["pass"] else "FAIL"
+    row(f"RLAS modes, theta_xc from a constant command (estimate_theta_xc), delta_c = {SQUARE.amplitude:g} rad",
+        "not printed", _modes(model.modes),
+        f"theta_xc = {_fmt(est.theta_xc)}; {spec.name}: {verdict}. A constant command only teaches Theta along "
+        "Gamma omega_mc, so this theta_xc keeps most of the failure")  # fmt: skip
+
+
+def _doublets(design: Design, plant: JSBSimPlant, out_dir: Path, row) -> list[Path]:
+    """Figs 3-8 to 3-11: nominal vs adaptive, two doublets, moderate and severe failures at t = 7 s."""
+    figs = []
+    cases = ((MODERATE, "moderate", ("3-8", "3-9"), "1, 1, 0.5, 0.1563"),
+             (SEVERE, "severe", ("3-10", "3-11"), "-0.226, 0.470 (text: -0.470), 0.5, 0.2623"))  # fmt: skip
+    for unc, kind, nums, printed in cases:
+        row(f"{kind} failure at t = 7 s: lambda_alpha, lambda_q, lambda_delta, d_trm (rad)", printed,
+            f"{unc.lambda_alpha:g}, {unc.lambda_q:g}, {unc.lambda_delta:g}, {unc.d_trm:g}",
+            "d_trm as in (3.1), on the elevator perturbation; JSBSim channel lambda_delta (command + d) with "
+            f"d = {plant.channel_offset(unc):.4f} rad on the whole command (trim + perturbation)")  # fmt: skip
+        runs = {name: run_jsbsim(trimmed_plant(), loop.law, DOUBLETS, T_DOUBLETS, (T_FAIL, unc))
+                for name, loop in (("nominal", design.nominal), ("adaptive", design.adaptive))}  # fmt: skip
+        claim = {
+            "nominal": "similar to adaptive" if kind == "moderate" else "diverges",
+            "adaptive": "similar to nominal" if kind == "moderate" else "maintains stability and tracking",
+        }
+        for name, ds in runs.items():
+            row(
+                f"{kind} failure, doublets: {name} loop",
+                claim[name],
+                _outcome(ds, T_FAIL),
+                f"alpha-command doublets of {DOUBLETS.amplitude} rad, {DOUBLETS.width} s, at {DOUBLETS.starts} s",
+            )
+        ad, nom = runs["adaptive"], runs["nominal"]
+        t = ad.time.values
+        for num, (state, ylabel) in zip(nums, (("alpha", "alpha - alpha_trim [rad]"), ("q", "q [rad/s]")), strict=True):
+            lines = [(t, ad.x_m.sel(state=state)[0], "k--", "reference model"),
+                     (t, nom.x.sel(state=state)[0], ":", "nominal (nom)"),
+                     (t, ad.x.sel(state=state)[0], "-", "adaptive (ad)")]  # fmt: skip
+            if state == "alpha":
+                lines.append((t, ad.r[0, :, 0], "0.6", "command delta_c"))
+            figs.append(_plot(out_dir, f"fig{num}", f"Fig {num} (B747): {state}, {kind} failure at t = 7 s, "
+                              "two doublets", ylabel, lines))  # fmt: skip
+    return figs
+
+
+def _square_wave(design: Design, fail0: ParameterChange, theta_xc: Array, ds_lin: xr.Dataset, out_dir: Path,
+                 row) -> list[Path]:  # fmt: skip
+    """Figs 3-12 to 3-17, the RLAS mismatch per window, and the phugoid's effect on q."""
+    figs = []
+    runs = {name: run_jsbsim(trimmed_plant(), loop.law, SQUARE, T_SQUARE, (0.0, SEVERE))
+            for name, loop in (("nominal", design.nominal), ("adaptive", design.adaptive))}  # fmt: skip
+    ad = runs["adaptive"]
+    t = ad.time.values
+    for name, ds in runs.items():
+        row(f"square wave, severe failure from t = 0: {name} loop",
+            "unstable" if name == "nominal" else "adequate model following after ~5 s", _outcome(ds, 5.0),
+            f"alpha command: amplitude {SQUARE.amplitude} rad (magnitudes 25-100 %), period {SQUARE.period} s, "
+            f"seed {SQUARE.seed}")  # fmt: skip
+    states = (("alpha", "alpha - alpha_trim [rad]"), ("q", "q [rad/s]"))
+    for num, (state, ylabel) in zip(("3-12", "3-13"), states, strict=True):
+        figs.append(_plot(out_dir, f"fig{num}", f"Fig {num} (B747): {state}, square wave, severe failure",
+                          ylabel, [(t, ad.x_m.sel(state=state)[0], "k--", "reference model"),
+                                   (t, runs["nominal"].x.sel(state=state)[0], ":", "nominal (until it departs)"),
+                                   (t, ad.x.sel(state=state)[0], "-", "adaptive")]))  # fmt: skip
+    plant_sev = fail0.apply(design.adaptive.plant)
+    per_state = []
+    for t1, nums in ((0.0, ("3-14", "3-15")), (80.0, ("3-16", "3-17"))):
+        level = float(ad.r.sel(time=t1, method="nearest")[0, 0])
+        model = rlas(design.adaptive, level, plant=plant_sev, theta_xc=theta_xc)
+        x_rlas = _rlas_states(design, model, ad, fail0, t1)
+        win = _window(ad, t1)
+        for j, (num, (state, ylabel)) in enumerate(zip(nums, states, strict=True)):
+            e = (win.x - win.x_m).values[:, j]
+            per_state.append(
+                f"{t1:g}-{t1 + WINDOW:g} s {state}: "
+                f"{np.linalg.norm(win.x.values[:, j] - x_rlas[:, j]) / np.linalg.norm(e):.1%}"
+            )
+            figs.append(_plot(out_dir, f"fig{num}", f"Fig {num} (B747): {state}, {t1:g}-{t1 + WINDOW:g} s, RLAS at "
+                              f"delta_c = {level:.4f} rad", ylabel,
+                              [(win.time, win.x_m.sel(state=state), "k--", "reference model"),
+                               (win.time, x_rlas[:, j], "-.", "RLAS + reference"),
+                               (win.time, win.x.sel(state=state), "-", "adaptive (JSBSim)")]))  # fmt: skip
+    row("RLAS vs JSBSim per state, figs 3-14 to 3-17: ||x - x_rlas|| / ||x - x_m||",
+        "transient at 0-5 s (frequency right); close at 80-85 s, q offset from the phugoid", "; ".join(per_state),
+        "design theta_xc; RLAS at the window's command level, started from the JSBSim state")  # fmt: skip
+    for label, ds in (("JSBSim B747", ad), ("linear design model", ds_lin)):
+        row(f"RLAS vs {label}, square wave: ||e - e_rlas|| / ||e|| (RMS ||e - e_rlas||) over {WINDOW:g} s",
+            "RLAS frequency right at 0-5 s, tracks closely at 80-85 s",
+            "; ".join(_mismatch(design, ds, fail0, theta_xc, t1) for t1 in MISMATCH_T1),
+            "e = [alpha, q, e_I] - model (rad, rad/s, rad s); design theta_xc; RLAS at the window's command level "
+            "from the trajectory's state (2.6); each window starts at a command switch")  # fmt: skip
+    q_lin = ds_lin.x.sel(state="q")[0].interp(time=t).values
+    resid = ad.x.sel(state="q")[0].values - q_lin
+    keep = t >= 10.0
+    w_q = _dominant_frequency(t[keep], resid[keep])
+    w_v = _dominant_frequency(t[keep], ad.airspeed[0].values[keep])
+    ph_open = design.linear.modes()["phugoid"]["omega_n"]
+    ph_loop = closed_loop_phugoid(design)
+    row("phugoid seen in q (fig 3-13): periodogram peak of q(JSBSim) - q(design model) and of V, 10-100 s",
+        "omega_n = 0.122 rad/s, cycle 51.5 s, agrees with the oscillation in q",
+        f"q difference: {w_q:.3f} rad/s, V: {w_v:.3f} rad/s; phugoid of the linearised model {ph_open:.3f} rad/s "
+        f"open loop, {ph_loop.omega_n:.3f} rad/s (zeta {ph_loop.zeta:.3f}) with the LQ-PI alpha loop",
+        f"RMS of the q difference {np.sqrt(np.mean(resid[keep] ** 2)):.1e} rad/s; under two cycles in the record; "
+        "holding alpha moves the phugoid towards sqrt(2) g / V = "
+        f"{np.sqrt(2) * 9.80665 / design.trim.airspeed_mps:.3f} rad/s")  # fmt: skip
+    figs.append(_plot(out_dir, "fig3-13_phugoid", "B747: the phugoid in q, square wave, severe failure (adaptive)",
+                      "q [rad/s]", [(t, q_lin, "--", "design model (no phugoid)"), (t, ad.x.sel(state="q")[0], "-",
+                                    "JSBSim"), (t, resid, "k-", "difference")]))  # fmt: skip
+    figs.append(
+        _plot(
+            out_dir,
+            "fig3-13_airspeed",
+            "B747: airspeed, square wave, severe failure (adaptive)",
+            "V - V_trim [m/s]",
+            [(t, ad.airspeed[0] - design.trim.airspeed_mps, "-", "JSBSim")],
+        )
+    )
+    return figs
+
+
+def _step_check(design: Design, fail0: ParameterChange, row) -> None:
+    """Theorem 2.2 on both plants: constant command, severe failure from t = 0, windows after the step."""
+    est = estimate_theta_xc(design.adaptive, STEP.value, [fail0], dt=0.01)
+    runs = {
+        "JSBSim B747": run_jsbsim(trimmed_plant(), design.adaptive.law, STEP, T_STEP, (0.0, SEVERE)),
+        "linear design model": simulate(design.adaptive, STEP, [fail0], t_final=T_STEP, dt=design.dt),
+    }
+    for label, ds in runs.items():
+        row(f"RLAS vs {label}, constant delta_c = {STEP.value} rad: ||e - e_rlas|| / ||e|| (RMS ||e - e_rlas||) "
+            f"over {WINDOW:g} s", "converges to the RLAS (Theorem 2.2)",
+            "; ".join(_mismatch(design, ds, fail0, est.theta_xc, t1) for t1 in STEP_T1),
+            f"theta_xc = {_fmt(est.theta_xc)} (estimate_theta_xc); on JSBSim e keeps a residual the RLAS cannot "
+            "have (phugoid, nonlinearity), so the relative mismatch grows as e decays")  # fmt: skip
+
+
+def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
+    """Run 3.5-3.7 on the B747; write figures to ``out_dir``; return summary rows and figures."""
+    out_dir = Path(out_dir)
+    rows: list[SummaryRow] = []
+
+    def row(quantity: str, thesis: str, computed: str, notes: str = "") -> None:
+        rows.append(SummaryRow(SECTION, quantity, thesis, computed, notes))
+
+    plant = trimmed_plant()
+    design = make_design(plant)
+    _identification_rows(plant, design, row)
+    fail0 = design.failure(SEVERE, 0.0)
+    ds_lin = simulate(design.adaptive, SQUARE, [fail0], t_final=T_SQUARE, dt=design.dt)
+    theta_xc = _theta_xc(design, ds_lin, fail0, T_SQUARE)
+    _design_rows(design, fail0, theta_xc, row)
+    figs = _doublets(design, plant, out_dir, row)
+    figs += _square_wave(design, fail0, theta_xc, ds_lin, out_dir, row)
+    _step_check(design, fail0, row)
+    return rows, figs
