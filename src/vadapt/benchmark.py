@@ -176,10 +176,13 @@ def machine() -> dict:
     return {"cpu": model, "cores": os.cpu_count(), "python": platform.python_version()}
 
 
-def peak_memory_mb(batch: int) -> float:
-    """Peak RSS (MB) of a fresh process simulating ``batch`` scenarios, metrics only."""
+def peak_memory_mb(batch: int, t_final: float = 3.0) -> float:
+    """Peak RSS (MB) of a fresh process simulating ``batch`` scenarios, metrics only.
+
+    In metrics mode memory does not depend on the horizon, so a short one keeps this quick.
+    """
     code = ("import resource; from vadapt.benchmark import cases, run_vadapt; "
-            f"loop, cs = cases({batch}, seed=5); run_vadapt(loop, cs); "
+            f"loop, cs = cases({batch}, seed=5, t_final={t_final}); run_vadapt(loop, cs, t_final={t_final}); "
             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return int(out.stdout.strip().splitlines()[-1]) / 1024.0
@@ -275,17 +278,20 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, repeats: int = 3, quick: 
             "results": results, **extra}  # fmt: skip
 
 
+SCALING_HORIZON = 10.0  # s, horizon of the batch-size sweep
+
+
 def scaling(loop: ClosedLoop, *, quick: bool, out_dir: Path | None) -> dict:
-    """Seconds per scenario vs batch size (30 s horizon) and vs horizon (batch 1000)."""
+    """Seconds per scenario vs batch size (10 s horizon) and vs horizon (batch 200)."""
     batches = (1, 10, 100, 1000) if quick else (1, 10, 100, 1000, 10_000, 100_000)
     horizons = (10.0, 30.0, 100.0) if quick else (10.0, 30.0, 100.0, 300.0)
     by_batch, by_horizon = {}, {}
-    _, cs = cases(max(batches), seed=9)
+    _, cs = cases(max(batches), seed=9, t_final=SCALING_HORIZON)
     for b in batches:
-        t, _ = _timed(lambda b=b: run_vadapt(loop, cs[:b]), 1)
+        t, _ = _timed(lambda b=b: run_vadapt(loop, cs[:b], t_final=SCALING_HORIZON), 1)
         by_batch[b] = t[0] / b
     for h in horizons:
-        _, ch = cases(200 if quick else 1000, seed=11, t_final=h)
+        _, ch = cases(200, seed=11, t_final=h)
         t, _ = _timed(lambda ch=ch, h=h: run_vadapt(loop, ch, t_final=h), 1)
         by_horizon[h] = t[0] / len(ch)
     if out_dir is not None:
@@ -293,12 +299,12 @@ def scaling(loop: ClosedLoop, *, quick: bool, out_dir: Path | None) -> dict:
 
         fig, ax = figure(1, 2, width=10, height=3.6)
         ax[0, 0].loglog(list(by_batch), np.array(list(by_batch.values())) * 1e3, "o-")
-        ax[0, 0].set_xlabel("batch size [scenarios]")
+        ax[0, 0].set_xlabel(f"batch size [scenarios], {SCALING_HORIZON:g} s horizon")
         ax[0, 0].set_ylabel("time per scenario [ms]")
         ax[0, 1].plot(list(by_horizon), np.array(list(by_horizon.values())) * 1e3, "o-")
-        ax[0, 1].set_xlabel("horizon [s]")
+        ax[0, 1].set_xlabel("horizon [s], batch 200")
         ax[0, 1].set_ylabel("time per scenario [ms]")
-        save(fig, out_dir, "bench_scaling", "vadapt: cost vs batch size (30 s) and horizon")
+        save(fig, out_dir, "bench_scaling", "vadapt: cost per scenario vs batch size and horizon")
     return {"seconds_per_scenario_by_batch": {str(k): v for k, v in by_batch.items()},
             "seconds_per_scenario_by_horizon_s": {str(k): v for k, v in by_horizon.items()}}  # fmt: skip
 
@@ -325,9 +331,9 @@ def print_table(res: dict) -> None:
     for b, mb in res["peak_memory_mb"].items():
         con.print(f"peak memory, {b} scenarios, metrics only: {mb:.0f} MB")
     for k, v in res["scaling"]["seconds_per_scenario_by_batch"].items():
-        con.print(f"batch {k}: {v * 1e3:.3f} ms per scenario")
+        con.print(f"batch {k} ({SCALING_HORIZON:g} s horizon): {v * 1e3:.3f} ms per scenario")
     for k, v in res["scaling"]["seconds_per_scenario_by_horizon_s"].items():
-        con.print(f"horizon {k} s: {v * 1e3:.3f} ms per scenario")
+        con.print(f"horizon {k} s (batch 200): {v * 1e3:.3f} ms per scenario")
 
 
 def main(argv: list[str] | None = None) -> None:

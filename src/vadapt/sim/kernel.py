@@ -185,16 +185,16 @@ def rk4_batch(
                     Krn, umin, umax, sat_kind, adaptive, tsh, adapt_lambda, rate_max, rate_bw, work,
                     u_c, u, pu,
                 )  # fmt: skip
-                wa = dt / 3.0 if stage < 2 else dt / 6.0
-                wy = h2 if stage == 0 else dt
-                for j in range(N):
-                    for lane in range(L):
-                        acc[j, lane] += wa * kk[j, lane]
-                        if stage < 2:
+                if stage < 2:
+                    wy = h2 if stage == 0 else dt
+                    for j in range(N):
+                        for lane in range(L):
+                            acc[j, lane] += dt / 3.0 * kk[j, lane]
                             yt[j, lane] = y[j, lane] + wy * kk[j, lane]
-            for j in range(N):
-                for lane in range(L):
-                    y[j, lane] = acc[j, lane]
+                else:
+                    for j in range(N):
+                        for lane in range(L):
+                            y[j, lane] = acc[j, lane] + dt / 6.0 * kk[j, lane]
             # divergence: a non-finite entry makes the lane's sum of |y| non-finite
             for lane in range(L):
                 tot[lane] = 0.0
