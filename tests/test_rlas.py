@@ -126,3 +126,11 @@ def test_lyapunov_derivative_is_minus_eQe(sp):
     t = ds.time.values[1:-1]
     keep = np.abs((t + 2.5) % 5.0 - 2.5) > 0.01
     np.testing.assert_allclose(vdot[keep], expected[keep], atol=1e-5 + 1e-3 * np.abs(expected).max())
+
+
+def test_lq_gain_agrees_with_python_control():
+    import control as ct
+
+    A, b = short_period_matrices(ShortPeriodDerivatives(), ShortPeriodUncertainty(), integrator=True)
+    K, _, _ = ct.lqr(A, b.reshape(-1, 1), np.diag([1.0, 1.0, 10.0]), 1.0)
+    np.testing.assert_allclose(lq_state_feedback(A, b, [1.0, 1.0, 10.0], 1.0), -K, rtol=1e-9)

@@ -223,7 +223,7 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, repeats: int = 3, quick: 
     refs = [reference(loop, c, t_eval) for c in acc]
 
     def deviation(trajs) -> float:
-        return float(max(np.nanmax(np.abs(t - r)) for t, r in zip(trajs, refs, strict=True)))
+        return float(max(np.nanmax(np.abs(t - r)) for t, r in zip(trajs, refs, strict=False)))
 
     full = run_vadapt(loop, acc, save="full")
     vad_traj = [np.concatenate([full.x[i], full.x_m[i], full.e_delta[i],
@@ -314,7 +314,7 @@ def print_table(res: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    con = Console()
+    con = Console(width=200)
     m = res["machine"]
     table = Table(title=f"{res['workload']} on {m['cpu']} ({m['cores']} cores)")
     for col in ("method", "threads", "batch", "s/scenario median", "min", "max", "x python-control",

@@ -177,10 +177,14 @@ def law_step(packed, flags, x, r, state, out):
 
 
 def lyapunov_solution(A_m: Array, Q: Array) -> Array:
-    """``P`` of ``A_m^T P + P A_m = -Q`` (2.6), via python-control's ``lyap``."""
-    import control as ct
+    """``P`` of ``A_m^T P + P A_m = -Q`` (2.6), by SciPy's Bartels-Stewart solver.
 
-    P = np.asarray(ct.lyap(A_m.T, Q), dtype=float)
+    (SciPy rather than python-control here keeps the CLI's start-up short; the tests check ``P``
+    against the equation itself.)
+    """
+    from scipy.linalg import solve_continuous_lyapunov
+
+    P = np.asarray(solve_continuous_lyapunov(A_m.T, -Q), dtype=float)
     P = 0.5 * (P + P.T)
     check_spd("P (solution of A_m^T P + P A_m = -Q)", P)
     return P

@@ -1,7 +1,8 @@
 """Nominal (fixed-gain) designs and the ideal adaptive gains of the matching conditions.
 
 - :func:`lq_state_feedback`: LQ gain of (3.4)-(3.5) in the thesis's sign convention
-  ``delta = k_x^T x`` (ERRATA 7: python-control returns ``u = -K x``, so ``k_x = -K``).
+  ``delta = k_x^T x`` (ERRATA 7: the usual ``u = -K x`` gives ``k_x = -K``), from SciPy's
+  Riccati solver (checked against python-control's ``lqr`` in the tests).
 - :func:`alpha_feedforward`: ``k_delta = 1 / g_alpha`` of section 3.2.
 - :func:`lq_pi`: LQ with an angle-of-attack integrator (3.11)-(3.12).
 - :func:`pseudo_inverse_allocation`: ``K_nom`` of Appendix A.
@@ -10,9 +11,9 @@
 
 from __future__ import annotations
 
-import control as ct
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.linalg import solve_continuous_are
 
 from vadapt.errors import MatchingError
 from vadapt.models.gains import NominalGains
@@ -29,8 +30,8 @@ def lq_state_feedback(A: ArrayLike, b: ArrayLike, Q_J: ArrayLike, R_J: ArrayLike
     b = np.asarray(b, dtype=float).reshape(A.shape[0], -1)
     Q = as_gain("Q_J", Q_J, A.shape[0])
     R = as_gain("R_J", R_J, b.shape[1])
-    K, _, _ = ct.lqr(A, b, Q, R)
-    return -np.asarray(K, dtype=float)
+    X = solve_continuous_are(A, b, Q, R)
+    return -np.linalg.solve(R, b.T @ X)
 
 
 def alpha_feedforward(A: Array, b: Array, k_x: Array) -> float:
