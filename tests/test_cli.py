@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from vadapt.cli import app
-from vadapt.errors import ScenarioError
+from vadapt.errors import NotHurwitzError
 from vadapt.experiments.chapter3 import example_path
 from vadapt.scenario import load_scenario
 
@@ -66,6 +66,11 @@ BASE = Path(example_path()).read_text()
         (lambda s: s.replace("Q = [2.0, 1.0]", "Q = [2.0, -1.0]"), "Q is not positive definite"),
         (lambda s: s.replace("dt = 0.005", "dt = 1.5"), "too coarse"),
         (lambda s: s.replace('kind = "square"', 'kind = "sine"'), "command.kind"),
+        (lambda s: s.replace("seed = 3", "seed = -3"), "seed must be an integer >= 0"),
+        (lambda s: s.replace("verify_t1 = [0.0, 1.0, 2.0, 5.0, 10.0, 20.0]", 'verify_t1 = ["a"]'), "rlas.verify_t1"),
+        (lambda s: s.replace("[nominal]", '[nominal]\nK_x = [[1.0]]').replace('kind = "lq"', 'kind = "gains"'),
+         "'nominal.K_x' has 1 numbers but must be 1x2"),
+        (lambda s: s + '\n[[failures]]\ntime = "late"\n', "'failures[1].time' must be"),
     ],
 )
 def test_bad_scenarios_give_one_line_errors(tmp_path, edit, message):
@@ -87,7 +92,7 @@ def test_installed_entry_point_prints_no_traceback(tmp_path):
 
 def test_non_hurwitz_reference_in_file(tmp_path):
     text = BASE.replace("[adaptive]", "[reference]\nA_m = [[-1.0, 0.0], [0.0, 1.0]]\n\n[adaptive]")
-    with pytest.raises(ScenarioError.__mro__[1], match="not Hurwitz"):
+    with pytest.raises(NotHurwitzError, match="not Hurwitz"):
         load_scenario(_write(tmp_path, text))
 
 
@@ -139,3 +144,17 @@ def test_jsbsim_scenario_severe_failure():
     assert ad["error_final"] < 0.05
     res = _run("rlas", path)
     assert res.exit_code == 2 and "linear scenarios" in res.output
+
+
+def test_simulate_out_folder_is_checked_first(tmp_path):
+    res = _run("simulate", str(example_path()), "--out", str(tmp_path / "missing" / "t.nc"))
+    assert res.exit_code == 2 and "does not exist" in res.output
+
+
+def test_rlas_on_multi_channel_scenarios():
+    data = json.loads(_run("rlas", _example("chapter4_rectangular.toml"), "--json").output)
+    assert data["delta_c"] == [-1.0, 1.0]  # the scenario's command by default
+    over = json.loads(_run("rlas", _example("chapter4_rectangular.toml"), "--json", "--delta-c", "0.5,0").output)
+    assert over["delta_c"] == [0.5, 0.0]
+    bad = _run("rlas", _example("chapter4_rectangular.toml"), "--delta-c", "1")
+    assert bad.exit_code == 2 and "needs 2" in bad.output

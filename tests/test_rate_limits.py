@@ -56,3 +56,17 @@ def test_bad_rate_limits():
         saturation("rectangular", 2, u_max=[1, 1], rate_max=[1, 0])
     with pytest.raises(ModelError, match="rate_bandwidth"):
         saturation("rectangular", 2, u_max=[1, 1], rate_max=[1, 1], rate_bandwidth=0.0)
+
+
+def test_saturated_fraction_counts_the_magnitude_limit():
+    """With a fast, unlimited-rate actuator the fraction of time the command is clipped matches
+    the instantaneous actuator's (the actuator position itself never equals u_c exactly)."""
+    base = case(True, BANDWIDTH)
+    law = base.loop.law
+    plain = closed_loop(base.loop.plant, adaptive_law(law.reference, law.gains, law.nominal,
+                                                      replace(law.saturation, rate_max=None)))  # fmt: skip
+    fast = case(True, 1e4, rate=1e9)
+    a = simulate(plain, base.command, t_final=5.0, dt=1e-4, save="metrics").saturated_fraction[0].values
+    b = simulate(fast.loop, fast.command, t_final=5.0, dt=1e-4, save="metrics").saturated_fraction[0].values
+    assert 0.05 < a.min() and np.all(a < 0.9)
+    np.testing.assert_allclose(b, a, atol=0.01)

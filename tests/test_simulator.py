@@ -10,6 +10,7 @@ from scipy.linalg import expm
 from vadapt.control.commands import Constant, Doublets, Schedule, SquareWave, Step
 from vadapt.control.law import adaptive_law
 from vadapt.control.saturation import saturation
+from vadapt.errors import ModelError
 from vadapt.models.gains import NominalGains, adaptive_gains
 from vadapt.models.plant import ReferenceModel, linear_plant
 from vadapt.plants.failures import ParameterChange
@@ -155,3 +156,56 @@ def test_one_step_law_evaluation_matches_kernel():
     assert u[0] == pytest.approx(float(ds.u[0, 50, 0]), abs=1e-12)
     assert u_c[0] == pytest.approx(float(ds.u_c[0, 50, 0]), abs=1e-12)
     assert abs(u[0]) <= 0.2
+
+
+def test_multi_input_law_against_hand_formula():
+    """One lane of the law, m = 2 with distinct Gamma_u, Gamma_omega, Gamma_lambda and TSH on,
+    against (4.18)-(4.19)/(5.11)-(5.14) written out here."""
+    rng = np.random.default_rng(1)
+    A_m = np.array([[-1.0, 0.5], [0.0, -2.0]])
+    B_m = np.eye(2)
+    B_s = np.array([[1.0, 0.2], [0.1, 0.8]])
+    Gu, Gw, Gl = np.diag([0.3, 0.7]), np.diag([1.0, 2.0, 3.0, 4.0, 5.0]), np.diag([0.4, 0.9])
+    K_x, K_r = np.array([[0.1, 0.2], [0.3, -0.1]]), np.array([[0.5, 0.0], [0.0, 0.5]])
+    law = adaptive_law(ReferenceModel(A_m, B_m),
+                       adaptive_gains(B_s=B_s, n_commands=2, Q=[1.0, 3.0], Gamma=np.diag(Gw),
+                                      Gamma_u=np.diag(Gu), Gamma_lambda=np.diag(Gl), tsh=True),
+                       NominalGains(K_x, K_r), saturation("rectangular", 2, u_min=[-0.3, -1.0], u_max=[0.4, 1.0]))
+    x, r = rng.normal(size=2), np.array([0.7, -0.2])
+    xm, ed, Th, lh = rng.normal(size=2), rng.normal(size=2) * 0.1, rng.normal(size=(2, 5)), np.array([0.9, 1.1])
+    u, u_c, d = law.evaluate(x, r, np.r_[xm, ed, Th.ravel(), lh])
+    omega = np.r_[x, r, 1.0]
+    uc = K_x @ x + K_r @ r + Th @ omega
+    uu = np.clip(uc, [-0.3, -1.0], [0.4, 1.0])
+    du = uu - uc
+    P = law.P
+    np.testing.assert_allclose(A_m.T @ P + P @ A_m, -np.diag([1.0, 3.0]), atol=1e-12)
+    s = B_s.T @ P @ (x - xm - ed)
+    np.testing.assert_allclose(u_c, uc, atol=1e-12)
+    np.testing.assert_allclose(u, uu, atol=1e-12)
+    np.testing.assert_allclose(d[:2], A_m @ xm + B_m @ r, atol=1e-12)
+    np.testing.assert_allclose(d[2:4], A_m @ ed + B_s @ (lh * du), atol=1e-12)
+    np.testing.assert_allclose(d[4:14].reshape(2, 5), -np.outer(Gu @ s, Gw @ omega), atol=1e-12)
+    np.testing.assert_allclose(d[14:], Gl @ (du * s), atol=1e-12)
+    assert np.any(du != 0)  # the saturation is active in this case
+
+
+def test_lanes_of_one_law_equal_individual_runs():
+    """Scenarios sharing one law run as lanes of one chunk; failures at off-grid times."""
+    loop = _loop(True, sat=saturation("rectangular", 1, u_max=0.5))
+    fails = [[ParameterChange(t, Lambda=np.array([lam]), f=np.array([0.02]))]
+             for t, lam in ((0.733, 0.5), (1.2049, 0.8), (2.5, 0.3))]
+    cmds = [SquareWave(0.3, 2.0, seed=s) for s in (4, 5, 6)]
+    batch = simulate(loop, cmds, fails, t_final=6.0, dt=0.005, lanes=2)
+    for i in range(3):
+        one = simulate(loop, cmds[i], fails[i], t_final=6.0, dt=0.005)
+        np.testing.assert_array_equal(one.x[0].values, batch.x[i].values)
+        assert float(one.saturated_fraction[0, 0]) == float(batch.saturated_fraction[i, 0])
+    assert float(batch.metrics_from[1]) == pytest.approx(1.2049)
+
+
+def test_empty_horizon_and_late_metrics():
+    with pytest.raises(ModelError, match="shorter than one step"):
+        simulate(_loop(False), Constant(0.1), t_final=0.001, dt=0.01)
+    ds = simulate(_loop(False), Constant(0.1), t_final=1.0, dt=0.01, metrics_from=5.0)
+    assert np.isnan(ds.error_rms[0]) and np.isnan(ds.error_max[0])

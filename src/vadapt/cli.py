@@ -63,6 +63,8 @@ def simulate(
     from vadapt.sim.simulate import simulate as run
 
     try:
+        if out is not None and not out.resolve().parent.is_dir():
+            raise VadaptError(f"--out {out}: folder {out.resolve().parent} does not exist; create it first")
         sc = load_scenario(scenario)
         if isinstance(sc, JSBSimScenario):
             ds = sc.run(baseline=baseline)
@@ -104,7 +106,7 @@ def simulate(
     table.add_row("time of divergence", fmt(result["t_diverged"], "s"))
     table.add_row("horizon", fmt(result["t_final"], "s"))
     table.add_row("metrics counted from", fmt(result["metrics_from"], "s"))
-    table.add_row("RMS of ||x - x_m||_2", fmt(result["error_rms"], "(state units: rad, rad/s)"))
+    table.add_row("RMS of ||x - x_m||_2", fmt(result["error_rms"], "(state units)"))
     table.add_row("peak of ||x - x_m||_2", fmt(result["error_max"], "(state units)"))
     table.add_row("final ||x - x_m||_2", fmt(result["error_final"], "(state units)"))
     for name, frac in result["saturated_fraction"].items():
@@ -114,23 +116,29 @@ def simulate(
         console.print(f"trajectory written to {out}")
 
 
-def _rlas_result(scenario: Path, theta_xc: str | None, delta_c: float | None) -> dict:
+def _vector(option: str, text: str, size: int) -> np.ndarray:
+    """Comma-separated numbers given to ``option``; a one-line error otherwise."""
+    try:
+        values = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise VadaptError(f"{option} {text!r} must be comma-separated numbers") from None
+    if values.size != size or not np.all(np.isfinite(values)):
+        raise VadaptError(f"{option} needs {size} finite comma-separated numbers, got {text!r}")
+    return values
+
+
+def _rlas_result(scenario: Path, theta_xc: str | None, delta_c: str | None) -> dict:
     from vadapt.analysis.rlas import estimate_theta_xc, final_plant, rlas
     from vadapt.analysis.specs import get_spec
     from vadapt.scenario import load_scenario
 
     sc = _linear(load_scenario(scenario))
-    dc = delta_c if delta_c is not None else sc.rlas.delta_c[0]
+    law = sc.loop.law
+    dc = np.array(sc.rlas.delta_c) if delta_c is None else _vector("--delta-c", delta_c, law.l)
     plant = final_plant(sc.loop, sc.failures)
     info: dict = {}
     if theta_xc is not None:
-        try:
-            th = np.array([float(v) for v in theta_xc.split(",")])
-        except ValueError:
-            raise VadaptError(f"--theta-xc {theta_xc!r} must be comma-separated numbers") from None
-        if th.size != sc.loop.law.m * sc.loop.law.n:
-            raise VadaptError(f"--theta-xc needs {sc.loop.law.m * sc.loop.law.n} numbers")
-        th = th.reshape(sc.loop.law.m, sc.loop.law.n)
+        th = _vector("--theta-xc", theta_xc, law.m * law.n).reshape(law.m, law.n)
         info["theta_xc_source"] = "--theta-xc"
     elif sc.rlas.theta_xc is not None:
         th = sc.rlas.theta_xc
@@ -162,7 +170,8 @@ def rlas_cmd(
     json_out: JsonFlag = False,
     theta_xc: Annotated[str | None, typer.Option("--theta-xc", help="Override theta_xc: "
                                                  "comma-separated, row-major (m x n).")] = None,
-    delta_c: Annotated[float | None, typer.Option("--delta-c", help="Command level (rad).")] = None,
+    delta_c: Annotated[str | None, typer.Option("--delta-c", help="Constant command, one value per "
+                                                "channel, comma-separated (command units).")] = None,
 ) -> None:
     """Build the RLAS (2.15) of a scenario: modal table and specification verdicts."""
     try:
@@ -174,7 +183,10 @@ def rlas_cmd(
         return
     console.print(f"[bold]{res['scenario']}[/bold]: RLAS at delta_c = {res['delta_c']} "
                   f"(command units), gamma = {res['gamma']:.4g} (-)")  # fmt: skip
-    console.print(f"theta_xc = {np.round(res['theta_xc'], 4).tolist()} ({res['theta_xc_source']})")
+    console.print(f"theta_xc = {np.round(res['theta_xc'], 4).tolist()} (gain units, row-major m x n; "
+                  f"{res['theta_xc_source']})")  # fmt: skip
+    if res.get("converged") is False:
+        console.print("[yellow]warning: the theta_xc iteration did not converge (vadapt rlas --json shows it)[/yellow]")
     table = Table(title=f"RLAS modes, spec {res['spec']['name']}")
     for col in ("kind", "zeta [-]", "omega_n [rad/s]", "tau [s]", "spec"):
         table.add_column(col)
@@ -191,7 +203,8 @@ def verify(
     scenario: Path,
     json_out: JsonFlag = False,
     theta_xc: Annotated[str | None, typer.Option("--theta-xc", help="Override theta_xc.")] = None,
-    delta_c: Annotated[float | None, typer.Option("--delta-c", help="Command level (rad).")] = None,
+    delta_c: Annotated[str | None, typer.Option("--delta-c", help="Constant command, one value per "
+                                                "channel, comma-separated (command units).")] = None,
 ) -> None:
     """RLAS verification (section 2.6): RLAS vs simulation per window, constant command."""
     from vadapt.analysis.rlas import verify as run_verify

@@ -35,7 +35,8 @@ from vadapt.sim.closed_loop import ClosedLoop, closed_loop
 
 @dataclass(frozen=True)
 class RlasSettings:
-    """``[rlas]``: command level, optional fixed ``theta_xc``, spec and verification windows."""
+    """``[rlas]``: the constant command ``delta_c`` (one value per command channel; default: the
+    scenario's largest command), optional fixed ``theta_xc``, spec and verification windows."""
 
     delta_c: tuple[float, ...] = (0.1,)
     theta_xc: np.ndarray | None = None
@@ -138,35 +139,50 @@ class _Table:
             raise ScenarioError(f"[{path}] must be a table")
         self.data, self.path, self.used = data, path, set()
 
+    def key(self, key: str) -> str:
+        """The dotted path of ``key`` for messages."""
+        return f"{self.path}.{key}"
+
     def get(self, key: str, default: Any = None, *, kind: type | tuple[type, ...] | None = None) -> Any:
         self.used.add(key)
         if key not in self.data:
             return default
         value = self.data[key]
-        if (kind is not None and not isinstance(value, kind)) or (isinstance(value, bool) and kind in (
-            float, int, (int, float)
-        )):
-            want = kind.__name__ if isinstance(kind, type) else " or ".join(k.__name__ for k in kind)
-            raise ScenarioError(
-                f"key '{self.path}.{key}' must be {want}, got {type(value).__name__} {value!r}"
-            )
+        kinds = (kind,) if isinstance(kind, type) else (kind or ())
+        # TOML booleans are Python ints: refuse them where a number is asked for
+        wrong_bool = isinstance(value, bool) and bool not in kinds
+        if kind is not None and (not isinstance(value, kind) or wrong_bool):
+            want = " or ".join(k.__name__ for k in kinds)
+            raise ScenarioError(f"key '{self.key(key)}' must be {want}, got {type(value).__name__} {value!r}")
         return value
 
     def number(self, key: str, default: float | None = None) -> float:
         value = self.get(key, default, kind=(int, float))
         if value is None:
-            raise ScenarioError(f"key '{self.path}.{key}' is required (a number)")
+            raise ScenarioError(f"key '{self.key(key)}' is required (a number)")
         return float(value)
 
-    def array(self, key: str, default: Any = None) -> np.ndarray | None:
+    def array(self, key: str, default: Any = None, *, shape: tuple[int, ...] | None = None) -> np.ndarray | None:
+        """Numbers, a list or a matrix as a float array; with ``shape``, checked and reshaped."""
         value = self.get(key, default, kind=(list, int, float))
         if value is None:
             return None
         try:
             arr = np.array(value, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ScenarioError(f"key '{self.path}.{key}' must be numbers or a matrix: {exc}") from exc
+        except (TypeError, ValueError):
+            raise ScenarioError(f"key '{self.key(key)}' must be numbers or a matrix of numbers, "
+                                f"got {value!r}") from None
+        if shape is not None:
+            if arr.size != int(np.prod(shape)):
+                want = "x".join(str(d) for d in shape)
+                raise ScenarioError(f"key '{self.key(key)}' has {arr.size} numbers but must be {want}")
+            arr = arr.reshape(shape)
         return arr
+
+    def numbers(self, key: str, default: Any = None) -> tuple[float, ...] | None:
+        """A list of numbers (for example window start times)."""
+        arr = self.array(key, default)
+        return None if arr is None else tuple(float(v) for v in np.atleast_1d(arr).ravel())
 
     def done(self) -> None:
         unknown = sorted(set(self.data) - self.used)
@@ -214,10 +230,10 @@ def _nominal(t: _Table, plant: LinearPlant, info: dict, l: int) -> NominalGains:
     if kind == "none":
         return NominalGains(np.zeros((m, n)), np.zeros((m, l)))
     if kind == "gains":
-        K_x, K_r = t.array("K_x"), t.array("K_r", np.zeros((m, l)))
+        K_x, K_r = t.array("K_x", shape=(m, n)), t.array("K_r", np.zeros((m, l)), shape=(m, l))
         if K_x is None:
             raise ScenarioError("nominal kind 'gains' needs 'nominal.K_x'")
-        return NominalGains(K_x.reshape(m, n), K_r.reshape(m, l))
+        return NominalGains(K_x, K_r)
     Q_J, R_J = t.array("Q_J"), t.array("R_J", 1.0)
     if Q_J is None:
         raise ScenarioError(f"nominal kind {kind!r} needs 'nominal.Q_J'")
@@ -258,8 +274,8 @@ def _command(t: _Table, names: tuple[str, ...]) -> Command:
     if kind == "step":
         return Step(t.number("time"), t.number("value"), t.number("initial", 0.0), channel=ch)
     if kind == "doublets":
-        starts = t.get("starts", [1.0], kind=list)
-        return Doublets(t.number("amplitude"), t.number("width"), tuple(starts), channel=ch)
+        starts = t.numbers("starts", [1.0])
+        return Doublets(t.number("amplitude"), t.number("width"), starts, channel=ch)
     if kind == "schedule":
         times, values = t.array("times"), t.array("values")
         if times is None or values is None:
@@ -277,9 +293,10 @@ def _command(t: _Table, names: tuple[str, ...]) -> Command:
 
 def _failures(items: list, plant: LinearPlant, info: dict) -> tuple[ParameterChange, ...]:
     out: list[ParameterChange] = []
-    for i, raw in enumerate(sorted(items, key=lambda r: r.get("time", 0.0) if isinstance(r, dict) else 0.0)):
-        t = _Table(raw, f"failures[{i}]")
-        time = t.number("time")
+    tables = [_Table(raw, f"failures[{i}]") for i, raw in enumerate(items)]
+    times = [t.number("time") for t in tables]
+    for t in sorted(tables, key=lambda tb: times[tables.index(tb)]):
+        time = times[tables.index(t)]
         label = t.get("label", None, kind=str)
         if info["model"] == "transport":
             ev = _transport_failure(t, info["transport"], time, out[-1] if out else None)
@@ -293,7 +310,10 @@ def _failures(items: list, plant: LinearPlant, info: dict) -> tuple[ParameterCha
         if label:
             ev = replace(ev, label=label)
         t.done()
-        ev.apply(plant)  # validates shapes now, with the key path in the message below
+        try:
+            ev.apply(plant)  # validate shapes now, naming the table
+        except VadaptError as exc:
+            raise ScenarioError(f"[{t.path}]: {exc}") from None
         out.append(ev)
     return tuple(out)
 
@@ -310,12 +330,12 @@ def _linear_loops(top: _Table, pt: _Table) -> tuple[ClosedLoop, ClosedLoop, dict
     l = plant.E.shape[1]
     nominal = _nominal(nt, plant, info, l)
     nt.done()
-    A_m, B_m = rt.array("A_m"), rt.array("B_m")
+    A_m, B_m = rt.array("A_m", shape=(plant.n, plant.n)), rt.array("B_m", shape=(plant.n, l))
     if A_m is None:
         A_m = plant.A + plant.B @ nominal.K_x
     if B_m is None:
         B_m = plant.E + plant.B @ nominal.K_r
-    reference = ReferenceModel(A_m, B_m.reshape(plant.n, -1),
+    reference = ReferenceModel(A_m, B_m,
                                tuple(rt.get("command_names", [], kind=list)) or (
                                    ("delta_c",) if l == 1 else ()))  # fmt: skip
     rt.done()
@@ -408,15 +428,17 @@ def _parse(data: dict, name: str) -> Scenario:
     bound = st.number("divergence_bound", 1e3)
     st.done()
     rl = _Table(top.get("rlas", {}, kind=dict), "rlas")
-    dc = rl.array("delta_c", 0.1)
-    th = rl.array("theta_xc")
+    l = loop.law.l
+    sched = command.to_schedule(t_final, l)
+    default_dc = sched.values[np.argmax(np.linalg.norm(sched.values, axis=1))]
+    dc = rl.array("delta_c", None, shape=(l,)) if "delta_c" in rl.data else default_dc
     rlas = RlasSettings(
-        delta_c=tuple(np.atleast_1d(dc).tolist()),
-        theta_xc=None if th is None else th.reshape(plant.m, plant.n),
+        delta_c=tuple(float(v) for v in np.atleast_1d(dc)),
+        theta_xc=rl.array("theta_xc", shape=(plant.m, plant.n)),
         spec=rl.get("spec", "thesis-3.10", kind=str),
         n_alpha=rl.get("n_alpha", None, kind=(int, float)),
         tau_max=rl.get("tau_max", None, kind=(int, float)),
-        verify_t1=tuple(float(v) for v in rl.get("verify_t1", list(RlasSettings.verify_t1), kind=list)),
+        verify_t1=rl.numbers("verify_t1", list(RlasSettings.verify_t1)),
         verify_window=rl.number("verify_window", 5.0),
     )
     rl.done()

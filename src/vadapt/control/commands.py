@@ -164,6 +164,8 @@ class SquareWave:
         _check_channel(self.channel, n_commands)
         if self.period <= 0:
             raise ModelError(f"square-wave period must be > 0 s (got {self.period})")
+        if not isinstance(self.seed, int | np.integer) or self.seed < 0:
+            raise ModelError(f"square-wave seed must be an integer >= 0 (got {self.seed!r})")
         half = self.period / 2
         k = int(np.ceil(t_final / half)) + 1
         rng = np.random.default_rng(self.seed)

@@ -26,9 +26,10 @@ def closed_loop_rhs(
     y, dy, r, n, m, l,
     A, Bp, lam, f, d, E,
     Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn, Krn, umin, umax, sat_kind, adaptive, tsh, adapt_lambda,
-    rate_max, rate_bw, work, u_c, u, pu,
+    rate_max, rate_bw, work, u_c, u, u_sat, pu,
 ):  # fmt: skip
-    """``dy = F(y, r)`` for L lanes (``y`` is (N, L)); also leaves ``u_c`` and ``u`` (m, L).
+    """``dy = F(y, r)`` for L lanes (``y`` is (N, L)); also leaves ``u_c``, ``u`` (m, L) and, with
+    rate-limited actuators, the magnitude-limited command ``u_sat = sat(u_c)`` they follow.
 
     Plant (5.1): ``x_dot = A x + B (Lambda u + f) + E r + d`` with per-lane ``A`` (n, n, L),
     ``lam``, ``f`` (m, L), ``d`` (n, L) and shared ``Bp``, ``E``. With rate-limited actuators
@@ -49,8 +50,8 @@ def closed_loop_rhs(
         dy[o_th:o_lh].reshape(m, p, L), dy[o_lh:o_act],
     )  # fmt: skip
     if has_act:
-        saturate(sat_kind, u_c, umin, umax, pu)
-        actuator_rate(pu, y[o_act:], rate_max, rate_bw, dy[o_act:])
+        saturate(sat_kind, u_c, umin, umax, u_sat)
+        actuator_rate(u_sat, y[o_act:], rate_max, rate_bw, dy[o_act:])
     for i in range(m):
         for b in range(L):
             pu[i, b] = lam[i, b] * u[i, b] + f[i, b]
@@ -116,6 +117,8 @@ def rk4_batch(
         u_c = np.empty((m, L))
         u = np.empty((m, L))
         pu = np.empty((m, L))
+        u_sat = np.empty((m, L))
+        clipped = u_sat if rate_max.shape[0] > 0 else u  # magnitude saturation of the command
         seg = np.zeros(L, dtype=np.int64)
         ck = np.full(L, -1, dtype=np.int64)
         alive = np.ones(L, dtype=np.bool_)
@@ -146,7 +149,7 @@ def rk4_batch(
                     r[j, lane] = cmd_v[b, q, j] if q >= 0 else 0.0
             closed_loop_rhs(
                 y, kk, r, n, m, l, A, Bp, lam, f, d, E, Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn, Krn,
-                umin, umax, sat_kind, adaptive, tsh, adapt_lambda, rate_max, rate_bw, work, u_c, u, pu,
+                umin, umax, sat_kind, adaptive, tsh, adapt_lambda, rate_max, rate_bw, work, u_c, u, u_sat, pu,
             )  # fmt: skip
             if k % save_every == 0 and isave < T:
                 for lane in range(L):
@@ -170,7 +173,7 @@ def rk4_batch(
                     err_max[lane] = max(err_max[lane], e_norm)
                     metrics[b, ERR_FINAL] = e_norm
                     for i in range(m):
-                        if u[i, lane] != u_c[i, lane]:
+                        if clipped[i, lane] != u_c[i, lane]:
                             sat_steps[b, i] += 1
             if k == nsteps:
                 break
@@ -183,7 +186,7 @@ def rk4_batch(
                 closed_loop_rhs(
                     yt, kk, r, n, m, l, A, Bp, lam, f, d, E, Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn,
                     Krn, umin, umax, sat_kind, adaptive, tsh, adapt_lambda, rate_max, rate_bw, work,
-                    u_c, u, pu,
+                    u_c, u, u_sat, pu,
                 )  # fmt: skip
                 if stage < 2:
                     wy = h2 if stage == 0 else dt

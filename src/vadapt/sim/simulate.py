@@ -123,6 +123,8 @@ def simulate(
         if lp.layout != lay:
             raise ModelError("every loop of a batch must have the same n, m and l")
     nsteps = round(t_final / dt)
+    if nsteps < 1:
+        raise ModelError(f"t_final = {t_final:g} s is shorter than one step (dt = {dt:g} s)")
     t_final = nsteps * dt
     schedules = [c.to_schedule(t_final, lay.l) for c in commands]
     if check_dt:
@@ -235,7 +237,8 @@ def _dataset(loop0, out, schedules, fails, t_metric, dt, nsteps, save_every, n_s
     plant = loop0.plant
     cmd_names = list(loop0.command_names)
     met = out["metrics"]
-    count = np.maximum(met[:, kernel.ERR_COUNT], 1.0)
+    counted = met[:, kernel.ERR_COUNT] > 0  # no step at or after metrics_from: metrics undefined
+    count = np.where(counted, met[:, kernel.ERR_COUNT], np.nan)
     size = met.shape[0]
     coords = {
         "scenario": np.arange(size),
@@ -248,8 +251,8 @@ def _dataset(loop0, out, schedules, fails, t_metric, dt, nsteps, save_every, n_s
         "diverged": ("scenario", np.isfinite(out["t_div"]).astype(np.int8)),
         "t_diverged": ("scenario", out["t_div"]),
         "error_rms": ("scenario", np.sqrt(met[:, kernel.ERR_SQ_SUM] / count)),
-        "error_max": ("scenario", met[:, kernel.ERR_MAX]),
-        "error_final": ("scenario", met[:, kernel.ERR_FINAL]),
+        "error_max": ("scenario", np.where(counted, met[:, kernel.ERR_MAX], np.nan)),
+        "error_final": ("scenario", np.where(counted, met[:, kernel.ERR_FINAL], np.nan)),
         "metrics_from": ("scenario", np.asarray(t_metric, dtype=float)),
         "saturated_fraction": (("scenario", "input"), out["sat_steps"] / count[:, None]),
     }
@@ -278,12 +281,12 @@ def _dataset(loop0, out, schedules, fails, t_metric, dt, nsteps, save_every, n_s
             [[{"time_s": f.time, "label": f.label} for f in fl] for fl in fails]
         ),
     }
-    units = {"t_diverged": "s", "metrics_from": "s", "error_rms": "state units (rad, rad/s)",
-             "error_max": "state units (rad, rad/s)", "error_final": "state units (rad, rad/s)"}
+    units = {"t_diverged": "s", "metrics_from": "s", "error_rms": "state units",
+             "error_max": "state units", "error_final": "state units"}
     for k, v in units.items():
         ds[k].attrs["units"] = v
     ds["error_rms"].attrs["long_name"] = "RMS of ||x - x_m||_2 from metrics_from on"
-    ds["saturated_fraction"].attrs["long_name"] = "fraction of steps with u != u_c"
+    ds["saturated_fraction"].attrs["long_name"] = "fraction of steps with sat(u_c) != u_c (magnitude limit active)"
     return ds
 
 
