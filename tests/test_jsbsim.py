@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from vadapt.experiments.chapter3_nonlinear import DOUBLETS, SEVERE, T_DOUBLETS, T_FAIL, make_design, run_jsbsim
+from vadapt.experiments.chapter3_nonlinear import DOUBLETS, SEVERE, T_DOUBLETS, T_FAIL, make_design
 from vadapt.plants.jsbsim_plant import JSBSimModelError, JSBSimPlant, TrimError, trim_json
 from vadapt.plants.short_period import ShortPeriodDerivatives, ShortPeriodUncertainty
+from vadapt.sim.jsbsim_loop import run_jsbsim
 
 
 @pytest.fixture()

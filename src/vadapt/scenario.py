@@ -92,8 +92,9 @@ class JSBSimScenario:
 
     def run(self, *, baseline: bool = False):
         """Trim, design, fly; return the trajectory (an xarray.Dataset like :func:`simulate`'s)."""
-        from vadapt.experiments.chapter3_nonlinear import make_design, run_jsbsim
+        from vadapt.experiments.chapter3_nonlinear import make_design
         from vadapt.plants.jsbsim_plant import JSBSimPlant
+        from vadapt.sim.jsbsim_loop import run_jsbsim
 
         plant = JSBSimPlant(self.aircraft)
         plant.trim(self.mach, self.altitude_m)
