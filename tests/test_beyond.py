@@ -6,38 +6,28 @@ import json
 
 import numpy as np
 import pytest
+from scipy.linalg import solve_continuous_lyapunov
 
 from vadapt.analysis.design import (
     UncertaintyBox,
     corner_margins,
     corner_theta_xc,
     design_json,
-    spec_margin,
     synthesise,
     verify_design,
 )
 from vadapt.analysis.frequency import command_response, content, frequency_check, settled_gain_error
 from vadapt.analysis.geometry import angle_series, decay_rate, geometry
 from vadapt.analysis.lyapunov import lyapunov
-from vadapt.analysis.modes import modal_table
 from vadapt.analysis.rlas import estimate_theta_xc, final_plant, verify
 from vadapt.analysis.specs import get_spec
 from vadapt.analysis.theta_bounds import admissible_set, compare_with_iterated, worst_modes
 from vadapt.control.commands import Constant, Schedule
 from vadapt.control.nominal import ideal_gains
 from vadapt.experiments.beyond import severe_family
+from vadapt.plants.short_period import ShortPeriodDerivatives, ShortPeriodUncertainty, short_period_matrices
 from vadapt.plants.transport import adaptive_loop, load_transport, thesis_failure
 from vadapt.sim.simulate import simulate
-
-
-def test_spec_margin_sign_agrees_with_spec_check():
-    spec = get_spec("thesis-3.10", tau_max=2.0)
-    rng = np.random.default_rng(0)
-    for _ in range(300):
-        zeta, wn, sigma = rng.uniform(-0.2, 1.5), rng.uniform(0.1, 12.0), rng.uniform(-0.5, 3.0)
-        eig = np.r_[np.roots([1.0, 2 * zeta * wn, wn**2]), -sigma]
-        modes = modal_table(eig)
-        assert (spec_margin(spec, modes) >= 0) == spec.check(modes)["pass"]
 
 
 def test_synthesised_design_meets_spec_on_worst_corner_in_simulation(sp):
@@ -59,12 +49,33 @@ def test_synthesised_design_meets_spec_on_worst_corner_in_simulation(sp):
     assert check["measured_margin"] > 0
 
 
-def test_design_json_is_json_ready(sp):
-    out = design_json(sp, get_spec("thesis-3.10", tau_max=3.0), maxiter=3, verify_t1=[2.0, 5.0], window=4.0)
-    text = json.dumps(out)
-    assert "worst_corner" in text and out["design"]["margin"] == pytest.approx(
-        min(c["margin"] for c in out["design"]["corners"])
-    )
+def test_design_json_margin_matches_a_hand_built_rlas(sp):
+    """The reported margin, rebuilt from the plant data: (2.15) by hand, its modes, (3.10)'s limits."""
+    out = design_json(sp.loop, sp.failures, get_spec("thesis-3.10", tau_max=3.0), commands=sp.rlas.delta_c,
+                      verify_t1=[2.0, 5.0], verify_window=4.0, dt=sp.dt, name=sp.name, maxiter=3)  # fmt: skip
+    assert json.loads(json.dumps(out))["scenario"] == sp.name
+    d = out["design"]
+    # (3.1) after the severe failure of 3.4: only lambda_delta = 0.7 and b enter the RLAS (2.15)
+    _, b = short_period_matrices(ShortPeriodDerivatives(), ShortPeriodUncertainty(-1.0, 0.9, 0.7, 0.1))
+    lam = 0.7
+    A_m, b_m = sp.loop.law.reference.A_m, sp.loop.law.reference.B_m[:, 0]
+    P = solve_continuous_lyapunov(A_m.T, -np.diag(d["Q_diag"]))
+    r_c = d["worst_corner"]["r_c"][0]
+    omega_mc = np.r_[-np.linalg.solve(A_m, b_m * r_c), r_c, 1.0]  # [x_mc; delta_c; 1] of (3.9)
+    gamma = omega_mc @ np.diag(d["Gamma_omega_diag"]) @ omega_mc
+    theta_xc = np.array(d["worst_corner"]["theta_xc"])[0]
+    M = np.block([[A_m + lam * np.outer(b, theta_xc), lam * b[:, None]], [-gamma * (b @ P)[None, :], np.zeros((1, 1))]])
+    eig = np.linalg.eigvals(M)
+    pair, real = eig[eig.imag > 1e-9], eig[np.abs(eig.imag) <= 1e-9].real
+    assert pair.size == 1 and real.size == 1  # this design: one oscillatory pair and one real root
+    zeta, wn, sigma = -pair[0].real / abs(pair[0]), abs(pair[0]), -real[0]
+    hand = {"zeta >= 0.35": zeta / 0.35 - 1, "zeta <= 1.35": 1 - zeta / 1.35, "omega_n >= 0.653 rad/s": wn / 0.653 - 1,
+            "omega_n <= 8.39 rad/s": 1 - wn / 8.39, "tau <= 3 s": 3.0 * sigma - 1}  # fmt: skip
+    assert d["margin"] == pytest.approx(min(hand.values()), rel=1e-9, abs=1e-12)
+    assert [c.split(": ")[1] for c in d["binding_constraints"]] == [min(hand, key=hand.get)]
+    worst = {md["kind"]: md for md in d["worst_modes"]}
+    assert worst["oscillatory"]["zeta"] == pytest.approx(zeta)
+    assert worst["first_order"]["tau"] == pytest.approx(1 / sigma)
 
 
 def test_multi_input_rlas_mismatch_falls_with_window_start():

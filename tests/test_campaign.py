@@ -20,10 +20,10 @@ from typer.testing import CliRunner
 
 from vadapt.campaign import CampaignError
 from vadapt.campaign.cli import campaign_app
-from vadapt.campaign.execute import run_campaign
+from vadapt.campaign.execute import HISTORIES_PER_SPEC, run_campaign
 from vadapt.campaign.search import random_search, worst_case, write_worst
 from vadapt.campaign.space import load_campaign
-from vadapt.campaign.store import ResultStore
+from vadapt.campaign.store import ResultStore, worst_rows
 from vadapt.experiments.chapter3 import example_path
 from vadapt.scenario import load_scenario
 from vadapt.sim.simulate import simulate
@@ -188,6 +188,24 @@ def test_local_run_rows_and_specs(campaign_file, local):
     assert row["error_max"] == pytest.approx(float(ds.error_max[0]))
 
 
+def test_run_stores_the_worst_time_histories(campaign_file, local):
+    """The run keeps the worst scenarios' histories; they are the samples the specs were judged on."""
+    store, df = local
+    campaign = load_campaign(campaign_file)
+    hist = store.read_histories()
+    worst = {spec.name: [int(df.scenario[i]) for i in worst_rows(df, spec.name, HISTORIES_PER_SPEC)]
+             for spec in campaign.specs}  # fmt: skip
+    assert sorted(set(hist.scenario)) == sorted({s for picks in worst.values() for s in picks})
+    # envelope: bound - max |e_alpha| over t_fail + [5, 15] s, recomputed from the stored samples
+    k = worst["envelope"][0]
+    h = hist[hist.scenario == k]
+    assert h.time_s.is_monotonic_increasing and h.time_s.iloc[1] - h.time_s.iloc[0] == pytest.approx(0.05)
+    t = h.time_s - df.loc[df.scenario == k, "t_fail_s"].item()
+    window = (t >= 5.0 - 1e-9) & (t <= 15.0 + 1e-9)
+    rob = 0.05 - np.abs(h.e_alpha[window]).max()
+    assert rob == pytest.approx(df.loc[df.scenario == k, "robustness.envelope"].item(), abs=1e-12)
+
+
 def test_results_of_another_campaign_are_refused(local, tmp_path):
     other = load_campaign(_write(tmp_path, CAMPAIGN.replace("seed = 7", "seed = 8")))
     with pytest.raises(CampaignError, match="holds results of another campaign"):
@@ -219,6 +237,17 @@ def test_resume_after_sigkill(campaign_file, local, tmp_path):
     resumed = ResultStore(out).read()
     assert not resumed.scenario.duplicated().any()
     pd.testing.assert_frame_equal(resumed, local[1])
+    pd.testing.assert_frame_equal(ResultStore(out).read_histories(), local[0].read_histories())
+    # a run killed after the last chunk but before the histories: resuming writes them, recomputes nothing
+    (out / "histories.parquet").unlink()
+    finished = {p.name: p.stat() for p in (out / "chunks").glob("chunk-*.parquet")}
+    campaign = load_campaign(campaign_file)
+    summary = run_campaign(campaign, ResultStore.create(out, campaign, ["test"]))
+    assert (summary.resumed, summary.computed) == (48, 0)
+    for name, st in finished.items():
+        now = (out / "chunks" / name).stat()
+        assert (now.st_ino, now.st_mtime_ns) == (st.st_ino, st.st_mtime_ns)
+    pd.testing.assert_frame_equal(ResultStore(out).read_histories(), local[0].read_histories())
 
 
 def test_search_beats_random_on_a_constructed_region(tmp_path):
@@ -275,9 +304,14 @@ def test_dask_cluster_matches_local(campaign_file, local, tmp_path):
             log.close()
 
 
-def test_report_renders_in_headless_chromium(local, tmp_path):
+def test_report_renders_in_headless_chromium(local, tmp_path, monkeypatch):
+    import vadapt.campaign.execute
     from vadapt.campaign.report import render_report
 
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("the report simulated; it must read the stored histories")
+
+    monkeypatch.setattr(vadapt.campaign.execute, "simulate", no_simulation)
     store = local[0]
     page = render_report(store.root, tmp_path / "report.html")
     text = page.read_text()

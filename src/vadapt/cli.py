@@ -326,7 +326,8 @@ def design(
     spec: Annotated[str, typer.Option("--spec", help="Spec name: thesis-3.10 or mil-f-8785c-A1 ...")] = "thesis-3.10",
     tau_max: Annotated[float | None, typer.Option("--tau-max", help="Max first-order time constant (s).")] = None,
     n_alpha: Annotated[float | None, typer.Option("--n-alpha", help="n/alpha (g/rad) for MIL specs.")] = None,
-    delta_c: Annotated[list[float] | None, typer.Option("--delta-c", help="Command level (rad); repeat.")] = None,
+    delta_c: Annotated[list[float] | None, typer.Option("--delta-c", help="Command level (single-command "
+                                                        "scenarios; repeat for several).")] = None,
     ranges: Annotated[list[str] | None, typer.Option("--range", help="NAME=LO:HI uncertainty range, e.g. "
                                                      "lambda_scale=0.5:1 or A[1,0]=-3.3:0; repeat.")] = None,
     seed: Annotated[int, typer.Option(help="Optimiser seed.")] = 0,
@@ -348,8 +349,10 @@ def design(
                 box[name.strip()] = (float(lo), float(hi))
             except ValueError:
                 raise VadaptError(f"--range {item!r} must look like NAME=LO:HI with numbers") from None
-        res = design_json(sc, get_spec(spec, n_alpha=n_alpha, tau_max=tau_max), commands=delta_c,
-                          ranges=box or None, seed=seed, maxiter=maxiter)  # fmt: skip
+        commands = [np.array(sc.rlas.delta_c)] if not delta_c else [[v] for v in delta_c]
+        res = design_json(sc.loop, sc.failures, get_spec(spec, n_alpha=n_alpha, tau_max=tau_max),
+                          commands=commands, verify_t1=sc.rlas.verify_t1, verify_window=sc.rlas.verify_window,
+                          dt=sc.dt, name=sc.name, ranges=box or None, seed=seed, maxiter=maxiter)  # fmt: skip
     except VadaptError as exc:
         _fail(exc)
     if json_out:

@@ -5,7 +5,7 @@ The thesis designs ``Gamma`` and ``Q`` by hand with root loci of the RLAS (2.15)
 
 1. every corner (or grid point) of an uncertainty box -- plant parameters, effectiveness
    ``lambda_delta`` and command level ``delta_c`` -- gives one RLAS (2.15);
-2. the worst-case spec margin over the corners (:func:`spec_margin`) is maximised over
+2. the worst-case spec margin over the corners (:meth:`ModeSpec.margin`) is maximised over
    ``log10`` of the diagonals of ``Gamma_omega`` and ``Q`` by SciPy's differential evolution.
    ``Q = diag(10^q)`` is positive definite by construction and so is ``P`` (``A_m`` Hurwitz);
 3. ``theta_xc`` is re-estimated at every corner by simulating the new design
@@ -35,40 +35,7 @@ from vadapt.control.nominal import ideal_gains
 from vadapt.errors import ScenarioError
 from vadapt.models.validation import Array
 from vadapt.plants.failures import ParameterChange
-from vadapt.scenario import Scenario
 from vadapt.sim.closed_loop import ClosedLoop, closed_loop
-
-
-def constraint_margins(spec: ModeSpec, modes: Sequence[Mode]) -> list[tuple[str, float]]:
-    """Relative margin of every spec constraint on every mode (positive = met).
-
-    An oscillatory mode gives ``(zeta - zeta_min)/zeta_min``, ``(zeta_max - zeta)/zeta_max`` and
-    the same for ``omega_n``; a first-order mode gives ``sigma tau_max - 1`` with
-    ``sigma = -Re(lambda)`` (so an unstable root is below -1) or, with no ``tau_max``, -1 if
-    unstable. ``zeta = -Re/|lambda|`` keeps the sign of an unstable pair. All margins are >= 0
-    exactly when :meth:`ModeSpec.check` passes.
-    """
-    out: list[tuple[str, float]] = []
-    for k, md in enumerate(modes):
-        lam = md.eigenvalue
-        if md.kind == "oscillatory":
-            zeta, w = -lam.real / abs(lam), abs(lam)
-            out += [
-                (f"mode {k}: zeta >= {spec.zeta_min}", (zeta - spec.zeta_min) / spec.zeta_min),
-                (f"mode {k}: zeta <= {spec.zeta_max}", (spec.zeta_max - zeta) / spec.zeta_max),
-                (f"mode {k}: omega_n >= {spec.omega_min:.4g} rad/s", (w - spec.omega_min) / spec.omega_min),
-                (f"mode {k}: omega_n <= {spec.omega_max:.4g} rad/s", (spec.omega_max - w) / spec.omega_max),
-            ]
-        elif np.isfinite(spec.tau_max):
-            out.append((f"mode {k}: tau <= {spec.tau_max:g} s", -lam.real * spec.tau_max - 1.0))
-        elif lam.real >= 0:
-            out.append((f"mode {k}: stable", -1.0))
-    return out
-
-
-def spec_margin(spec: ModeSpec, modes: Sequence[Mode]) -> float:
-    """The smallest of :func:`constraint_margins` (``inf`` if there is no constraint)."""
-    return min((m for _, m in constraint_margins(spec, modes)), default=np.inf)
 
 
 @dataclass(frozen=True)
@@ -121,7 +88,7 @@ def with_diagonal_gains(loop: ClosedLoop, gamma_diag: Array, q_diag: Array) -> C
 def corner_margins(loop: ClosedLoop, spec: ModeSpec, corners: Sequence[Corner], theta_xc: Sequence[Array]) -> Array:
     """Spec margin of the RLAS (2.15) at each corner, with that corner's ``theta_xc``."""
     return np.array([
-        spec_margin(spec, rlas(loop, c.r_c, plant=c.failure.apply(loop.plant), theta_xc=th).modes)
+        spec.margin(rlas(loop, c.r_c, plant=c.failure.apply(loop.plant), theta_xc=th).modes)
         for c, th in zip(corners, theta_xc, strict=True)
     ])  # fmt: skip
 
@@ -175,7 +142,7 @@ class Design:
             "worst_corner": c.as_dict() | {"index": k, "theta_xc": self.theta_xc[k].tolist()},
             "worst_modes": [md.as_dict() for md in modes],
             "binding_constraints": [
-                name for name, m in constraint_margins(self.spec, modes) if m <= self.margin + 1e-9
+                f"mode {m.mode}: {m.limit}" for m in self.spec.margins(modes) if m.value <= self.margin + 1e-9
             ],
             "corners": [c.as_dict() | {"margin": float(m)} for c, m in zip(self.corners, self.margins, strict=True)],
             "iterations": self.iterations,
@@ -286,8 +253,8 @@ def verify_design(design: Design, *, dt: float, t1: Sequence[float], window: flo
         "predicted_dominant": predicted.as_dict(),
         "measured_dominant": measured.as_dict(),
         "fit_window_s": list(fit),
-        "predicted_margin": spec_margin(design.spec, [predicted]),
-        "measured_margin": spec_margin(design.spec, [measured]),
+        "predicted_margin": design.spec.margin([predicted]),
+        "measured_margin": design.spec.margin([measured]),
         "diverged": bool(ds.diverged[0]),
     }
 
@@ -295,14 +262,16 @@ def verify_design(design: Design, *, dt: float, t1: Sequence[float], window: flo
 _A_ENTRY = re.compile(r"^A\[(\d+),(\d+)\]$")
 
 
-def scenario_family(scenario: Scenario) -> Callable[[Mapping[str, float]], ParameterChange]:
-    """Uncertain versions of a scenario's final failed plant, for :class:`UncertaintyBox`.
+def failure_family(
+    loop: ClosedLoop, failures: Sequence[ParameterChange]
+) -> Callable[[Mapping[str, float]], ParameterChange]:
+    """Uncertain versions of the plant of ``loop`` after ``failures``, for :class:`UncertaintyBox`.
 
     Parameter names: ``lambda_scale`` multiplies the failed ``Lambda``; ``A[i,j]`` (0-based) sets
-    that entry of the failed ``A``. The failure happens at the scenario's last failure time.
+    that entry of the failed ``A``. The failure happens at the last failure time (0 s if none).
     """
-    base = final_plant(scenario.loop, scenario.failures)
-    time = max((f.time for f in scenario.failures), default=0.0)
+    base = final_plant(loop, failures)
+    time = max((f.time for f in failures), default=0.0)
 
     def failure(values: Mapping[str, float]) -> ParameterChange:
         A = base.A.copy()
@@ -320,26 +289,32 @@ def scenario_family(scenario: Scenario) -> Callable[[Mapping[str, float]], Param
 
 
 def design_json(
-    scenario: Scenario,
+    loop: ClosedLoop,
+    failures: Sequence[ParameterChange],
     spec: ModeSpec,
     *,
-    commands: Sequence[float | Sequence[float]] | None = None,
+    commands: Sequence[float | Sequence[float]],
+    verify_t1: Sequence[float],
+    verify_window: float,
+    dt: float,
+    name: str,
     ranges: Mapping[str, tuple[float, float]] | None = None,
     seed: int = 0,
     maxiter: int = 30,
-    verify_t1: Sequence[float] | None = None,
-    window: float | None = None,
 ) -> dict:
     """``vadapt design SCENARIO --spec ... --json``: synthesise, verify on the worst corner, as a dict.
 
-    ``commands`` defaults to the scenario's ``[rlas] delta_c``; ``ranges`` (default: none) uses
-    the names of :func:`scenario_family`. The verification windows default to the scenario's
-    ``[rlas] verify_t1`` / ``verify_window``; the dominant mode is fitted over the last window.
+    ``loop`` and ``failures`` are the scenario's closed loop and failures; ``commands`` the
+    constant command levels of the envelope (command units, e.g. ``[rlas] delta_c``);
+    ``ranges`` (default: none) uses the names of :func:`failure_family`. The verification
+    procedure (2.6) starts its windows of ``verify_window`` s at ``verify_t1`` (s), with the
+    integration step ``dt`` (s); the dominant mode is fitted over the last window. ``name``
+    labels the result (``"scenario"``).
     """
-    box = UncertaintyBox(dict(ranges or {"lambda_scale": (1.0, 1.0)}),
-                         list(commands or scenario.rlas.delta_c), scenario_family(scenario))  # fmt: skip
-    design = synthesise(scenario.loop, spec, box, dt=scenario.dt, seed=seed, maxiter=maxiter)
-    t1 = list(verify_t1 or scenario.rlas.verify_t1)
-    w = float(window or scenario.rlas.verify_window)
-    check = verify_design(design, dt=scenario.dt, t1=t1, window=w, fit=(max(t1), max(t1) + w))
-    return {"scenario": scenario.name, "design": design.as_dict(), "verification": check}
+    box = UncertaintyBox(dict(ranges or {"lambda_scale": (1.0, 1.0)}), list(commands),
+                         failure_family(loop, failures))  # fmt: skip
+    design = synthesise(loop, spec, box, dt=dt, seed=seed, maxiter=maxiter)
+    t1 = list(verify_t1)
+    w = float(verify_window)
+    check = verify_design(design, dt=dt, t1=t1, window=w, fit=(max(t1), max(t1) + w))
+    return {"scenario": name, "design": design.as_dict(), "verification": check}

@@ -177,6 +177,43 @@ def mode_sensitivity(loop: ClosedLoop, r_c, plant: LinearPlant, theta_xc: Array,
     return out
 
 
+@dataclass(frozen=True)
+class WindowPrediction:
+    """The RLAS started from a simulated adaptive state: samples of ``e_a = x - x_m`` over a window.
+
+    ``time`` are the trajectory's sample times (s) in the window, ``e_sim`` the simulated ``e``
+    and ``e_rlas`` the RLAS's (rows: times; state units).
+    """
+
+    time: Array
+    e_sim: Array
+    e_rlas: Array
+
+    @property
+    def relative_mismatch(self) -> float:
+        """``||e_sim - e_rlas|| / ||e_sim||`` (2-norms over the window's samples; 0 if ``e_sim = 0``)."""
+        denom = float(np.linalg.norm(self.e_sim))
+        return float(np.linalg.norm(self.e_sim - self.e_rlas)) / denom if denom > 0 else 0.0
+
+
+def predict_window(
+    model: RLAS, trajectory: xr.Dataset, theta_star: Array, t1: float, window: float, *, scenario: int = 0
+) -> WindowPrediction:
+    """The RLAS (2.15) ``model`` started from the adaptive system's state at ``t1`` (s), over ``window`` s.
+
+    The start is the saved sample nearest ``t1``: ``e_a = x - x_m`` and ``delta_a = (Theta -
+    Theta*) omega_mc`` there (``theta_star``: the ideal gains of the failed plant, m x (n + l + 1)),
+    propagated to every saved sample up to ``window`` s later (2.6). The command need not be
+    constant over the trajectory; ``model`` is the RLAS of the level the prediction assumes.
+    """
+    time = trajectory.time.values
+    k0 = int(np.argmin(np.abs(time - t1)))
+    k1 = int(np.searchsorted(time, time[k0] + window + 1e-9))
+    e_sim = (trajectory.x - trajectory.x_m).isel(scenario=scenario).values[k0:k1]
+    delta0 = (trajectory.theta.isel(scenario=scenario).values[k0] - theta_star) @ model.omega_mc
+    return WindowPrediction(time[k0:k1], e_sim, model.propagate(e_sim[0], delta0, time[k0:k1] - time[k0]))
+
+
 def verify(
     loop: ClosedLoop,
     r_c: float | Sequence[float],
@@ -191,37 +228,27 @@ def verify(
     """RLAS verification procedure of section 2.6 for a constant command.
 
     For each window start ``t1`` the RLAS is started from the adaptive system's state
-    (``e_a = x - x_m``, ``delta_a = (Theta - Theta*) omega_mc``), propagated over ``window`` s and
-    compared with the simulated ``e``: ``relative_mismatch = ||e_sim - e_rlas|| / ||e_sim||``
-    (2-norms over the window's samples). ``theta_xc`` defaults to the iterated estimate.
+    (:func:`predict_window`), propagated over ``window`` s and compared with the simulated ``e``:
+    ``relative_mismatch = ||e_sim - e_rlas|| / ||e_sim||`` (2-norms over the window's samples).
+    ``theta_xc`` defaults to the iterated estimate. Returns ``rlas`` (the model), ``theta_xc``,
+    ``window_s``, ``windows`` (JSON-ready: ``t1`` s, ``relative_mismatch``), ``predictions`` (one
+    :class:`WindowPrediction` per window: times, simulated and RLAS ``e``) and ``trajectory``.
     """
     plant = final_plant(loop, failures)
     if theta_xc is None:
         theta_xc = estimate_theta_xc(loop, r_c, failures, dt=dt).theta_xc
     model = rlas(loop, r_c, plant=plant, theta_xc=theta_xc)
     theta_star = ideal_gains(plant, loop.law.reference, loop.law.nominal)
-    t_end = max(t1) + window
     ds = trajectory
     if ds is None:
-        ds = simulate(loop, Constant(r_c), list(failures), t_final=t_end, dt=dt)
-    time = ds.time.values
-    e_sim_all = (ds.x - ds.x_m).isel(scenario=0).values
-    theta = ds.theta.isel(scenario=0).values
-    windows = []
-    for start in t1:
-        k0 = int(np.argmin(np.abs(time - start)))
-        k1 = int(np.searchsorted(time, time[k0] + window + 1e-9))
-        e_sim = e_sim_all[k0:k1]
-        delta0 = (theta[k0] - theta_star) @ model.omega_mc
-        e_r = model.propagate(e_sim[0], delta0, time[k0:k1] - time[k0])
-        denom = float(np.linalg.norm(e_sim))
-        mismatch = float(np.linalg.norm(e_sim - e_r)) / denom if denom > 0 else 0.0
-        windows.append({"t1": float(time[k0]), "relative_mismatch": mismatch})
+        ds = simulate(loop, Constant(r_c), list(failures), t_final=max(t1) + window, dt=dt)
+    predictions = [predict_window(model, ds, theta_star, start, window) for start in t1]
     return {
         "rlas": model,
         "theta_xc": np.asarray(theta_xc),
         "window_s": window,
-        "windows": windows,
+        "windows": [{"t1": float(p.time[0]), "relative_mismatch": p.relative_mismatch} for p in predictions],
+        "predictions": predictions,
         "trajectory": ds,
     }
 

@@ -12,7 +12,9 @@ Sources:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,9 +35,22 @@ _CAP = {
 }  # fmt: skip
 
 
+class Margin(NamedTuple):
+    """One constraint of a :class:`ModeSpec` on one mode and its relative margin (-, >= 0: met)."""
+
+    mode: int  # index in the list of modes
+    quantity: str  # "zeta", "omega_n", "tau" or "stable"
+    limit: str  # the constraint in words, e.g. "zeta >= 0.35"
+    value: float
+
+
 @dataclass(frozen=True)
 class ModeSpec:
-    """Limits on oscillatory modes (``zeta``, ``omega_n`` rad/s) and first-order modes (``tau`` s)."""
+    """Limits on oscillatory modes (``zeta``, ``omega_n`` rad/s) and first-order modes (``tau`` s).
+
+    Lower limits are >= 0 (0: no lower limit), upper limits at least the lower ones and possibly
+    ``inf`` (no upper limit, as in MIL-F-8785C level 3), ``tau_max`` > 0 or ``inf``.
+    """
 
     name: str
     zeta_min: float
@@ -45,25 +60,75 @@ class ModeSpec:
     tau_max: float = np.inf
     source: str = ""
 
-    def check(self, modes: list[Mode]) -> dict:
-        """Verdict per mode and overall: ``{"name", "pass", "modes": [...]}``."""
+    def __post_init__(self) -> None:
+        for lo, hi, what in ((self.zeta_min, self.zeta_max, "zeta"), (self.omega_min, self.omega_max, "omega_n")):
+            if not (0 <= lo <= hi and np.isfinite(lo)):
+                raise ScenarioError(
+                    f"spec {self.name!r}: {what} limits [{lo}, {hi}] need 0 <= min <= max (min finite)"
+                )
+        if not self.tau_max > 0:
+            raise ScenarioError(f"spec {self.name!r}: tau_max = {self.tau_max} s must be > 0 (inf: no limit)")
+
+    def margins(self, modes: Sequence[Mode]) -> list[Margin]:
+        """The relative margin of every constraint on every mode (dimensionless; >= 0: met).
+
+        An oscillatory mode gives ``zeta / zeta_min - 1`` and ``1 - zeta / zeta_max``, and the
+        same for ``omega_n``; ``zeta = -Re(lambda)/|lambda|`` keeps its sign for an unstable pair,
+        so instability is a margin below -1. A first-order mode gives ``sigma tau_max - 1``, the
+        margin of its decay rate ``sigma = -Re(lambda) = 1/tau`` to ``1/tau_max`` (an unstable
+        root is below -1). An infinite upper limit or a zero lower limit is no constraint and
+        gives no margin. A mode that no constraint keeps stable (a first-order mode with
+        ``tau_max = inf``, an oscillatory one with ``zeta_min = 0``) gets the constraint
+        ``stable`` with margin -1 when it is unstable (``Re(lambda) >= 0``) and none otherwise.
+        """
+        out: list[Margin] = []
+        for k, md in enumerate(modes):
+            if md.kind == "oscillatory":
+                limits = (("zeta", md.zeta, self.zeta_min, self.zeta_max, ""),
+                          ("omega_n", md.omega_n, self.omega_min, self.omega_max, " rad/s"))  # fmt: skip
+                for what, value, lo, hi, unit in limits:
+                    if lo > 0:
+                        out.append(Margin(k, what, f"{what} >= {lo:.4g}{unit}", value / lo - 1.0))
+                    if np.isfinite(hi):
+                        out.append(Margin(k, what, f"{what} <= {hi:.4g}{unit}", 1.0 - value / hi))
+                kept_stable = self.zeta_min > 0
+            else:
+                kept_stable = bool(np.isfinite(self.tau_max))
+                if kept_stable:
+                    sigma = -md.eigenvalue.real
+                    out.append(Margin(k, "tau", f"tau <= {self.tau_max:g} s", sigma * self.tau_max - 1.0))
+            if not (kept_stable or md.stable):
+                out.append(Margin(k, "stable", "stable", -1.0))
+        return out
+
+    def margin(self, modes: Sequence[Mode]) -> float:
+        """The smallest of :meth:`margins` (``inf`` if no constraint applies)."""
+        return min((m.value for m in self.margins(modes)), default=np.inf)
+
+    def check(self, modes: Sequence[Mode]) -> dict:
+        """Verdict per mode and overall: ``{"name", "pass", "modes": [...]}``.
+
+        A mode passes when all its :meth:`margins` are >= 0; each row also gives its smallest
+        margin (``None`` if no constraint applies to it) and the reason in words.
+        """
+        margins = self.margins(modes)
         rows = []
-        for md in modes:
+        for k, md in enumerate(modes):
+            mine = [m for m in margins if m.mode == k]
+            met = {q: all(m.value >= 0 for m in mine if m.quantity == q) for q in ("zeta", "omega_n", "tau")}
             if not md.stable:
-                ok, why = False, "unstable"
+                why = "unstable"
             elif md.kind == "oscillatory":
-                ok_z = self.zeta_min <= md.zeta <= self.zeta_max
-                ok_w = self.omega_min <= md.omega_n <= self.omega_max
-                ok = ok_z and ok_w
                 why = (
-                    f"zeta {md.zeta:.3f} in [{self.zeta_min}, {self.zeta_max}]: {ok_z}; "
+                    f"zeta {md.zeta:.3f} in [{self.zeta_min}, {self.zeta_max}]: {met['zeta']}; "
                     f"omega_n {md.omega_n:.3f} rad/s in [{self.omega_min:.3g}, "
-                    f"{self.omega_max:.3g}]: {ok_w}"
+                    f"{self.omega_max:.3g}]: {met['omega_n']}"
                 )
             else:
-                ok = md.tau <= self.tau_max
-                why = f"tau {md.tau:.3f} s <= {self.tau_max:g} s: {ok}"
-            rows.append({"mode": md.as_dict(), "pass": bool(ok), "reason": why})
+                why = f"tau {md.tau:.3f} s <= {self.tau_max:g} s: {met['tau']}"
+            ok = all(m.value >= 0 for m in mine)
+            rows.append({"mode": md.as_dict(), "pass": ok, "margin": min((m.value for m in mine), default=None),
+                         "reason": why})  # fmt: skip
         return {"name": self.name, "pass": all(r["pass"] for r in rows), "modes": rows}
 
 

@@ -25,7 +25,6 @@ import numpy as np
 from scipy.linalg import null_space
 from scipy.optimize import minimize
 
-from vadapt.analysis.design import spec_margin
 from vadapt.analysis.modes import modal_table
 from vadapt.analysis.rlas import rlas
 from vadapt.analysis.specs import ModeSpec
@@ -163,7 +162,7 @@ def worst_modes(
     """The worst RLAS (2.15) over the admissible set, by sampling then SLSQP from the best sample.
 
     For each quantity of :func:`mode_summary` (and, with ``spec``, the spec margin of
-    :func:`vadapt.analysis.design.spec_margin`) returns the worst value, the ``Theta_xc`` where it
+    :meth:`vadapt.analysis.specs.ModeSpec.margin`) returns the worst value, the ``Theta_xc`` where it
     occurs and the modes there.
     """
     r_c = aset.omega_mc[aset.n : aset.p - 1]
@@ -174,7 +173,7 @@ def worst_modes(
     def quantity(z: Array, name: str) -> float:
         m = model(z)
         if name == "margin":
-            return spec_margin(spec, m.modes)
+            return spec.margin(m.modes)
         return mode_summary(m.eigenvalues)[name]
 
     names = dict(_WORST) | ({"margin": 1.0} if spec is not None else {})

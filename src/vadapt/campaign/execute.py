@@ -6,7 +6,9 @@ share dimensions and time settings. The local executor runs the chunks in this p
 compiled simulator spreads each batch over all cores); the Dask executor submits them to a
 ``distributed`` cluster. Every scenario's result depends on its parameters only, so both give
 identical rows. Rows are written to the :class:`~vadapt.campaign.store.ResultStore` as chunks
-finish, in this process only.
+finish, in this process only. Once every chunk is done, the time histories of the
+:data:`HISTORIES_PER_SPEC` worst scenarios of each spec are simulated again here (locally) and
+stored beside the rows, so the report reads them and never simulates.
 """
 
 from __future__ import annotations
@@ -17,16 +19,18 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 
 from vadapt.campaign import CampaignError
 from vadapt.campaign.space import Campaign
 from vadapt.campaign.specs import Trace, traces
-from vadapt.campaign.store import ResultStore
+from vadapt.campaign.store import ResultStore, worst_rows
 from vadapt.errors import VadaptError
 from vadapt.sim.simulate import simulate
 
 Progress = Callable[[int], None]
+HISTORIES_PER_SPEC = 3  # worst scenarios per spec whose time histories the results folder keeps
 # result column -> Trace attribute
 METRICS = {"diverged": "diverged", "t_diverged_s": "t_diverged", "t_fail_s": "t_fail", "error_rms": "error_rms",
            "error_max": "error_max", "error_final": "error_final", "saturated_fraction": "saturated_fraction"}
@@ -112,7 +116,24 @@ def run_campaign(campaign: Campaign, store: ResultStore, *, scheduler: str | Non
         store.write(chunk, table)
         done += table.num_rows
         progress(done)
+    if not store.histories_path.is_file():
+        store.write_histories(worst_histories(campaign, store.read()))
     return RunSummary(campaign.size, resumed, done - resumed)
+
+
+def worst_histories(campaign: Campaign, df: pd.DataFrame, per_spec: int = HISTORIES_PER_SPEC) -> pa.Table:
+    """Time histories of the ``per_spec`` worst scenarios of every spec in the rows ``df``.
+
+    The scenarios (each once) are simulated again from their parameters, as :func:`evaluate`
+    did, and sampled every ``run.sample_dt`` s. Long format: ``scenario``, ``time_s`` (s) and one
+    column per signal of :func:`~vadapt.campaign.specs.signal_names` (held at the divergence
+    bound after a divergence), rows ordered by scenario then time.
+    """
+    picks = sorted({int(df.scenario[i]) for spec in campaign.specs for i in worst_rows(df, spec.name, per_spec)})
+    runs = simulate_params(campaign, [campaign.parameters[s] for s in picks], [f"scenario {s}" for s in picks])
+    frames = [pd.DataFrame({"scenario": np.full(t.time.size, s, dtype=np.int64), "time_s": t.time} | t.signals)
+              for s, t in zip(picks, runs, strict=True)]  # fmt: skip
+    return pa.Table.from_pandas(pd.concat(frames, ignore_index=True), preserve_index=False)
 
 
 def _rows(campaign: Campaign, chunk: int) -> int:

@@ -2,7 +2,7 @@
 
 Sections: what was run (campaign, vadapt version, seeds, command to reproduce), the verdict per
 spec, failure maps (the first two dimensions, coloured by robustness), metric distributions,
-the worst cases with their time histories (re-simulated from their parameters) and, for
+the worst cases with their time histories (stored by the run; the report never simulates) and, for
 ``rlas`` specs, the RLAS modal table of the worst cases. Figures are matplotlib PNGs embedded as
 base64; the page needs no network. A short script records on ``<body>`` how many figures
 decoded (``data-figures``, ``data-figures-loaded``) and how many page errors occurred
@@ -24,10 +24,9 @@ from matplotlib.colors import TwoSlopeNorm
 
 import vadapt
 from vadapt.campaign import CampaignError
-from vadapt.campaign.execute import simulate_params
 from vadapt.campaign.space import Campaign, Dimension
 from vadapt.campaign.specs import Envelope, Rlas, Spec
-from vadapt.campaign.store import ResultStore
+from vadapt.campaign.store import ResultStore, worst_rows
 from vadapt.experiments.plotting import figure, save
 
 METRICS = {
@@ -147,62 +146,57 @@ def _distributions(campaign: Campaign, df: pd.DataFrame) -> str:
     return _png(fig, "Distributions over the campaign (red line: robustness 0)")
 
 
-def _history(campaign: Campaign, spec: Spec, row: pd.Series, trace) -> str:
-    sc = trace.scenario
-    states, inputs = sc.loop.plant.state_names[:3], sc.loop.plant.input_names
+def _history(spec: Spec, row: pd.Series, history: pd.DataFrame) -> str:
+    """Figure of one stored time history (``history``: its rows of ``histories.parquet``)."""
+    columns = list(history.columns)
+    states = [c[2:] for c in columns if c.startswith("x_")][:3]
+    inputs = [c[2:] for c in columns if c.startswith("u_")]
+    t_fail = float(row["t_fail_s"])
     fig, axes = figure(len(states) + 2, 1, width=9.0, height=2.0)
-    t = trace.time
+    t = history["time_s"].to_numpy()
     ax = axes[0, 0]
-    ax.plot(t, trace.signals["e_norm"], label="||x - x_m||_2")
+    ax.plot(t, history["e_norm"], label="||x - x_m||_2")
     if isinstance(spec, Envelope):
         ax.axhline(spec.bound, color="#b00020", ls="--", lw=1, label=f"bound {spec.bound:g}")
         if spec.signal != "e_norm":
-            ax.plot(t, np.abs(trace.signals[spec.signal]), label=f"|{spec.signal}|")
+            ax.plot(t, np.abs(history[spec.signal]), label=f"|{spec.signal}|")
     ax.set_ylabel("error [state units]", fontsize=8)
     for k, s in enumerate(states):
         ax = axes[k + 1, 0]
-        ax.plot(t, trace.signals[f"x_{s}"], label=f"{s} (plant)")
-        ax.plot(t, trace.signals[f"xm_{s}"], "--", label=f"{s} (reference model)")
+        ax.plot(t, history[f"x_{s}"], label=f"{s} (plant)")
+        ax.plot(t, history[f"xm_{s}"], "--", label=f"{s} (reference model)")
         ax.set_ylabel(f"{s} [state units]", fontsize=8)
     ax = axes[-1, 0]
     for u in inputs:
-        ax.plot(t, trace.signals[f"u_{u}"], label=f"u {u} (applied)")
-        ax.plot(t, trace.signals[f"uc_{u}"], ":", label=f"u_c {u} (commanded)")
+        ax.plot(t, history[f"u_{u}"], label=f"u {u} (applied)")
+        ax.plot(t, history[f"uc_{u}"], ":", label=f"u_c {u} (commanded)")
     ax.set_ylabel("inputs [input units]", fontsize=8)
     ax.set_xlabel("time [s]")
     for ax in axes.flat:
-        ax.axvline(trace.t_fail, color="0.4", lw=0.8)
+        ax.axvline(t_fail, color="0.4", lw=0.8)
         ax.legend(fontsize=7, loc="upper right")
     rob = row[f"robustness.{spec.name}"]
     return _png(fig, f"Scenario {int(row.scenario)}, worst for {spec.name}: robustness {_num(rob, spec.units)} "
-                     f"(grey line: failure at {trace.t_fail:g} s)")  # fmt: skip
+                     f"(grey line: failure at {t_fail:g} s)")  # fmt: skip
 
 
 def _rlas_table(spec: Rlas, rows: pd.DataFrame) -> str:
     out = []
     for _, row in rows.iterrows():
         info = json.loads(row[f"detail.{spec.name}"])
+        command = ", ".join(f"{v:g}" for v in np.atleast_1d(info["delta_c"])) + " (command units)"
         for md in info["modes"]:
-            out.append([int(row.scenario), info["spec"], f"{info['delta_c']:g} rad", md["kind"],
+            out.append([int(row.scenario), info["spec"], command, md["kind"],
                         _num(md["zeta"], "-"), _num(md["omega_n"], "rad/s"), _num(md["tau"], "s"),
-                        _num(md["margin"], "-"), _verdict(md["margin"] > 0)])  # fmt: skip
+                        _num(md["margin"], "-"), _verdict(md["margin"] is None or md["margin"] > 0)])  # fmt: skip
     header = ["scenario", "spec", "delta_c", "mode", "zeta", "omega_n", "tau", "margin", "verdict"]
     return _table(header, out, raw=True)
 
 
-def _worst_cases(campaign: Campaign, df: pd.DataFrame, worst: int) -> str:
-    picks: dict[str, list[int]] = {}
-    for spec in campaign.specs:
-        rob = df[f"robustness.{spec.name}"].fillna(np.inf)
-        picks[spec.name] = list(rob.sort_values(kind="stable").index[:worst])
-    unique = sorted({idx[0] for idx in picks.values()})
-    params = [{d.key: df.loc[i, f"param.{d.key}"] for d in campaign.dimensions} for i in unique]
-    params = [{k: v.item() if hasattr(v, "item") else v for k, v in p.items()} for p in params]
-    runs = dict(zip(unique, simulate_params(campaign, params, [f"scenario {df.scenario[i]}" for i in unique]),
-                    strict=True))  # fmt: skip
+def _worst_cases(campaign: Campaign, df: pd.DataFrame, histories: pd.DataFrame | None, worst: int) -> str:
     parts = []
     for spec in campaign.specs:
-        rows = df.loc[picks[spec.name]]
+        rows = df.loc[worst_rows(df, spec.name, worst)]
         parts.append(f"<h3>{html.escape(spec.name)}: {html.escape(spec.describe())}</h3>")
         header = ["scenario", *(d.key for d in campaign.dimensions), f"robustness [{spec.units}]", "detail"]
         table_rows = [[int(r.scenario), *(_value(r[f"param.{d.key}"]) for d in campaign.dimensions),
@@ -211,7 +205,13 @@ def _worst_cases(campaign: Campaign, df: pd.DataFrame, worst: int) -> str:
         parts.append(_table(header, table_rows))
         if isinstance(spec, Rlas):
             parts.append(_rlas_table(spec, rows))
-        parts.append(_history(campaign, spec, rows.iloc[0], runs[picks[spec.name][0]]))
+        first = rows.iloc[0]
+        history = None if histories is None else histories[histories.scenario == first.scenario]
+        if history is None or history.empty:
+            parts.append(f"<p>No stored time history of scenario {int(first.scenario)}: the run stores them "
+                         "when every scenario is done (rerun <code>vadapt campaign run</code> on the folder).</p>")
+        else:
+            parts.append(_history(spec, first, history))
     return "\n".join(parts)
 
 
@@ -269,9 +269,9 @@ def render_report(results: str | Path, out: str | Path, *, worst: int = 3) -> Pa
 <h2>Distributions</h2>
 {_distributions(campaign, df)}
 <h2>Worst cases</h2>
-<p>The {worst} lowest-robustness scenarios per spec; the worst one re-simulated (sampled every
-{campaign.sample_dt:g} s).</p>
-{_worst_cases(campaign, df, worst)}
+<p>The {worst} lowest-robustness scenarios per spec; the time history of the worst one as the run
+stored it (sampled every {campaign.sample_dt:g} s).</p>
+{_worst_cases(campaign, df, store.read_histories(), worst)}
 """
     page = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
             f"<title>{html.escape(campaign.name)}: verification report</title><style>{_CSS}</style>"

@@ -32,9 +32,8 @@ from typing import Any, ClassVar
 import numpy as np
 import xarray as xr
 
-from vadapt.analysis.modes import Mode
 from vadapt.analysis.rlas import estimate_theta_xc, final_plant, rlas
-from vadapt.analysis.specs import ModeSpec, get_spec
+from vadapt.analysis.specs import get_spec
 from vadapt.campaign import CampaignError, Table
 from vadapt.errors import VadaptError
 from vadapt.scenario import Scenario
@@ -288,16 +287,6 @@ class Divergence(Spec):
         return "no divergence (||x|| stays below the scenario's divergence bound)"
 
 
-def mode_margin(spec: ModeSpec, mode: Mode) -> float:
-    """Smallest relative margin of ``mode`` to the limits of ``spec`` (-); -1 for an unstable mode."""
-    if not mode.stable:
-        return -1.0
-    if mode.kind == "oscillatory":
-        return min(mode.zeta / spec.zeta_min - 1, 1 - mode.zeta / spec.zeta_max,
-                   mode.omega_n / spec.omega_min - 1, 1 - mode.omega_n / spec.omega_max)  # fmt: skip
-    return 1 - mode.tau / spec.tau_max
-
-
 @dataclass(frozen=True)
 class Rlas(Spec):
     """The RLAS (2.15) of the failed plant meets a flying-qualities spec.
@@ -328,9 +317,14 @@ class Rlas(Spec):
         return spec
 
     def evaluate(self, trace: Trace) -> Evaluation:
-        """Smallest :func:`mode_margin` over the RLAS modes; detail: the modal table as JSON."""
+        """Smallest RLAS margin (:meth:`~vadapt.analysis.specs.ModeSpec.margins`, -); detail: JSON.
+
+        The detail is the modal table; each mode's row carries its smallest margin (``None``: no
+        limit of the spec applies to it).
+        """
         sc = trace.scenario
-        dc = self.delta_c if self.delta_c is not None else sc.rlas.delta_c[0]
+        # the RLAS's constant command: one value per channel (a single ``delta_c`` for one channel)
+        dc = [self.delta_c] if self.delta_c is not None else list(sc.rlas.delta_c)
         if self.theta_xc == "zero":
             theta = np.zeros((sc.loop.law.m, sc.loop.law.n))
         elif sc.rlas.theta_xc is not None:
@@ -339,11 +333,11 @@ class Rlas(Spec):
             theta = estimate_theta_xc(sc.loop, dc, sc.failures, dt=sc.dt).theta_xc
         limits = get_spec(self.spec or sc.rlas.spec, n_alpha=sc.rlas.n_alpha, tau_max=sc.rlas.tau_max)
         modes = rlas(sc.loop, dc, plant=final_plant(sc.loop, sc.failures), theta_xc=theta).modes
-        margins = [mode_margin(limits, md) for md in modes]
-        rows = [{k: v for k, v in md.as_dict().items() if k != "eigenvalue"} | {"margin": mg}
-                for md, mg in zip(modes, margins, strict=True)]  # fmt: skip
+        verdict = limits.check(modes)
+        rows = [{k: v for k, v in md.as_dict().items() if k != "eigenvalue"} | {"margin": row["margin"]}
+                for md, row in zip(modes, verdict["modes"], strict=True)]  # fmt: skip
         detail = json.dumps({"spec": limits.name, "delta_c": dc, "modes": rows})
-        return Evaluation(min(margins, default=math.inf), detail)
+        return Evaluation(limits.margin(modes), detail)
 
     def describe(self) -> str:
         """One line."""

@@ -7,13 +7,17 @@ Layout of ``RESULTS/``::
     scenario.toml          the base scenario as run (with the campaign's [set] applied)
     chunks/chunk-000000.parquet   scenarios 0 .. chunk-1, one row each, keyed by ``scenario``
     chunks/chunk-000001.parquet   ...
+    histories.parquet      time histories of the worst scenarios per spec, written once every
+                           chunk is done (long format: ``scenario``, ``time_s``, one column per signal)
 
 Chunk ``k`` holds exactly the scenarios ``k * chunk .. (k + 1) * chunk - 1``. It is written to a
 temporary file in ``chunks/``, flushed to disk and renamed into place (``os.replace``, atomic on
 POSIX), so a chunk file either exists complete or not at all. A run restarted on the same
 folder skips the chunks that exist and removes leftover temporary files: nothing finished is
 recomputed, nothing is lost, no row appears twice. Every other file is written the same way,
-``manifest.json`` last, so a run killed while creating the folder starts afresh on restart.
+``manifest.json`` last, so a run killed while creating the folder starts afresh on restart;
+``histories.parquet`` is written (atomically) by the run that finds every chunk done and the file
+missing, so a run killed before it writes it on restart without recomputing any chunk.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import shlex
 from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -35,6 +40,12 @@ from vadapt.campaign.space import Campaign, load_campaign
 
 FORMAT = 1
 _TMP = ".tmp-"
+HISTORIES = "histories.parquet"
+
+
+def worst_rows(df: pd.DataFrame, spec: str, k: int) -> list:
+    """Row labels of the ``k`` lowest-robustness rows of ``spec`` in ``df`` (NaN last, ties in row order)."""
+    return list(df[f"robustness.{spec}"].fillna(np.inf).sort_values(kind="stable").index[:k])
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
@@ -53,6 +64,12 @@ def _sync_dir(folder: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def _parquet(table: pa.Table) -> bytes:
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    return sink.getvalue().to_pybytes()
 
 
 class ResultStore:
@@ -122,15 +139,29 @@ class ResultStore:
         return {int(p.stem.split("-")[1]) for p in self.chunks.glob("chunk-*.parquet")}
 
     def remove_temporaries(self) -> None:
-        """Delete temporary files left by a killed run (never a finished chunk)."""
-        for p in self.chunks.glob(f"{_TMP}*"):
-            p.unlink(missing_ok=True)
+        """Delete temporary files left by a killed run (never a finished chunk or file)."""
+        for folder in (self.root, self.chunks):
+            for p in folder.glob(f"{_TMP}*"):
+                p.unlink(missing_ok=True)
 
     def write(self, chunk: int, table: pa.Table) -> None:
         """Write one chunk atomically."""
-        sink = pa.BufferOutputStream()
-        pq.write_table(table, sink)
-        _write_atomic(self.chunk_path(chunk), sink.getvalue().to_pybytes())
+        _write_atomic(self.chunk_path(chunk), _parquet(table))
+
+    @property
+    def histories_path(self) -> Path:
+        """Path of the worst scenarios' time histories."""
+        return self.root / HISTORIES
+
+    def write_histories(self, table: pa.Table) -> None:
+        """Write the worst scenarios' time histories atomically."""
+        _write_atomic(self.histories_path, _parquet(table))
+
+    def read_histories(self) -> pd.DataFrame | None:
+        """The stored time histories (``None`` until the run has completed and written them)."""
+        if not self.histories_path.is_file():
+            return None
+        return pq.read_table(self.histories_path).to_pandas()
 
     def read(self) -> pd.DataFrame:
         """Every finished row, sorted by scenario index (checked unique)."""

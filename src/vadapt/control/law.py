@@ -190,11 +190,6 @@ def lyapunov_solution(A_m: Array, Q: Array) -> Array:
     return P
 
 
-def block_rates(n: int, l: int, rate_x: float, rate_r: float, rate_f: float) -> Array:
-    """``Gamma_omega`` giving per-block rates ``Gamma_x = rate_x Gamma_u`` etc. (4.19), (5.11)-(5.13)."""
-    return np.diag(np.r_[np.full(n, rate_x), np.full(l, rate_r), rate_f])
-
-
 @dataclass(frozen=True)
 class AdaptiveLaw:
     """The adaptive law bound to its reference model, nominal gains and saturation.
@@ -253,7 +248,9 @@ class AdaptiveLaw:
         """Return ``(u, u_c, d state/dt)`` for plant state ``x``, command ``r``, law ``state``.
 
         One lane of the same compiled :func:`law_rhs` the batched simulator runs (via
-        :func:`law_step`). The returned arrays are views of one fresh output buffer.
+        :func:`law_step`). The returned arrays are views of one fresh output buffer. ``u`` is
+        ``sat(u_c)``: rate-limited actuators (:func:`~vadapt.control.saturation.saturation`) are
+        part of the plant a caller steps, and the caller hedges their ``Delta_u`` itself.
         """
         packed, flags = self._packed
         state = np.asarray(state, dtype=float)

@@ -40,7 +40,6 @@ from vadapt.analysis.rlas import estimate_theta_xc, final_plant, las_eigenvalues
 from vadapt.analysis.specs import get_spec
 from vadapt.analysis.theta_bounds import admissible_set, compare_with_iterated, worst_modes
 from vadapt.control.commands import Constant, Schedule
-from vadapt.control.nominal import ideal_gains
 from vadapt.experiments.chapter3 import load_example
 from vadapt.experiments.plotting import figure, save
 from vadapt.experiments.summary import SummaryRow
@@ -134,7 +133,7 @@ def design_example(sc: Scenario, out_dir: Path) -> tuple[list[SummaryRow], list[
     ax.set_title("RLAS eigenvalues at every corner", fontsize=9)
     th = design.theta_xc[design.worst]
     res = verify(design.loop, c.r_c, [c.failure], t1=[2.0], window=8.0, dt=sc.dt, theta_xc=th)
-    _plot_rlas_window(axes[0, 1], res, design.loop, c.failure, "worst corner, t1 = 2 s")
+    _plot_rlas_window(axes[0, 1], res, "worst corner, t1 = 2 s")
     return rows, [save(fig, out_dir, "beyond_design", "Synthesised Gamma/Q: corners and worst-corner verification")]
 
 
@@ -154,20 +153,12 @@ def _spec_region(ax, spec) -> None:
         ax.axvline(-1.0 / spec.tau_max, color="k", ls="-.", lw=0.8)
 
 
-def _plot_rlas_window(ax, res: dict, loop, failure, title: str) -> None:
-    ds = res["trajectory"]
-    model = res["rlas"]
-    t = ds.time.values
-    e = (ds.x - ds.x_m).isel(scenario=0).values
-    k0 = int(np.argmin(np.abs(t - res["windows"][0]["t1"])))
-    k1 = int(np.searchsorted(t, t[k0] + res["window_s"] + 1e-9))
-    plant = final_plant(loop, [failure])
-    th_star = ideal_gains(plant, loop.law.reference, loop.law.nominal)
-    d0 = (ds.theta.isel(scenario=0).values[k0] - th_star) @ model.omega_mc
-    e_r = model.propagate(e[k0], d0, t[k0:k1] - t[k0])
-    for j, name in enumerate(ds.state.values):
-        ax.plot(t[k0:k1], e[k0:k1, j], label=f"e_{name} simulated")
-        ax.plot(t[k0:k1], e_r[:, j], "--", label=f"e_{name} RLAS")
+def _plot_rlas_window(ax, res: dict, title: str) -> None:
+    """Simulated and RLAS-predicted ``e`` over the first window of a :func:`verify` result."""
+    window = res["predictions"][0]
+    for j, name in enumerate(res["trajectory"].state.values):
+        ax.plot(window.time, window.e_sim[:, j], label=f"e_{name} simulated")
+        ax.plot(window.time, window.e_rlas[:, j], "--", label=f"e_{name} RLAS")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("error [rad, rad/s]")
     ax.set_title(title, fontsize=9)

@@ -16,6 +16,7 @@ from vadapt.analysis.lyapunov import lyapunov
 from vadapt.analysis.rlas import (
     estimate_theta_xc,
     final_plant,
+    predict_window,
     rlas,
     root_locus_gamma,
     root_locus_theta,
@@ -176,21 +177,18 @@ def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
     theta_star_f = ideal_gains(plant_f, law.reference, law.nominal)
     zooms = (((0.0, 5.0), ("3-4", "3-5")), ((80.0, 85.0), ("3-6", "3-7")))
     for (ta, tb), nums in zooms:
-        k0 = int(np.argmin(np.abs(t - ta)))
-        k1 = int(np.searchsorted(t, tb + 1e-9))
-        level = float(ds.r[0, k0, 0])
+        level = float(ds.r[0].sel(time=ta, method="nearest")[0])
         est_l = estimate_theta_xc(sc.loop, level, sc.failures, dt=sc.dt, max_iter=3)
         mdl = rlas(sc.loop, level, plant=plant_f, theta_xc=est_l.theta_xc)
-        e0 = (ds.x - ds.x_m)[0, k0].values
-        d0 = (ds.theta[0, k0].values - theta_star_f) @ mdl.omega_mc
-        e_r = mdl.propagate(e0, d0, t[k0:k1] - t[k0])
+        pred = predict_window(mdl, ds, theta_star_f, ta, tb - ta)
+        zoom = ds.isel(scenario=0).sel(time=pred.time)
         for j, (state, (_, label)) in enumerate(names.items()):
             fig, ax = figure()
             ax = ax[0, 0]
-            ax.plot(t[k0:k1], ds.x.sel(state=state)[0, k0:k1], label="adaptive")
-            ax.plot(t[k0:k1], ds.x_m.sel(state=state)[0, k0:k1].values + e_r[:, j], "-.",
+            ax.plot(pred.time, zoom.x.sel(state=state), label="adaptive")
+            ax.plot(pred.time, zoom.x_m.sel(state=state).values + pred.e_rlas[:, j], "-.",
                     label="RLAS + reference")  # fmt: skip
-            ax.plot(t[k0:k1], ds.x_m.sel(state=state)[0, k0:k1], "--", label="reference model")
+            ax.plot(pred.time, zoom.x_m.sel(state=state), "--", label="reference model")
             ax.set_xlabel("time [s]")
             ax.set_ylabel(label)
             ax.legend(fontsize=8)

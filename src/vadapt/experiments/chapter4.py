@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
-from matplotlib.figure import Figure
+from matplotlib.axes import Axes
 from matplotlib.patches import Ellipse, Rectangle
 
 from vadapt.analysis.bounds import (
@@ -33,6 +33,7 @@ from vadapt.control.commands import Constant
 from vadapt.control.law import adaptive_law
 from vadapt.control.nominal import ideal_gains
 from vadapt.control.saturation import SaturationKind, saturation
+from vadapt.experiments.plotting import figure, save
 from vadapt.experiments.summary import SummaryRow
 from vadapt.models.gains import adaptive_gains
 from vadapt.models.plant import ReferenceModel, linear_plant
@@ -156,8 +157,7 @@ def best_margin(region: Theorem42, loop: ClosedLoop) -> float:
     return float(max(ratios))
 
 
-def _error_axes(fig: Figure, ds: xr.Dataset, cases: list[str], title: str) -> None:
-    ax = fig.add_subplot()
+def _error_axes(ax: Axes, ds: xr.Dataset, cases: list[str]) -> None:
     names = list(CASES)
     for name in cases:
         sel = ds.isel(scenario=names.index(name))
@@ -167,13 +167,11 @@ def _error_axes(fig: Figure, ds: xr.Dataset, cases: list[str], title: str) -> No
             ax.axvline(float(sel.t_diverged), color="0.5", ls=":", lw=1)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("||e|| = ||x - x_m||_2 (state units)")
-    ax.set_title(title)
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
 
 
-def _inputs_axes(fig: Figure, ds: xr.Dataset, name: str, title: str) -> None:
-    ax = fig.add_subplot()
+def _inputs_axes(ax: Axes, ds: xr.Dataset, name: str) -> None:
     sel = ds.isel(scenario=list(CASES).index(name))
     t = ds.time.values
     for i, color in enumerate(("C0", "C1")):
@@ -184,12 +182,10 @@ def _inputs_axes(fig: Figure, ds: xr.Dataset, name: str, title: str) -> None:
     ax.set_ylim(-4 * U_MAX, 4 * U_MAX)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("input (units)")
-    ax.set_title(title)
     ax.legend(loc="upper right", fontsize="small")
 
 
-def _phase_axes(fig: Figure, ds: xr.Dataset, name: str, title: str) -> None:
-    ax = fig.add_subplot()
+def _phase_axes(ax: Axes, ds: xr.Dataset, name: str) -> None:
     sel = ds.isel(scenario=list(CASES).index(name))
     ax.plot(sel.u_c.values[:, 0], sel.u_c.values[:, 1], color="0.7", lw=0.8, label="u_c commanded")
     ax.plot(sel.u.values[:, 0], sel.u.values[:, 1], color="C0", lw=1.2, label="u actual")
@@ -204,27 +200,24 @@ def _phase_axes(fig: Figure, ds: xr.Dataset, name: str, title: str) -> None:
     ax.set_aspect("equal")
     ax.set_xlabel("u1 (units)")
     ax.set_ylabel("u2 (units)")
-    ax.set_title(title)
     ax.legend(loc="upper right", fontsize="small")
 
 
 def _figures(ds: xr.Dataset, out_dir: Path) -> list[Path]:
     rect, no_tsh, ellip = CASES
     specs = [
-        ("fig4-3", _error_axes, ([rect, no_tsh], "Fig 4-3: tracking error with and without TSH")),
-        ("fig4-4", _inputs_axes, (rect, "Fig 4-4: control activity with TSH")),
-        ("fig4-5", _inputs_axes, (no_tsh, "Fig 4-5: control activity without TSH")),
-        ("fig4-6", _error_axes, ([rect, ellip], "Fig 4-6: rectangular vs elliptical saturation")),
-        ("fig4-7", _phase_axes, (rect, "Fig 4-7: input phase plot, rectangular R_s")),
-        ("fig4-8", _phase_axes, (ellip, "Fig 4-8: input phase plot, elliptical E_s")),
+        ("fig4-3", _error_axes, [rect, no_tsh], "Fig 4-3: tracking error with and without TSH"),
+        ("fig4-4", _inputs_axes, rect, "Fig 4-4: control activity with TSH"),
+        ("fig4-5", _inputs_axes, no_tsh, "Fig 4-5: control activity without TSH"),
+        ("fig4-6", _error_axes, [rect, ellip], "Fig 4-6: rectangular vs elliptical saturation"),
+        ("fig4-7", _phase_axes, rect, "Fig 4-7: input phase plot, rectangular R_s"),
+        ("fig4-8", _phase_axes, ellip, "Fig 4-8: input phase plot, elliptical E_s"),
     ]
     paths = []
-    for stem, draw, args in specs:
-        fig = Figure(figsize=(6.4, 4.4), layout="constrained")
-        draw(fig, ds, *args)
-        path = out_dir / f"{stem}.png"
-        fig.savefig(path, dpi=120)
-        paths.append(path)
+    for stem, draw, cases, title in specs:
+        fig, axes = figure(width=6.4, height=4.4)
+        draw(axes[0, 0], ds, cases)
+        paths.append(save(fig, out_dir, stem, title))
     return paths
 
 

@@ -9,8 +9,8 @@ The adaptive law (DESIGN.md, written once in :mod:`vadapt.control.law`)::
 Chapter 2/3 (2.6): ``Gamma_u = 1``, ``Gamma_omega = Gamma`` (size n+2), ``B_s = b``.
 Chapter 4/5 (4.19), (5.11)-(5.13): ``Gamma_u = Gamma_i`` on the input side, ``Gamma_omega = I``.
 Per-block rates ``Gamma_x = a G``, ``Gamma_r = b G``, ``Gamma_f = c G`` (the thesis's choices
-all have this form) are ``Gamma_u = G`` with ``Gamma_omega = diag(a..., b..., c)``: see
-:func:`vadapt.control.law.block_rates`.
+all have this form) are ``Gamma_u = G`` with ``Gamma_omega = diag(a..., b..., c)`` (``a`` repeated
+n times, ``b`` l times).
 """
 
 from __future__ import annotations
