@@ -67,8 +67,13 @@ def cases(count: int, seed: int = 0, t_final: float = T_FINAL) -> tuple[ClosedLo
 
 
 def numpy_rhs(loop: ClosedLoop, case: Case):
-    """The closed loop (5.1), (5.4), (5.10)-(5.14) written by hand in NumPy: the baseline RHS."""
+    """The closed loop (5.1), (5.4), (5.10)-(5.14) written by hand in NumPy: the baseline RHS.
+
+    Written for this workload only: rectangular saturation, no rate limits, TSH with lambda_hat.
+    """
     law, g = loop.law, loop.law.gains
+    if law.saturation.kind != "rectangular" or law.saturation.rate_limited or not (g.tsh and g.adapt_lambda):
+        raise ValueError("numpy_rhs covers rectangular saturation without rate limits, with TSH only")
     n, m, l = law.n, law.m, law.l
     p = n + l + 1
     A_m, B_m, B_s, BsTP = law.reference.A_m, law.reference.B_m, g.B_s, g.B_s.T @ law.P

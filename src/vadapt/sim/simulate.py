@@ -189,6 +189,9 @@ def _run_chunk(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
         if id(lp) not in keys:
             keys[id(lp)] = _law_key(lp)
         groups.setdefault(keys[id(lp)], []).append(i)
+    if len(groups) == 1:  # the usual case: write straight into the outputs, no copies
+        _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes)
+        return
     for idx in groups.values():
         part = {k: v[idx] for k, v in out.items()}
         _run_group([loops[i] for i in idx], [schedules[i] for i in idx], [fails[i] for i in idx],
