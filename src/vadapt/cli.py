@@ -26,6 +26,10 @@ def _register_campaign() -> None:
     app.command("report")(report)
 
 JsonFlag = Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")]
+ThetaXcOption = Annotated[str | None, typer.Option("--theta-xc", help="Override theta_xc: comma-separated, "
+                                                   "row-major (m x n), gain units.")]
+DeltaCOption = Annotated[str | None, typer.Option("--delta-c", help="Constant command, one value per channel, "
+                                                  "comma-separated (command units).")]
 
 
 def _fail(exc: Exception) -> None:
@@ -168,10 +172,8 @@ def _rlas_result(scenario: Path, theta_xc: str | None, delta_c: str | None) -> d
 def rlas_cmd(
     scenario: Path,
     json_out: JsonFlag = False,
-    theta_xc: Annotated[str | None, typer.Option("--theta-xc", help="Override theta_xc: "
-                                                 "comma-separated, row-major (m x n).")] = None,
-    delta_c: Annotated[str | None, typer.Option("--delta-c", help="Constant command, one value per "
-                                                "channel, comma-separated (command units).")] = None,
+    theta_xc: ThetaXcOption = None,
+    delta_c: DeltaCOption = None,
 ) -> None:
     """Build the RLAS (2.15) of a scenario: modal table and specification verdicts."""
     try:
@@ -202,9 +204,8 @@ def rlas_cmd(
 def verify(
     scenario: Path,
     json_out: JsonFlag = False,
-    theta_xc: Annotated[str | None, typer.Option("--theta-xc", help="Override theta_xc.")] = None,
-    delta_c: Annotated[str | None, typer.Option("--delta-c", help="Constant command, one value per "
-                                                "channel, comma-separated (command units).")] = None,
+    theta_xc: ThetaXcOption = None,
+    delta_c: DeltaCOption = None,
 ) -> None:
     """RLAS verification (section 2.6): RLAS vs simulation per window, constant command."""
     from vadapt.analysis.rlas import verify as run_verify
