@@ -19,20 +19,18 @@ from vadapt.models.plant import linear_plant
 from vadapt.plants.failures import ParameterChange
 from vadapt.plants.transport import (
     actuator_failure,
-    adaptive_loop,
     engine_out,
     failure_event,
-    fixed_allocation_loop,
     float_surface,
     load_transport,
     lock,
     lock_at_fraction,
-    nominal_gains,
     partial_loss,
     thesis_failure,
 )
 from vadapt.sim.closed_loop import closed_loop
 from vadapt.sim.simulate import simulate
+from vadapt.sim.transport import adaptive_loop, fixed_allocation_loop, nominal_gains
 
 LONGITUDINAL = slice(0, 2)
 

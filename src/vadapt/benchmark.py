@@ -29,9 +29,10 @@ import numpy as np
 
 from vadapt.control.commands import Doublets, Schedule
 from vadapt.plants.failures import ParameterChange
-from vadapt.plants.transport import adaptive_loop, failure_event, load_transport, lock_at_fraction
+from vadapt.plants.transport import failure_event, load_transport, lock_at_fraction
 from vadapt.sim.closed_loop import ClosedLoop
 from vadapt.sim.simulate import simulate
+from vadapt.sim.transport import adaptive_loop
 
 T_FINAL = 30.0
 DT = 0.002

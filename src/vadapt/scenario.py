@@ -376,7 +376,8 @@ def _transport_failure(t: _Table, model, time: float, after: ParameterChange | N
 
 def _transport(top: _Table, pt: _Table) -> tuple[ClosedLoop, ClosedLoop, dict]:
     """``[plant] model = "transport"`` (chapter 5) with ``[controller]``."""
-    from vadapt.plants.transport import adaptive_loop, fixed_allocation_loop, load_transport, nominal_loop
+    from vadapt.plants.transport import load_transport
+    from vadapt.sim.transport import adaptive_loop, fixed_allocation_loop, nominal_loop
 
     model = load_transport(pt.get("variant", "thesis", kind=str))
     pt.done()

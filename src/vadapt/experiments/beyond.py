@@ -45,9 +45,10 @@ from vadapt.experiments.plotting import figure, save
 from vadapt.experiments.summary import SummaryRow
 from vadapt.plants.failures import ParameterChange
 from vadapt.plants.short_period import ShortPeriodUncertainty, short_period_failure
-from vadapt.plants.transport import adaptive_loop, load_transport, thesis_failure
+from vadapt.plants.transport import load_transport, thesis_failure
 from vadapt.scenario import Scenario
 from vadapt.sim.simulate import simulate
+from vadapt.sim.transport import adaptive_loop
 
 SECTION = "Beyond the thesis: synthesis, theta_xc bounds, frequency content, 2.7 geometry, multi-input RLAS"
 NOT_DONE = "left open (chapter 6)"

@@ -30,19 +30,10 @@ from vadapt.errors import NotHurwitzError
 from vadapt.experiments.plotting import figure, save
 from vadapt.experiments.summary import SummaryRow
 from vadapt.plants.failures import ParameterChange
-from vadapt.plants.transport import (
-    TransportModel,
-    adaptive_loop,
-    failure_event,
-    fixed_allocation_loop,
-    load_transport,
-    lock_at_fraction,
-    nominal_gains,
-    nominal_loop,
-    thesis_failure,
-)
+from vadapt.plants.transport import TransportModel, failure_event, load_transport, lock_at_fraction, thesis_failure
 from vadapt.sim.closed_loop import ClosedLoop
 from vadapt.sim.simulate import simulate
+from vadapt.sim.transport import adaptive_loop, fixed_allocation_loop, nominal_gains, nominal_loop
 
 SECTION = "5.4 transport reconfiguration"
 SECTION_ALLOC = "5.3 fixed vs adaptive allocation"

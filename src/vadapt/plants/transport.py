@@ -1,4 +1,4 @@
-"""The chapter-5 transport aircraft (Appendix A, Table 5.1), its failures and its controllers.
+"""The chapter-5 transport aircraft (Appendix A, Table 5.1) and its failures.
 
 The data are ``vadapt/data/transport.toml``, loaded by :func:`load_transport`:
 
@@ -8,14 +8,15 @@ The data are ``vadapt/data/transport.toml``, loaded by :func:`load_transport`:
 
 Failures (5.1) with ERRATA 5, ``x_dot = A_p x + B_p Lambda u + B_p f``, are built per actuator
 (named ``t1``..``r2``) and combined into one :class:`~vadapt.plants.failures.ParameterChange`
-by :func:`failure_event`. Controllers, all the one adaptive law of :mod:`vadapt.control.law`
-with ``K_nom`` of Appendix A inside it and ``Theta0 = 0`` (so ``K_x(t0) = K_nom_x``,
-``K_r(t0) = K_nom_r``, ``k_f(t0) = 0`` as Appendix A prescribes):
+by :func:`failure_event`. The closed loops (all the one adaptive law of :mod:`vadapt.control.law`
+with ``K_nom`` of Appendix A inside it and ``Theta0 = 0``, so ``K_x(t0) = K_nom_x``,
+``K_r(t0) = K_nom_r``, ``k_f(t0) = 0`` as Appendix A prescribes) are built in
+:mod:`vadapt.sim.transport`:
 
-- :func:`nominal_loop`: the fixed gains ``K_nom`` (section 5.4's nominal controller);
-- :func:`adaptive_loop`: (5.4), (5.11)-(5.14), ``Gamma_u = Gamma_i``, ``Gamma_omega = I``,
+- :func:`~vadapt.sim.transport.nominal_loop`: the fixed gains ``K_nom`` (section 5.4's nominal controller);
+- :func:`~vadapt.sim.transport.adaptive_loop`: (5.4), (5.11)-(5.14), ``Gamma_u = Gamma_i``, ``Gamma_omega = I``,
   with or without TSH;
-- :func:`fixed_allocation_loop`: the prior art ``u_c = B_a u_a`` with direct adaptation of
+- :func:`~vadapt.sim.transport.fixed_allocation_loop`: the prior art ``u_c = B_a u_a`` with direct adaptation of
   the 4 virtual inputs (section 5.3), lifted to the 10 actuators.
 """
 
@@ -30,15 +31,11 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vadapt.control.law import adaptive_law
-from vadapt.control.nominal import pseudo_inverse_allocation
 from vadapt.control.saturation import Saturation, saturation
 from vadapt.errors import ModelError
-from vadapt.models.gains import NominalGains, adaptive_gains
 from vadapt.models.plant import LinearPlant, ReferenceModel, linear_plant
 from vadapt.models.validation import Array, as_matrix
 from vadapt.plants.failures import ParameterChange
-from vadapt.sim.closed_loop import ClosedLoop, closed_loop
 
 Variant = Literal["thesis", "corrected", "as_printed"]
 VARIANTS: tuple[str, ...] = ("thesis", "corrected", "as_printed")
@@ -319,49 +316,3 @@ def thesis_failure(model: TransportModel, number: int) -> ParameterChange:
     spec.pop("description")
     return failure_event(model, time, actuator_failure(model, actuator, kind, **spec),
                          label=f"failure {number}: {specs[key]['description']}")  # fmt: skip
-
-
-# --- controllers ----------------------------------------------------------------------------
-
-
-def nominal_gains(model: TransportModel) -> NominalGains:
-    """Appendix A: ``K_nom_x = B_a (B_p B_a)^+ (A_m - A_p)``, ``K_nom_r = B_a (B_p B_a)^+ B_m``."""
-    return pseudo_inverse_allocation(model.plant.A, model.plant.B, model.reference, model.B_a)
-
-
-def _loop(model: TransportModel, B_s: Array, *, adaptive: bool, tsh: bool) -> ClosedLoop:
-    gains = adaptive_gains(
-        B_s=B_s, n_commands=model.reference.l, Q=model.Q, Gamma_u=model.Gamma_i,
-        Gamma_lambda=model.Gamma_i, lambda_hat0=model.lambda_hat0, tsh=tsh, adaptive=adaptive,
-    )  # fmt: skip
-    law = adaptive_law(model.reference, gains, nominal_gains(model), model.limits)
-    return closed_loop(model.plant, law)
-
-
-def nominal_loop(model: TransportModel) -> ClosedLoop:
-    """The fixed nominal controller ``u_c = K_nom_x x + K_nom_r r`` (section 5.4)."""
-    return _loop(model, model.plant.B, adaptive=False, tsh=False)
-
-
-def adaptive_loop(model: TransportModel, *, tsh: bool = True) -> ClosedLoop:
-    """The adaptive allocation (5.4), (5.11)-(5.14); ``tsh`` adds the hedging of (5.10), (5.14).
-
-    ``Gamma_1 = Gamma_2 = Gamma_3 = Gamma_4 = Gamma_i`` as input-side rates, ``B_s = B_p``.
-    """
-    return _loop(model, model.plant.B, adaptive=True, tsh=tsh)
-
-
-def fixed_allocation_loop(model: TransportModel) -> ClosedLoop:
-    """The prior art of section 5.3: ``u_c = B_a u_a``, ``u_a`` adapted directly, without TSH.
-
-    With ``Theta_a`` (4 x p) adapted by ``Theta_a_dot = -Gamma_a (B_p B_a)^T P e omega^T`` and
-    ``Gamma_a = B_a^+ Gamma_i B_a^+T``, the actuator gains ``Theta = B_a Theta_a`` obey
-    ``Theta_dot = -Gamma_i (B_p Pi)^T P e omega^T`` with ``Pi = B_a B_a^+`` (because ``Gamma_i`` is
-    equal within each ``B_a`` channel, ``Gamma_i Pi = Pi Gamma_i``). So this is the one law with
-    ``B_s = B_p Pi``: ``Theta`` stays in the range of ``B_a`` (``K_nom`` is there) and the 10
-    real actuators keep their own limits and failures.
-    """
-    Pi = model.B_a @ np.linalg.pinv(model.B_a)
-    if not np.allclose(model.Gamma_i @ Pi, Pi @ model.Gamma_i):
-        raise ModelError("Gamma_i must be equal within each B_a channel for the fixed allocation")
-    return _loop(model, model.plant.B @ Pi, adaptive=True, tsh=False)

@@ -1,0 +1,60 @@
+"""Closed loops of the chapter-5 transport (:mod:`vadapt.plants.transport`), thesis 5.3-5.4.
+
+All are the one adaptive law of :mod:`vadapt.control.law` with ``K_nom`` of Appendix A inside it
+and ``Theta0 = 0`` (so ``K_x(t0) = K_nom_x``, ``K_r(t0) = K_nom_r``, ``k_f(t0) = 0``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vadapt.control.law import adaptive_law
+from vadapt.control.nominal import pseudo_inverse_allocation
+from vadapt.errors import ModelError
+from vadapt.models.gains import NominalGains, adaptive_gains
+from vadapt.models.validation import Array
+from vadapt.plants.transport import TransportModel
+from vadapt.sim.closed_loop import ClosedLoop, closed_loop
+
+
+def nominal_gains(model: TransportModel) -> NominalGains:
+    """Appendix A: ``K_nom_x = B_a (B_p B_a)^+ (A_m - A_p)``, ``K_nom_r = B_a (B_p B_a)^+ B_m``."""
+    return pseudo_inverse_allocation(model.plant.A, model.plant.B, model.reference, model.B_a)
+
+
+def _loop(model: TransportModel, B_s: Array, *, adaptive: bool, tsh: bool) -> ClosedLoop:
+    gains = adaptive_gains(
+        B_s=B_s, n_commands=model.reference.l, Q=model.Q, Gamma_u=model.Gamma_i,
+        Gamma_lambda=model.Gamma_i, lambda_hat0=model.lambda_hat0, tsh=tsh, adaptive=adaptive,
+    )  # fmt: skip
+    law = adaptive_law(model.reference, gains, nominal_gains(model), model.limits)
+    return closed_loop(model.plant, law)
+
+
+def nominal_loop(model: TransportModel) -> ClosedLoop:
+    """The fixed nominal controller ``u_c = K_nom_x x + K_nom_r r`` (section 5.4)."""
+    return _loop(model, model.plant.B, adaptive=False, tsh=False)
+
+
+def adaptive_loop(model: TransportModel, *, tsh: bool = True) -> ClosedLoop:
+    """The adaptive allocation (5.4), (5.11)-(5.14); ``tsh`` adds the hedging of (5.10), (5.14).
+
+    ``Gamma_1 = Gamma_2 = Gamma_3 = Gamma_4 = Gamma_i`` as input-side rates, ``B_s = B_p``.
+    """
+    return _loop(model, model.plant.B, adaptive=True, tsh=tsh)
+
+
+def fixed_allocation_loop(model: TransportModel) -> ClosedLoop:
+    """The prior art of section 5.3: ``u_c = B_a u_a``, ``u_a`` adapted directly, without TSH.
+
+    With ``Theta_a`` (4 x p) adapted by ``Theta_a_dot = -Gamma_a (B_p B_a)^T P e omega^T`` and
+    ``Gamma_a = B_a^+ Gamma_i B_a^+T``, the actuator gains ``Theta = B_a Theta_a`` obey
+    ``Theta_dot = -Gamma_i (B_p Pi)^T P e omega^T`` with ``Pi = B_a B_a^+`` (because ``Gamma_i`` is
+    equal within each ``B_a`` channel, ``Gamma_i Pi = Pi Gamma_i``). So this is the one law with
+    ``B_s = B_p Pi``: ``Theta`` stays in the range of ``B_a`` (``K_nom`` is there) and the 10
+    real actuators keep their own limits and failures.
+    """
+    Pi = model.B_a @ np.linalg.pinv(model.B_a)
+    if not np.allclose(model.Gamma_i @ Pi, Pi @ model.Gamma_i):
+        raise ModelError("Gamma_i must be equal within each B_a channel for the fixed allocation")
+    return _loop(model, model.plant.B @ Pi, adaptive=True, tsh=False)
