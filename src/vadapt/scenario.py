@@ -31,6 +31,7 @@ from vadapt.plants.short_period import (
     short_period_plant,
 )
 from vadapt.sim.closed_loop import ClosedLoop, closed_loop
+from vadapt.toml_table import Table as _Table
 
 
 @dataclass(frozen=True)
@@ -130,67 +131,6 @@ def _jsbsim(top: _Table, pt: _Table, name: str, description: str) -> JSBSimScena
     st.done()
     top.done()
     return JSBSimScenario(name, aircraft, mach, alt, kind, command, failure, t_final, description)
-
-
-class _Table:
-    """A TOML table that remembers which keys were read, to reject unknown ones."""
-
-    def __init__(self, data: dict, path: str) -> None:
-        if not isinstance(data, dict):
-            raise ScenarioError(f"[{path}] must be a table")
-        self.data, self.path, self.used = data, path, set()
-
-    def key(self, key: str) -> str:
-        """The dotted path of ``key`` for messages."""
-        return f"{self.path}.{key}"
-
-    def get(self, key: str, default: Any = None, *, kind: type | tuple[type, ...] | None = None) -> Any:
-        self.used.add(key)
-        if key not in self.data:
-            return default
-        value = self.data[key]
-        kinds = (kind,) if isinstance(kind, type) else (kind or ())
-        # TOML booleans are Python ints: refuse them where a number is asked for
-        wrong_bool = isinstance(value, bool) and bool not in kinds
-        if kind is not None and (not isinstance(value, kind) or wrong_bool):
-            want = " or ".join(k.__name__ for k in kinds)
-            raise ScenarioError(f"key '{self.key(key)}' must be {want}, got {type(value).__name__} {value!r}")
-        return value
-
-    def number(self, key: str, default: float | None = None) -> float:
-        value = self.get(key, default, kind=(int, float))
-        if value is None:
-            raise ScenarioError(f"key '{self.key(key)}' is required (a number)")
-        return float(value)
-
-    def array(self, key: str, default: Any = None, *, shape: tuple[int, ...] | None = None) -> np.ndarray | None:
-        """Numbers, a list or a matrix as a float array; with ``shape``, checked and reshaped."""
-        value = self.get(key, default, kind=(list, int, float))
-        if value is None:
-            return None
-        try:
-            arr = np.array(value, dtype=float)
-        except (TypeError, ValueError):
-            raise ScenarioError(f"key '{self.key(key)}' must be numbers or a matrix of numbers, "
-                                f"got {value!r}") from None
-        if shape is not None:
-            if arr.size != int(np.prod(shape)):
-                want = "x".join(str(d) for d in shape)
-                raise ScenarioError(f"key '{self.key(key)}' has {arr.size} numbers but must be {want}")
-            arr = arr.reshape(shape)
-        return arr
-
-    def numbers(self, key: str, default: Any = None) -> tuple[float, ...] | None:
-        """A list of numbers (for example window start times)."""
-        arr = self.array(key, default)
-        return None if arr is None else tuple(float(v) for v in np.atleast_1d(arr).ravel())
-
-    def done(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            raise ScenarioError(
-                f"unknown key '{self.path}.{unknown[0]}'; allowed keys: {', '.join(sorted(self.used))}"
-            )
 
 
 _SP_DERIVATIVES = ("L_alpha", "L_q", "M_alpha", "M_q", "M_delta")
@@ -406,7 +346,7 @@ def parse_scenario(data: dict, *, name: str = "scenario") -> Scenario | JSBSimSc
 
 
 def _parse(data: dict, name: str) -> Scenario:
-    top = _Table(data, "scenario")
+    top = _Table(data, "")
     title = top.get("name", name, kind=str)
     description = top.get("description", "", kind=str)
     pt = _Table(top.get("plant", {}, kind=dict), "plant")
@@ -415,7 +355,7 @@ def _parse(data: dict, name: str) -> Scenario:
     if pt.data.get("kind", "linear") != "linear":
         raise ScenarioError(f"key 'plant.kind' = {pt.data['kind']!r}; use 'linear' (default) or 'jsbsim'")
     if pt.data.get("model") == "transport":
-        pt.get("model")
+        pt.get("model", kind=str)
         loop, baseline, info = _transport(top, pt)
     else:
         loop, baseline, info = _linear_loops(top, pt)
