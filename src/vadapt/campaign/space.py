@@ -275,9 +275,12 @@ def parse_campaign(data: dict, base: dict) -> Campaign:
         assign(base, key, fixed.get(key, kind=(str, int, float, bool, list, dict)), f'set."{key}"')
     fixed.done()
     try:
-        parse_scenario(copy.deepcopy(base), name="base scenario")
+        parsed = parse_scenario(copy.deepcopy(base), name="base scenario")
     except VadaptError as exc:
         raise CampaignError(f"key 'scenario' (with [set] applied): {exc}") from None
+    if not isinstance(parsed, Scenario):
+        raise CampaignError("key 'scenario': campaigns run linear scenarios through the batched simulator; "
+                            "a [plant] kind = 'jsbsim' scenario can only be simulated one at a time")
     space = Table(top.get("space", {}, kind=dict), "space")
     if not space.data:
         raise CampaignError(
