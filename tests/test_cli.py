@@ -158,3 +158,18 @@ def test_rlas_on_multi_channel_scenarios():
     assert over["delta_c"] == [0.5, 0.0]
     bad = _run("rlas", _example("chapter4_rectangular.toml"), "--delta-c", "1")
     assert bad.exit_code == 2 and "needs 2" in bad.output
+
+
+def test_simulate_out_carries_the_lyapunov_function(tmp_path):
+    """With TSH and matched ideal gains V (4.20) never increases, saturation or not (V_dot = -e_u^T Q e_u)."""
+    import numpy as np
+
+    from vadapt.sim.simulate import load_trajectory
+
+    path = tmp_path / "t.nc"
+    assert _run("simulate", _example("chapter4_rectangular.toml"), "--out", str(path)).exit_code == 0
+    ds = load_trajectory(str(path))
+    V = ds.lyapunov[0].values
+    assert V[0] == pytest.approx(30.0)  # ||Theta*||_F^2 / 0.5 with zero initial gains
+    assert np.nanmax(np.diff(V)) <= 1e-9 * V[0]
+    assert float(ds.saturated_fraction[0].max()) > 0.02  # the inputs did saturate

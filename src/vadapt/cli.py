@@ -49,6 +49,18 @@ def _linear(sc):
     return sc
 
 
+def _with_lyapunov(loop, ds, failures):
+    """Add ``V(t)`` of (2.10)/(4.20) to a full trajectory when the ideal gains exist."""
+    from vadapt.analysis.lyapunov import lyapunov
+    from vadapt.errors import MatchingError
+
+    try:
+        V = lyapunov(loop, ds, failures)
+    except MatchingError:
+        return ds  # no ideal gains after the failure: V is undefined
+    return ds.assign(lyapunov=(("scenario", "time"), V.values[None]))
+
+
 def _num(v: float) -> float | None:
     v = float(v)
     return v if np.isfinite(v) else None
@@ -85,6 +97,8 @@ def simulate(
             met = {k: float(ds[k][0]) for k in ("error_rms", "error_max", "error_final")}
             sat = dict(zip(ds.input.values.tolist(), ds.saturated_fraction[0].values.tolist(), strict=True))
             horizon = float(ds.attrs["t_final_s"])
+            if out and loop.law.gains.adaptive:
+                ds = _with_lyapunov(loop, ds, sc.failures)
         if out:
             save_trajectory(ds, str(out))
     except VadaptError as exc:
