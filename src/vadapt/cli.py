@@ -290,21 +290,21 @@ def bounds(
             region = theorem_4_1(loop, r_max=r_big, k_max=K)
         else:
             region = theorem_4_2(loop, r_max=r_big, K_max=K)
-        res = {k: (_num(v) if isinstance(v, float) else v) for k, v in region.as_dict().items()}
-        res |= {"V0": V0, "holds_for_initial_conditions": region.holds_for(plant.x0, theta_tilde0,
-                                                                           lambda_tilde0)}  # fmt: skip
+        res = region.as_dict() | {"V0": V0, "holds_for_initial_conditions": region.holds_for(
+            plant.x0, theta_tilde0, lambda_tilde0)}  # fmt: skip
     except VadaptError as exc:
         _fail(exc)
-    if json_out:
-        typer.echo(json.dumps(res, indent=2))
+    if json_out:  # strict JSON: inf and NaN as null
+        typer.echo(json.dumps({k: (_num(v) if isinstance(v, float) else v) for k, v in res.items()}, indent=2))
         return
     from vadapt.analysis.bounds import UNITS
 
+    units = UNITS | {"V0": "(dimensionless, (4.20))"}
     table = Table(title=f"Theorem {res['theorem']} for {sc.name}")
     table.add_column("quantity")
     table.add_column("value")
     for key, value in res.items():
-        unit = UNITS.get(key, "")
+        unit = units.get(key, "")
         table.add_row(key, f"{value:.4g} {unit}" if isinstance(value, float) else str(value))
     console.print(table)
 
