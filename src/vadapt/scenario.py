@@ -11,7 +11,6 @@ from __future__ import annotations
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -63,13 +62,6 @@ class Scenario:
     divergence_bound: float = 1e3
     rlas: RlasSettings = field(default_factory=RlasSettings)
     description: str = ""
-
-    def with_gains(self, **changes: Any) -> Scenario:
-        """A copy whose adaptive gains have some fields replaced (``tsh=...``, ``Gamma_omega=...``)."""
-        law = self.loop.law
-        new_law = adaptive_law(law.reference, replace(law.gains, **changes), law.nominal,
-                               law.saturation)  # fmt: skip
-        return replace(self, loop=closed_loop(self.loop.plant, new_law))
 
 
 @dataclass(frozen=True)
