@@ -14,7 +14,9 @@ computed for the elliptical loop (the theorem's setting) at the example's initia
 
 from __future__ import annotations
 
+import tomllib
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -30,22 +32,20 @@ from vadapt.analysis.bounds import (
     theorem_4_2,
 )
 from vadapt.control.commands import Constant
-from vadapt.control.law import adaptive_law
 from vadapt.control.nominal import ideal_gains
-from vadapt.control.saturation import SaturationKind, saturation
+from vadapt.control.saturation import SaturationKind
+from vadapt.errors import ModelError
 from vadapt.experiments.plotting import figure, save
 from vadapt.experiments.summary import SummaryRow
-from vadapt.models.gains import adaptive_gains
-from vadapt.models.plant import ReferenceModel, linear_plant
+from vadapt.scenario import parse_scenario
 from vadapt.sim.closed_loop import ClosedLoop
-from vadapt.sim.closed_loop import closed_loop as build_loop
 from vadapt.sim.simulate import simulate
 
-A_P = np.array([[1.0, 1.0], [0.0, 1.0]])
-A_M = np.array([[-1.0, 1.0], [0.0, -2.0]])
+#: The example as data: ``vadapt/examples/chapter4_rectangular.toml`` (its elliptical twin
+#: differs only in ``plant.saturation``).
+EXAMPLE = "chapter4_rectangular.toml"
 U_MAX = 2.5
 COMMAND = (-1.0, 1.0)
-RATE = 0.5
 T_FINAL = 40.0
 DT = 0.01
 DIVERGENCE_BOUND = 1e3
@@ -64,16 +64,20 @@ CASES: dict[str, tuple[bool, SaturationKind]] = {
 }
 
 
+def example_data(*, tsh: bool = True, kind: SaturationKind = "rectangular") -> dict:
+    """The section 4.4 scenario file as a TOML document, with TSH and the saturation kind set."""
+    data = tomllib.loads((resources.files("vadapt") / "examples" / EXAMPLE).read_text())
+    data["plant"]["saturation"] = kind
+    data["adaptive"]["tsh"] = tsh
+    return data
+
+
 def example_loop(*, tsh: bool = True, kind: SaturationKind = "rectangular") -> ClosedLoop:
     """The closed loop of section 4.4 with TSH on or off and the given saturation function."""
-    plant = linear_plant(A_P, np.eye(2), n_commands=2)
-    reference = ReferenceModel(A_M, np.eye(2), ("r1", "r2"))
-    gains = adaptive_gains(
-        B_s=np.eye(2), n_commands=2, Q=1.0, Gamma_u=RATE, Gamma=1.0, Gamma_lambda=RATE,
-        lambda_hat0=1.0, tsh=tsh,
-    )  # fmt: skip
-    law = adaptive_law(reference, gains, sat=saturation(kind, 2, u_max=U_MAX))
-    return build_loop(plant, law)
+    loop = parse_scenario(example_data(tsh=tsh, kind=kind), name="(4.43)").loop
+    if not np.allclose(loop.law.saturation.u_max, U_MAX):
+        raise ModelError(f"{EXAMPLE} changed its limits; the figures draw them at U_MAX = {U_MAX}")
+    return loop
 
 
 def simulate_cases() -> xr.Dataset:

@@ -9,12 +9,11 @@ TSH with the filter, TSH with the simple integrator, and no TSH with the filter.
 
 from __future__ import annotations
 
-import tomllib
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from vadapt.experiments.chapter4 import example_data
 from vadapt.experiments.plotting import figure, save
 from vadapt.experiments.summary import SummaryRow
 from vadapt.scenario import Scenario, parse_scenario
@@ -33,10 +32,8 @@ CASES = {
 
 def case(tsh: bool, bandwidth: float, rate: float = RATE) -> Scenario:
     """The (4.43) scenario with rate-limited actuators."""
-    text = (resources.files("vadapt") / "examples" / "chapter4_rectangular.toml").read_text()
-    data = tomllib.loads(text)
+    data = example_data(tsh=tsh)
     data["plant"] |= {"rate_max": [rate, rate], "rate_bandwidth": bandwidth}
-    data["adaptive"]["tsh"] = tsh
     data["simulation"] = {"t_final": T_FINAL, "dt": 0.002}
     return parse_scenario(data, name="rate-limited (4.43)")
 
