@@ -12,7 +12,7 @@ from vadapt.analysis.bounds import UNITS, empirical_region, theorem_4_1, theorem
 from vadapt.analysis.lyapunov import lyapunov
 from vadapt.control.commands import Constant
 from vadapt.control.law import adaptive_law
-from vadapt.control.saturation import saturate, saturation
+from vadapt.control.saturation import saturation
 from vadapt.control.saturation_geometry import box_scale, rectangular_decomposition
 from vadapt.errors import ModelError
 from vadapt.experiments import chapter4
@@ -22,14 +22,6 @@ from vadapt.sim.closed_loop import closed_loop
 from vadapt.sim.simulate import simulate
 
 RNG_SEED = 43
-
-
-def _saturate_batch(kind: int, u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """The compiled kernel on a batch ``u`` (N, m); the kernel's lane axis is last, (m, N)."""
-    lanes = np.ascontiguousarray(u.T)
-    out = np.empty_like(lanes)
-    saturate(kind, lanes, lo, hi, out)
-    return out.T
 
 
 def _random_inputs(m: int, size: int = 500) -> np.ndarray:
@@ -43,7 +35,7 @@ def _random_inputs(m: int, size: int = 500) -> np.ndarray:
 def test_elliptical_output_on_or_inside_ellipsoid_and_direction_preserving() -> None:
     u_max = np.array([1.0, 2.0, 3.0])
     u = _random_inputs(3)
-    out = _saturate_batch(2, u, -u_max, u_max)
+    out = saturation("elliptical", 3, u_max=u_max).apply(u)
     level_in = ((u / u_max) ** 2).sum(axis=1)
     level_out = ((out / u_max) ** 2).sum(axis=1)
     outside = level_in > 1
@@ -66,7 +58,7 @@ def test_rectangular_saturation_matches_numpy_clip() -> None:
     sat = saturation("rectangular", 3, u_min=lo, u_max=hi)
     u = _random_inputs(3)
     np.testing.assert_array_equal(
-        _saturate_batch(sat.code, u, sat.u_min, sat.u_max), np.clip(u, lo, hi)
+        sat.apply(u), np.clip(u, lo, hi)
     )
 
 

@@ -3,11 +3,13 @@
 The workload is the chapter-5 closed loop (transport aircraft, adaptive allocation with TSH,
 125 states) under random single-actuator lock failures and random pilot doublets over 30 s.
 
-Every method is checked against one reference: SciPy's DOP853 at rtol 1e-10 on a hand-written
-NumPy right-hand side, integrated piecewise between command switches. That right-hand side is
-what a user would write for ``solve_ivp`` or ``control.nlsys``; it is deliberately independent
-of vadapt's compiled law, so the deviations also cross-check vadapt. The baselines get the
-loosest tolerance (from a ladder) whose deviation is no larger than vadapt's at ``dt`` = 2 ms.
+Every method is checked against one reference: SciPy's DOP853 at rtol 1e-10, integrated
+piecewise between command switches, on the right-hand side a user of ``solve_ivp`` or
+``control.nlsys`` would write (:func:`closed_loop_rhs`: the plant in NumPy around the one
+compiled law). All methods integrate the same equations, so the deviations measure integration
+error; the law itself is checked against hand-written formulas in ``tests/test_simulator.py``.
+The baselines get the loosest tolerance (from a ladder) whose deviation is no larger than
+vadapt's at ``dt`` = 2 ms.
 Timings are medians over repeats in this process; ratios are against python-control.
 """
 
@@ -67,40 +69,19 @@ def cases(count: int, seed: int = 0, t_final: float = T_FINAL) -> tuple[ClosedLo
     return loop, out
 
 
-def numpy_rhs(loop: ClosedLoop, case: Case):
-    """The closed loop (5.1), (5.4), (5.10)-(5.14) written by hand in NumPy: the baseline RHS.
-
-    Written for this workload only: rectangular saturation, no rate limits, TSH with lambda_hat.
-    """
-    law, g = loop.law, loop.law.gains
-    if law.saturation.kind != "rectangular" or law.saturation.rate_limited or not (g.tsh and g.adapt_lambda):
-        raise ValueError("numpy_rhs covers rectangular saturation without rate limits, with TSH only")
-    n, m, l = law.n, law.m, law.l
-    p = n + l + 1
-    A_m, B_m, B_s, BsTP = law.reference.A_m, law.reference.B_m, g.B_s, g.B_s.T @ law.P
-    Gu, Gw, Gl = g.Gamma_u, g.Gamma_omega, g.Gamma_lambda
-    Kx, Kr = law.nominal.K_x, law.nominal.K_r
-    lo, hi = law.saturation.u_min, law.saturation.u_max
+def closed_loop_rhs(loop: ClosedLoop, case: Case):
+    """The closed loop as a function ``f(t, z)`` for ``solve_ivp`` / ``control.nlsys``: the plant
+    (5.1) in NumPy around the one compiled law (:meth:`~vadapt.control.law.AdaptiveLaw.evaluate`),
+    as a user of those tools would wire it."""
+    law, n = loop.law, loop.law.n
     before, after = loop.plant, case.failure.apply(loop.plant)
 
     def rhs(t: float, z: np.ndarray) -> np.ndarray:
         pl = after if t >= case.failure.time else before
         r = case.command(t)
-        x, xm, ed = z[:n], z[n : 2 * n], z[2 * n : 3 * n]
-        Th = z[3 * n : 3 * n + m * p].reshape(m, p)
-        lh = z[3 * n + m * p :]
-        omega = np.concatenate([x, r, [1.0]])
-        u_c = Kx @ x + Kr @ r + Th @ omega
-        u = np.clip(u_c, lo, hi)
-        du = u - u_c
-        s = BsTP @ (x - xm - ed)
-        return np.concatenate([
-            pl.A @ x + pl.B @ (pl.Lambda * u + pl.f),
-            A_m @ xm + B_m @ r,
-            A_m @ ed + B_s @ (lh * du),
-            (-np.outer(Gu @ s, Gw.T @ omega)).ravel(),
-            Gl @ (du * s),
-        ])  # fmt: skip
+        x = z[:n]
+        u, _, d_law = law.evaluate(x, r, z[n:])
+        return np.concatenate([pl.A @ x + pl.B @ (pl.Lambda * u + pl.f) + pl.E @ r + pl.d, d_law])
 
     return rhs
 
@@ -114,7 +95,7 @@ def reference(loop: ClosedLoop, case: Case, t_eval: np.ndarray) -> np.ndarray:
     """DOP853, rtol 1e-10, piecewise between switches: (samples, states)."""
     from scipy.integrate import solve_ivp
 
-    rhs = numpy_rhs(loop, case)
+    rhs = closed_loop_rhs(loop, case)
     z = loop.initial_state()
     out = np.empty((t_eval.size, z.size))
     b = _breaks(case)
@@ -132,7 +113,7 @@ def run_scipy(loop: ClosedLoop, case: Case, t_eval: np.ndarray, rtol: float) -> 
     """What a user writes: one ``solve_ivp`` RK45 call over the horizon."""
     from scipy.integrate import solve_ivp
 
-    sol = solve_ivp(numpy_rhs(loop, case), (0.0, T_FINAL), loop.initial_state(), method="RK45",
+    sol = solve_ivp(closed_loop_rhs(loop, case), (0.0, T_FINAL), loop.initial_state(), method="RK45",
                     rtol=rtol, atol=rtol * 1e-2, t_eval=t_eval)  # fmt: skip
     return sol.y.T
 
@@ -141,7 +122,7 @@ def run_python_control(loop: ClosedLoop, case: Case, t_eval: np.ndarray, rtol: f
     """``control.nlsys`` + ``input_output_response`` (default tolerances when ``rtol`` is None)."""
     import control as ct
 
-    rhs = numpy_rhs(loop, case)
+    rhs = closed_loop_rhs(loop, case)
     z0 = loop.initial_state()
     sys_ = ct.nlsys(lambda t, x, u, params: rhs(t, x), None, states=z0.size, inputs=0, outputs=z0.size)
     kw = {} if rtol is None else {"solve_ivp_kwargs": {"rtol": rtol, "atol": rtol * 1e-2}}

@@ -227,9 +227,9 @@ def _command(t: _Table, names: tuple[str, ...]) -> Command:
 def _failures(items: list, plant: LinearPlant, info: dict) -> tuple[ParameterChange, ...]:
     out: list[ParameterChange] = []
     tables = [_Table(raw, f"failures[{i}]") for i, raw in enumerate(items)]
-    times = [t.number("time") for t in tables]
-    for t in sorted(tables, key=lambda tb: times[tables.index(tb)]):
-        time = times[tables.index(t)]
+    timed = sorted(((t.number("time"), i) for i, t in enumerate(tables)))  # stable: file order on ties
+    for time, i in timed:
+        t = tables[i]
         label = t.get("label", None, kind=str)
         if info["model"] == "transport":
             ev = _transport_failure(t, info["transport"], time, out[-1] if out else None)

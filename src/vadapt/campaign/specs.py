@@ -188,7 +188,7 @@ class PeakError(Spec):
 
     bound: float = 1.0
     kind: ClassVar[str] = "peak_error"
-    units: ClassVar[str] = "state units (rad, rad/s)"
+    units: ClassVar[str] = "state units"
 
     @classmethod
     def from_table(cls, name: str, t: Table, signals: Sequence[str]) -> PeakError:

@@ -40,6 +40,14 @@ class Saturation:
         """Integer code used by the compiled kernels."""
         return KIND_CODE[self.kind]
 
+    def apply(self, u_c: ArrayLike) -> Array:
+        """``sat(u_c)`` for commands ``u_c`` of shape ``(..., m)``, by the compiled :func:`saturate`."""
+        u = np.asarray(u_c, dtype=float)
+        lanes = np.ascontiguousarray(u.reshape(-1, u.shape[-1]).T)
+        out = np.empty_like(lanes)
+        saturate(self.code, lanes, self.u_min, self.u_max, out)
+        return out.T.reshape(u.shape)
+
     @property
     def rate_limited(self) -> bool:
         """Whether the actuators have rate limits (and so a state of their own)."""

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vadapt.control.saturation import saturation
+from vadapt.control.saturation import Saturation, saturation
 from vadapt.errors import ModelError
 from vadapt.models.validation import Array
 
@@ -47,7 +47,7 @@ class RectangularDecomposition:
         return self.u_d + self.u_tilde
 
 
-def _limits(u_min: ArrayLike, u_max: ArrayLike, m: int) -> tuple[Array, Array]:
+def _box(u_min: ArrayLike, u_max: ArrayLike, m: int) -> Saturation:
     sat = saturation("rectangular", m, u_min=u_min, u_max=u_max)
     outside = np.flatnonzero((sat.u_min > 0) | (sat.u_max < 0))
     if outside.size:
@@ -56,7 +56,7 @@ def _limits(u_min: ArrayLike, u_max: ArrayLike, m: int) -> tuple[Array, Array]:
             f"limits [{sat.u_min[i]:g}, {sat.u_max[i]:g}] of input {i} exclude 0; the "
             "direction-preserving part of Remark 4.3 needs u_min <= 0 <= u_max for every input"
         )
-    return sat.u_min, sat.u_max
+    return sat
 
 
 def box_scale(u: ArrayLike, u_min: ArrayLike, u_max: ArrayLike) -> Array:
@@ -65,8 +65,8 @@ def box_scale(u: ArrayLike, u_min: ArrayLike, u_max: ArrayLike) -> Array:
     ``s >= 1`` means ``u`` is inside the box; ``inf`` where no component limits the ray.
     """
     u = np.asarray(u, dtype=float)
-    lo, hi = _limits(u_min, u_max, u.shape[-1])
-    limit = np.where(u > 0, hi, lo)
+    box = _box(u_min, u_max, u.shape[-1])
+    limit = np.where(u > 0, box.u_max, box.u_min)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(u != 0, limit / u, np.inf)
     return ratio.min(axis=-1)
@@ -80,9 +80,9 @@ def rectangular_decomposition(
     Raises :class:`~vadapt.errors.ModelError` for ``u_min >= u_max`` or limits excluding 0.
     """
     u = np.asarray(u, dtype=float)
-    lo, hi = _limits(u_min, u_max, u.shape[-1])
-    s = box_scale(u, lo, hi)
+    box = _box(u_min, u_max, u.shape[-1])
+    s = box_scale(u, box.u_min, box.u_max)
     u_d = np.minimum(1.0, s)[..., None] * u
     norm = np.linalg.norm(u, axis=-1)
     h = np.where(norm > 0, s * np.where(norm > 0, norm, 1.0), np.inf)
-    return RectangularDecomposition(u_d=u_d, u_tilde=np.clip(u, lo, hi) - u_d, h=h)
+    return RectangularDecomposition(u_d=u_d, u_tilde=box.apply(u) - u_d, h=h)
