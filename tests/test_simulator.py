@@ -209,3 +209,42 @@ def test_empty_horizon_and_late_metrics():
         simulate(_loop(False), Constant(0.1), t_final=0.001, dt=0.01)
     ds = simulate(_loop(False), Constant(0.1), t_final=1.0, dt=0.01, metrics_from=5.0)
     assert np.isnan(ds.error_rms[0]) and np.isnan(ds.error_max[0])
+
+
+def test_kernel_step_is_textbook_rk4_on_the_whole_state():
+    """The generated step forms no stage values of Theta (rank-one updates, terms held over a step);
+    it must equal RK4 written out on the whole closed-loop state, here with a full Gamma_omega
+    (every weight depends on x), TSH, lambda adaptation, saturation and a failure mid-run."""
+    rng = np.random.default_rng(3)
+    A_m = np.array([[-1.0, 0.5], [0.0, -2.0]])
+    G = rng.normal(size=(5, 5))
+    law = adaptive_law(ReferenceModel(A_m, np.eye(2)),
+                       adaptive_gains(B_s=np.array([[1.0, 0.2], [0.1, 0.8]]), n_commands=2, Q=[1.0, 3.0],
+                                      Gamma=G @ G.T + np.eye(5), Gamma_u=[0.3, 0.7], Gamma_lambda=[0.4, 0.9],
+                                      tsh=True),
+                       NominalGains(np.array([[0.1, 0.2], [0.3, -0.1]]), np.eye(2) * 0.5),
+                       saturation("rectangular", 2, u_min=[-0.3, -1.0], u_max=[0.4, 1.0]))  # fmt: skip
+    plant = linear_plant(np.array([[0.2, 1.0], [-1.0, -0.5]]), np.array([[1.0, 0.3], [0.0, 1.0]]),
+                         E=np.zeros((2, 2)), x0=[0.1, -0.2])  # fmt: skip
+    loop = closed_loop(plant, law)
+    fail = ParameterChange(0.5, A=plant.A + 0.3, Lambda=np.array([0.6, 1.0]), f=np.array([0.05, 0.0]))
+    r, dt, steps = np.array([0.7, -0.2]), 0.01, 100
+    ds = simulate(loop, Constant(r), [fail], t_final=steps * dt, dt=dt, check_dt=False)
+
+    def f(t, z):
+        pl = fail.apply(plant) if t >= 0.5 - 1e-12 else plant
+        u, _, d_law = law.evaluate(z[:2], r, z[2:])
+        return np.r_[pl.A @ z[:2] + pl.B @ (pl.Lambda * u + pl.f) + pl.E @ r + pl.d, d_law]
+
+    z = loop.initial_state()
+    for k in range(steps):
+        t = k * dt  # parameters held over the step from its start, as the simulator does
+        k1 = f(t, z)
+        k2 = f(t, z + 0.5 * dt * k1)
+        k3 = f(t, z + 0.5 * dt * k2)
+        k4 = f(t, z + dt * k3)
+        z = z + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    got = np.r_[ds.x[0, -1].values, ds.x_m[0, -1].values, ds.e_delta[0, -1].values,
+                ds.theta[0, -1].values.ravel(), ds.lambda_hat[0, -1].values]  # fmt: skip
+    assert np.abs(got - z).max() < 1e-11 * max(1.0, np.abs(z).max())
+    assert np.abs(z[4:14] - law.gains.Theta0.ravel()).max() > 1e-3  # Theta did adapt

@@ -9,9 +9,10 @@
     Theta_dot = -Gamma_u s omega^T Gamma_omega                          (2.6), (5.11)-(5.13)
     lambda_hat_dot = Gamma_lambda diag(Delta_u) s                       (5.14)
 
-:func:`law_rhs` is the compiled kernel used by the batched simulator
-(:mod:`vadapt.sim.kernel`) and, one call at a time, by :class:`AdaptiveLaw` for plants stepped
-from Python. The controller state is ``[x_m, e_Delta, vec(Theta), lambda_hat]``.
+:class:`LawSource` writes these equations once, as source specialised to the law's dimensions
+and sparsity; the batched simulator (:mod:`vadapt.sim.kernel`) and :meth:`AdaptiveLaw.evaluate`
+(plants stepped from Python) are compiled from it. The controller state is
+``[x_m, e_Delta, vec(Theta), lambda_hat]``.
 """
 
 from __future__ import annotations
@@ -19,161 +20,125 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 
-import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vadapt.control.saturation import Saturation, saturate
+from vadapt.codegen import Packed, compile_source, dot
+from vadapt.control.saturation import Saturation, clip, ellipse_scale
 from vadapt.errors import ModelError
 from vadapt.models.gains import AdaptiveGains, NominalGains
 from vadapt.models.plant import ReferenceModel
 from vadapt.models.validation import Array, as_vector, check_spd
 
 
-@nb.njit(cache=True, inline="always")
-def _zero(out):
-    for i in range(out.shape[0]):
-        for b in range(out.shape[1]):
-            out[i, b] = 0.0
+class LawSource:
+    """The adaptive law as straight-line source for one lane: the one implementation of the law.
 
+    The equations of the module docstring are emitted with every matrix entry that is
+    structurally zero left out; matrices are read from the packed parameter vector at run time
+    (:class:`~vadapt.codegen.Packed`), so one compiled kernel serves every gain value with the
+    same pattern. The generated simulator step (:mod:`vadapt.sim.kernel`) and
+    :meth:`AdaptiveLaw.evaluate` are both built from :meth:`step_terms` and :meth:`stage`.
 
-@nb.njit(cache=True, inline="always")
-def _matvec_add(out, M, v, sign):
-    """``out[i, :] += sign * sum_j M[i, j] v[j, :]`` over the lane axis; zero entries are skipped."""
-    L = out.shape[1]
-    for i in range(M.shape[0]):
-        for j in range(M.shape[1]):
-            c = sign * M[i, j]
-            if c != 0.0:
-                for b in range(L):
-                    out[i, b] += c * v[j, b]
-
-
-@nb.njit(cache=True)
-def law_rhs(
-    x, r, xm, ed, Th, lh,
-    Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn, Krn, umin, umax,
-    sat_kind, adaptive, tsh, adapt_lambda, u_actual, use_actual,
-    work, u_c, u, dxm, ded, dTh, dlh,
-):  # fmt: skip
-    """Evaluate the adaptive law for L lanes (scenarios) at once; the lane axis is last.
-
-    States: ``x``, ``xm``, ``ed`` (n, L), ``r`` (l, L), ``Th`` (m, p, L), ``lh`` (m, L); the gains
-    are shared by the lanes. Writes ``u_c``, ``u`` (m, L) and the derivatives ``dxm``,
-    ``ded``, ``dTh``, ``dlh`` in place. ``work`` is scratch of shape ``(2 p + 3 m + n, L)``.
-    ``u = sat(u_c)``, or ``u = u_actual`` when ``use_actual`` (rate-limited actuators with a
-    state of their own). Keeping the lanes innermost lets every inner loop vectorise across
-    scenarios.
+    Names in the emitted code: ``u{s}_{i}``, ``uc{s}_{i}`` (input, command), ``v{s}_{i}``,
+    ``w{s}_{j}`` (the factors of ``Theta_dot = -v w^T``), ``dxm{s}_{j}``, ``ded{s}_{j}``,
+    ``dlh{s}_{i}`` for stage ``s``.
     """
-    n, L = x.shape
-    l = r.shape[0]
-    m = u.shape[0]
-    p = n + l + 1
-    omega = work[:p]
-    w = work[p : 2 * p]
-    du = work[2 * p : 2 * p + m]
-    s = work[2 * p + m : 2 * p + 2 * m]
-    v = work[2 * p + 2 * m : 2 * p + 3 * m]
-    eu = work[2 * p + 3 * m : 2 * p + 3 * m + n]
-    for b in range(L):
-        omega[p - 1, b] = 1.0
-    for j in range(n):
-        for b in range(L):
-            omega[j, b] = x[j, b]
-            eu[j, b] = x[j, b] - xm[j, b] - ed[j, b]
-    for j in range(l):
-        for b in range(L):
-            omega[n + j, b] = r[j, b]
-    _zero(u_c)
-    _matvec_add(u_c, Kxn, x, 1.0)
-    _matvec_add(u_c, Krn, r, 1.0)
-    for i in range(m):
+
+    def __init__(self, law: AdaptiveLaw, pack: Packed) -> None:
+        self.law, self.pk = law, pack
+        g, sat = law.gains, law.saturation
+        self.n, self.m, self.l, self.p = law.n, law.m, law.l, law.p
+        for key, value in (("A_m", law.reference.A_m), ("B_m", law.reference.B_m), ("B_s", g.B_s),
+                           ("BsTP", law.BsTP), ("Gamma_u", g.Gamma_u), ("Gamma_omega", g.Gamma_omega),
+                           ("Gamma_lambda", g.Gamma_lambda), ("K_x", law.nominal.K_x), ("K_r", law.nominal.K_r),
+                           ("u_min", sat.u_min), ("u_max", sat.u_max)):  # fmt: skip
+            pack.add(key, value)
+        if sat.kind == "elliptical":
+            pack.add("inv_u_max", 1.0 / sat.u_max)
+
+    @property
+    def key(self) -> tuple:
+        """Everything besides the packed values that the emitted source depends on."""
+        g = self.law.gains
+        return (self.n, self.m, self.l, self.law.saturation.kind, g.adaptive, g.tsh, g.adapt_lambda)
+
+    def step_terms(self, theta, r) -> list[str]:
+        """Terms constant while the command ``r`` is held (over an RK4 step), (2.4):
+        ``Mx_{i}_{j} = K_nom_x + Theta_x`` and ``c0_{i} = K_nom_r r + Theta_r r + k_f`` (so that
+        ``u_c = Mx x + c0``), ``bmr_{j} = B_m r`` and ``wr_{j}``, the ``[r; 1]`` part of
+        ``Gamma_omega^T omega``. ``theta(i, j)`` and ``r(j)`` give the source of an entry."""
+        n, m, l, p, pk = self.n, self.m, self.l, self.p, self.pk
+        out = []
+        for i in range(m):
+            for j in range(n):
+                kx = pk.ref("K_x", i, j)
+                out.append(f"Mx_{i}_{j} = {theta(i, j)}" + (f" + {kx}" if kx else ""))
+            terms = [(pk.ref("K_r", i, j), r(j)) for j in range(l)] + [(theta(i, n + j), r(j)) for j in range(l)]
+            out.append(f"c0_{i} = {dot(terms)} + {theta(i, p - 1)}")
+        for j in range(n):
+            out.append(f"bmr_{j} = {dot([(pk.ref('B_m', j, k), r(k)) for k in range(l)])}")
+        omega_r = [r(k) for k in range(l)] + ["1.0"]
         for j in range(p):
-            for b in range(L):
-                u_c[i, b] += Th[i, j, b] * omega[j, b]
-    if use_actual:
-        for i in range(m):
-            for b in range(L):
-                u[i, b] = u_actual[i, b]
-    else:
-        saturate(sat_kind, u_c, umin, umax, u)
-    for i in range(m):
-        for b in range(L):
-            du[i, b] = u[i, b] - u_c[i, b]
-    _zero(s)
-    _matvec_add(s, BsTP, eu, 1.0)
-    _zero(dxm)
-    _matvec_add(dxm, Am, xm, 1.0)
-    _matvec_add(dxm, Bm, r, 1.0)
-    _zero(ded)
-    if tsh:
-        _matvec_add(ded, Am, ed, 1.0)
-        for i in range(m):
-            for b in range(L):
-                v[i, b] = lh[i, b] * du[i, b]
-        _matvec_add(ded, Bs, v, 1.0)
-    if adaptive:
-        _zero(v)
-        _matvec_add(v, Gu, s, 1.0)
-        _zero(w)
-        for j in range(p):
-            for k in range(p):
-                c = Gw[k, j]
-                if c != 0.0:
-                    for b in range(L):
-                        w[j, b] += omega[k, b] * c
-        for i in range(m):
-            for j in range(p):
-                for b in range(L):
-                    dTh[i, j, b] = -v[i, b] * w[j, b]
-    else:
-        for i in range(m):
-            for j in range(p):
-                for b in range(L):
-                    dTh[i, j, b] = 0.0
-    _zero(dlh)
-    if adapt_lambda:
-        for i in range(m):
-            for b in range(L):
-                v[i, b] = du[i, b] * s[i, b]
-        _matvec_add(dlh, Gl, v, 1.0)
+            out.append(f"wr_{j} = {dot([(pk.ref('Gamma_omega', n + k, j), w) for k, w in enumerate(omega_r)])}")
+        return out
 
+    def weight_is_held(self, j: int) -> bool:
+        """Whether ``w_j = (Gamma_omega^T omega)_j`` has no ``x`` term (so it is ``wr_j``, held over a
+        step)."""
+        return all(self.pk.ref("Gamma_omega", k, j) is None for k in range(self.n))
 
-@nb.njit(cache=True)
-def law_step(packed, flags, x, r, state, out):
-    """One-lane :func:`law_rhs` with the gains packed in one vector (low call overhead).
+    def stage(self, s: int, x, xm, ed, lh, actual=None, correction: tuple[str, int] | None = None) -> list[str]:
+        """The law at one state (stage ``s``): command, saturation, hedge, derivatives.
 
-    ``flags = [n, m, l, sat_kind, adaptive, tsh, adapt_lambda]``; ``packed`` holds A_m, B_m, B_s,
-    B_s^T P, Gamma_u, Gamma_omega, Gamma_lambda, K_nom_x, K_nom_r, u_min, u_max (row-major) and
-    then scratch; ``out = [u (m), u_c (m), d state/dt]``.
-    """
-    n, m, l = flags[0], flags[1], flags[2]
-    p = n + l + 1
-    o1 = n * n
-    o2 = o1 + n * l
-    o3 = o2 + n * m
-    o4 = o3 + m * n
-    o5 = o4 + m * m
-    o6 = o5 + p * p
-    o7 = o6 + m * m
-    o8 = o7 + m * n
-    o9 = o8 + m * l
-    o10 = o9 + m
-    o = o10 + m
-    work = packed[o : o + 2 * p + 3 * m + n].reshape(-1, 1)
-    N = state.shape[0]
-    st = state.reshape(N, 1)
-    dv = out[2 * m :].reshape(N, 1)
-    law_rhs(
-        x.reshape(n, 1), r.reshape(l, 1), st[:n], st[n : 2 * n], st[2 * n : 2 * n + m * p].reshape(m, p, 1),
-        st[2 * n + m * p :], packed[:o1].reshape(n, n), packed[o1:o2].reshape(n, l),
-        packed[o2:o3].reshape(n, m), packed[o3:o4].reshape(m, n), packed[o4:o5].reshape(m, m),
-        packed[o5:o6].reshape(p, p), packed[o6:o7].reshape(m, m), packed[o7:o8].reshape(m, n),
-        packed[o8:o9].reshape(m, l), packed[o9:o10], packed[o10:o], flags[3], flags[4] != 0,
-        flags[5] != 0, flags[6] != 0, work[:m], False, work, out[m : 2 * m].reshape(m, 1), out[:m].reshape(m, 1),
-        dv[:n], dv[n : 2 * n],
-        dv[2 * n : 2 * n + m * p].reshape(m, p, 1), dv[2 * n + m * p :],
-    )  # fmt: skip
+        ``x(j)``, ``xm(j)``, ``ed(j)``, ``lh(i)`` give the sources of the states; ``Theta`` enters
+        through the step terms. ``actual(i)``, when given, is the actual actuator position
+        (rate-limited actuators), else ``u = sat(u_c)``. ``correction = (c, q)`` adds the
+        rank-one term of an RK4 stage, ``Theta = Theta_n - c v{q} w{q}^T``.
+        """
+        n, m, l, p, pk = self.n, self.m, self.l, self.p, self.pk
+        g, sat = self.law.gains, self.law.saturation
+        out = []
+        if correction is not None:
+            c, q = correction
+            terms = [(f"w{q}_{j}", x(j)) for j in range(n)] + [(f"w{q}_{n + j}", f"r_{j}") for j in range(l)]
+            out.append(f"g{s} = {c}*({dot(terms)} + w{q}_{p - 1})")
+        for i in range(m):
+            uc = f"{dot([(f'Mx_{i}_{j}', x(j)) for j in range(n)])} + c0_{i}"
+            if correction is not None:
+                uc += f" - g{s}*v{correction[1]}_{i}"
+            out.append(f"uc{s}_{i} = {uc}")
+        # sat(u_c): (5.2), (4.12)
+        sat_name = "us" if actual is not None else "u"
+        if sat.kind == "rectangular":
+            out += [f"{sat_name}{s}_{i} = clip(uc{s}_{i}, {pk.get('u_min', i)}, {pk.get('u_max', i)})"
+                    for i in range(m)]  # fmt: skip
+        elif sat.kind == "elliptical":
+            q = " + ".join(f"(uc{s}_{i}*{pk.get('inv_u_max', i)})**2" for i in range(m))
+            out.append(f"sc{s} = ellipse_scale({q})")
+            out += [f"{sat_name}{s}_{i} = uc{s}_{i}*sc{s}" for i in range(m)]
+        else:
+            out += [f"{sat_name}{s}_{i} = uc{s}_{i}" for i in range(m)]
+        if actual is not None:
+            out += [f"u{s}_{i} = {actual(i)}" for i in range(m)]
+        # Delta_u = u - u_c (ERRATA 3), e_u, s = B_s^T P e_u
+        out += [f"du{s}_{i} = u{s}_{i} - uc{s}_{i}" for i in range(m)]
+        out += [f"eu{s}_{j} = {x(j)} - {xm(j)} - {ed(j)}" for j in range(n)]
+        out += [f"s{s}_{i} = {dot([(pk.ref('BsTP', i, j), f'eu{s}_{j}') for j in range(n)])}" for i in range(m)]
+        out += [f"dxm{s}_{j} = {dot([(pk.ref('A_m', j, k), xm(k)) for k in range(n)])} + bmr_{j}" for j in range(n)]
+        if g.tsh:  # (4.18)
+            for j in range(n):
+                hedge = [(pk.ref("B_s", j, i), f"({lh(i)}*du{s}_{i})") for i in range(m)]
+                out.append(f"ded{s}_{j} = {dot([(pk.ref('A_m', j, k), ed(k)) for k in range(n)])} + {dot(hedge)}")
+        if g.adaptive:  # Theta_dot = -v w^T, (2.6), (5.11)-(5.13)
+            out += [f"v{s}_{i} = {dot([(pk.ref('Gamma_u', i, k), f's{s}_{k}') for k in range(m)])}" for i in range(m)]
+            out += [f"w{s}_{j} = {dot([(pk.ref('Gamma_omega', k, j), x(k)) for k in range(n)])} + wr_{j}"
+                    for j in range(p)]  # fmt: skip
+        if g.adapt_lambda:  # (5.14)
+            for i in range(m):
+                terms = [(pk.ref("Gamma_lambda", i, k), f"(du{s}_{k}*s{s}_{k})") for k in range(m)]
+                out.append(f"dlh{s}_{i} = {dot(terms)}")
+        return out
 
 
 def lyapunov_solution(A_m: Array, Q: Array) -> Array:
@@ -236,27 +201,47 @@ class AdaptiveLaw:
         )
 
     @cached_property
-    def _packed(self) -> tuple[Array, Array]:
-        g, sat = self.gains, self.saturation
-        parts = (self.reference.A_m, self.reference.B_m, g.B_s, self.BsTP, g.Gamma_u, g.Gamma_omega,
-                 g.Gamma_lambda, self.nominal.K_x, self.nominal.K_r, sat.u_min, sat.u_max,
-                 np.zeros(2 * self.p + 3 * self.m + self.n))  # fmt: skip
-        flags = np.array([self.n, self.m, self.l, sat.code, g.adaptive, g.tsh, g.adapt_lambda])
-        return np.concatenate([np.ravel(a) for a in parts]), flags
+    def _compiled(self) -> tuple[object, Array]:
+        pack = Packed()
+        src = LawSource(self, pack)
+        n, m, p = self.n, self.m, self.p
+        g = self.gains
+        body = [f"r_{j} = r[{j}]" for j in range(self.l)]
+        body += src.step_terms(lambda i, j: f"st[{2 * n + i * p + j}]", lambda j: f"r_{j}")
+        body += src.stage(1, lambda j: f"x[{j}]", lambda j: f"st[{j}]", lambda j: f"st[{n + j}]",
+                          lambda i: f"st[{2 * n + m * p + i}]")  # fmt: skip
+        body += [f"out[{i}] = u1_{i}" for i in range(m)] + [f"out[{m + i}] = uc1_{i}" for i in range(m)]
+        d = 2 * m
+        body += [f"out[{d + j}] = dxm1_{j}" for j in range(n)]
+        body += [f"out[{d + n + j}] = {f'ded1_{j}' if g.tsh else '0.0'}" for j in range(n)]
+        body += [f"out[{d + 2 * n + i * p + j}] = {f'-v1_{i}*w1_{j}' if g.adaptive else '0.0'}"
+                 for i in range(m) for j in range(p)]  # fmt: skip
+        body += [f"out[{d + 2 * n + m * p + i}] = {f'dlh1_{i}' if g.adapt_lambda else '0.0'}" for i in range(m)]
+        source = "\n".join([
+            '"""Generated by vadapt.control.law.AdaptiveLaw: the adaptive law for one lane."""',
+            "import numba as nb",
+            "from vadapt.control.saturation import clip, ellipse_scale  # noqa: F401",
+            "",
+            "",
+            "@nb.njit(cache=True)",
+            "def evaluate(x, r, st, par, out):",
+            *("    " + line for line in body),
+            "",
+        ])  # fmt: skip
+        return compile_source("law", source, (clip, ellipse_scale)).evaluate, pack.values
 
     def evaluate(self, x: ArrayLike, r: ArrayLike, state: Array) -> tuple[Array, Array, Array]:
         """Return ``(u, u_c, d state/dt)`` for plant state ``x``, command ``r``, law ``state``.
 
-        One lane of the same compiled :func:`law_rhs` the batched simulator runs (via
-        :func:`law_step`). The returned arrays are views of one fresh output buffer. ``u`` is
-        ``sat(u_c)``: rate-limited actuators (:func:`~vadapt.control.saturation.saturation`) are
-        part of the plant a caller steps, and the caller hedges their ``Delta_u`` itself.
+        Compiled from the same :class:`LawSource` as the batched simulator's kernel. The returned
+        arrays are views of one fresh output buffer. ``u`` is ``sat(u_c)``: rate-limited
+        actuators (:func:`~vadapt.control.saturation.saturation`) are part of the plant a caller
+        steps, and the caller hedges their ``Delta_u`` itself.
         """
-        packed, flags = self._packed
+        fn, par = self._compiled
         state = np.asarray(state, dtype=float)
         out = np.empty(2 * self.m + state.shape[0])
-        law_step(packed, flags, np.asarray(x, dtype=float), np.atleast_1d(np.asarray(r, dtype=float)),
-                 state, out)  # fmt: skip
+        fn(np.asarray(x, dtype=float), np.atleast_1d(np.asarray(r, dtype=float)), state, par, out)
         m = self.m
         return out[:m], out[m : 2 * m], out[2 * m :]
 

@@ -1,7 +1,8 @@
 """Actuator magnitude saturation: none, rectangular (5.2)/(4.42), elliptical (4.12)-(4.13).
 
-The ``saturate`` kernel is compiled with numba and used inside the batched simulator and by
-the one-step law evaluation; :class:`Saturation` is its validated description.
+The scalar functions :func:`clip`, :func:`ellipse_scale` and :func:`rate_limit` are compiled
+with numba and called by the generated simulator kernels and by :func:`saturate` (the array form
+behind :meth:`Saturation.apply`); :class:`Saturation` is their validated description.
 """
 
 from __future__ import annotations
@@ -119,6 +120,29 @@ def _magnitude(kind: str, m: int, u_min: ArrayLike | None, u_max: ArrayLike | No
 
 
 @nb.njit(cache=True)
+def clip(v: float, lo: float, hi: float) -> float:
+    """Rectangular saturation of one input (5.2)."""
+    return min(max(v, lo), hi)
+
+
+@nb.njit(cache=True)
+def ellipse_scale(q: float) -> float:
+    """Scale of the elliptical saturation (4.12) for ``q = sum (u_i / u_max_i)^2``."""
+    return 1.0 if q <= 1.0 else 1.0 / np.sqrt(q)
+
+
+@nb.njit(cache=True)
+def rate_limit(err: float, rate_max: float, bandwidth: float) -> float:
+    """Actuator rate ``clip(a err, -rate_max, rate_max)``; ``a = inf`` gives ``rate_max sign(err)``
+    (see :func:`saturation`)."""
+    if np.isfinite(bandwidth):
+        v = bandwidth * err
+    else:
+        v = rate_max if err > 0 else (-rate_max if err < 0 else 0.0)
+    return min(max(v, -rate_max), rate_max)
+
+
+@nb.njit(cache=True)
 def saturate(kind: int, u_c: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, out: np.ndarray):
     """Write ``sat(u_c)`` into ``out``; ``u_c`` and ``out`` are (m, L), L lanes (scenarios).
 
@@ -129,33 +153,17 @@ def saturate(kind: int, u_c: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, o
     m, L = u_c.shape
     if kind == 1:
         for i in range(m):
-            lo = u_min[i]
-            hi = u_max[i]
             for b in range(L):
-                out[i, b] = min(max(u_c[i, b], lo), hi)
+                out[i, b] = clip(u_c[i, b], u_min[i], u_max[i])
     elif kind == 2:
         for b in range(L):
             q = 0.0
             for i in range(m):
                 q += (u_c[i, b] / u_max[i]) ** 2
-            scale = 1.0 if q <= 1.0 else 1.0 / np.sqrt(q)
+            scale = ellipse_scale(q)
             for i in range(m):
                 out[i, b] = u_c[i, b] * scale
     else:
         for i in range(m):
             for b in range(L):
                 out[i, b] = u_c[i, b]
-
-
-@nb.njit(cache=True)
-def actuator_rate(target: np.ndarray, delta: np.ndarray, rate_max: np.ndarray, bandwidth: float,
-                  out: np.ndarray):  # fmt: skip
-    """``out = clip(a (target - delta), -rate_max, rate_max)`` for (m, L) lanes; ``a = inf`` gives
-    ``rate_max sign(target - delta)`` (see :func:`saturation`)."""
-    m, L = delta.shape
-    for i in range(m):
-        rm = rate_max[i]
-        for b in range(L):
-            err = target[i, b] - delta[i, b]
-            v = bandwidth * err if np.isfinite(bandwidth) else (rm if err > 0 else (-rm if err < 0 else 0.0))
-            out[i, b] = min(max(v, -rm), rm)

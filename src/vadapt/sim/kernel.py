@@ -1,134 +1,229 @@
 """Compiled fixed-step RK4 over a batch of closed loops.
 
 The batch is cut into chunks of ``lanes`` scenarios that share one adaptive law (gains, reference
-model, input matrix); each ``prange`` iteration integrates one chunk. Inside a chunk the
-scenario ("lane") axis is innermost in every working array, so the loops of the law and the
-plant vectorise across scenarios (SIMD lanes = scenarios). Each lane has its own parameter
-segments (failures), command schedule and divergence state. The right-hand side calls the one
-adaptive law :func:`vadapt.control.law.law_rhs`. Parameters and commands are held constant
-over each step (commands at their mid-step value), so switches on the step grid are exact.
+model, input matrix); each ``prange`` iteration of :func:`rk4_batch` integrates one chunk. Each
+lane has its own parameter segments (failures), command schedule and divergence state.
+
+One RK4 step of a chunk is a generated function (:func:`step_source`): a loop over the lanes whose
+body is the whole step of one scenario in straight-line scalar code, the plant (5.1) around the one
+adaptive law (:class:`vadapt.control.law.LawSource`), so that LLVM vectorises it across scenarios
+(SIMD lanes = scenarios) with the states in registers. The step uses the structure of the law:
+``Theta_dot = -v w^T`` is rank one, so RK4's stage values of ``Theta`` are never formed,
+``Theta_stage omega = Theta_n omega - c v (w^T omega)``, and ``Theta`` is written once per step;
+terms of the command (held at its mid-step value, so switches on the step grid are exact) are
+computed once per step. This is RK4 on the whole state, to rounding.
 """
 
 from __future__ import annotations
 
+import inspect
+import re
+from collections.abc import Callable
+from functools import lru_cache
+
 import numba as nb
 import numpy as np
 
-from vadapt.control.law import _matvec_add, law_rhs
-from vadapt.control.saturation import actuator_rate, saturate
+from vadapt.codegen import Packed, compile_source, dot
+from vadapt.control.law import LawSource
+from vadapt.control.saturation import clip, ellipse_scale, rate_limit
+
+LANES = 16  # scenarios per generated step (a compile-time constant: fixed strides vectorise)
 
 # Columns of the per-scenario metrics array.
 ERR_SQ_SUM, ERR_MAX, ERR_FINAL, ERR_COUNT = 0, 1, 2, 3
 
-
-@nb.njit(cache=True)
-def closed_loop_rhs(
-    y, dy, r, n, m, l,
-    A, Bp, lam, f, d, E,
-    Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn, Krn, umin, umax, sat_kind, adaptive, tsh, adapt_lambda,
-    rate_max, rate_bw, work, u_c, u, u_sat, pu,
-):  # fmt: skip
-    """``dy = F(y, r)`` for L lanes (``y`` is (N, L)); also leaves ``u_c``, ``u`` (m, L) and, with
-    rate-limited actuators, the magnitude-limited command ``u_sat = sat(u_c)`` they follow.
-
-    Plant (5.1): ``x_dot = A x + B (Lambda u + f) + E r + d`` with per-lane ``A`` (n, n, L),
-    ``lam``, ``f`` (m, L), ``d`` (n, L) and shared ``Bp``, ``E``. With rate-limited actuators
-    (``rate_max`` of length m, else empty) ``u`` is the actuator state ``delta`` of
-    :func:`vadapt.control.saturation.saturation`.
-    """
-    L = y.shape[1]
-    p = n + l + 1
-    o_th = 3 * n
-    o_lh = 3 * n + m * p
-    o_act = o_lh + m
-    x = y[:n]
-    has_act = rate_max.shape[0] > 0
-    law_rhs(
-        x, r, y[n : 2 * n], y[2 * n : 3 * n], y[o_th:o_lh].reshape(m, p, L), y[o_lh:o_act],
-        Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn, Krn, umin, umax, sat_kind, adaptive, tsh, adapt_lambda,
-        y[o_act:] if has_act else u, has_act, work, u_c, u, dy[n : 2 * n], dy[2 * n : 3 * n],
-        dy[o_th:o_lh].reshape(m, p, L), dy[o_lh:o_act],
-    )  # fmt: skip
-    if has_act:
-        saturate(sat_kind, u_c, umin, umax, u_sat)
-        actuator_rate(u_sat, y[o_act:], rate_max, rate_bw, dy[o_act:])
-    for i in range(m):
-        for b in range(L):
-            pu[i, b] = lam[i, b] * u[i, b] + f[i, b]
-    for k in range(n):
-        for b in range(L):
-            dy[k, b] = d[k, b]
-        for j in range(n):
-            for b in range(L):
-                dy[k, b] += A[k, j, b] * x[j, b]
-    _matvec_add(dy[:n], Bp, pu, 1.0)
-    _matvec_add(dy[:n], E, r, 1.0)
+# (coefficient of the state update, stage whose derivative it uses) for RK4's stages 2-4
+_STAGE = {2: ("h2", 1), 3: ("h2", 2), 4: ("h", 3)}
+_ACC = {1: "h6", 2: "h3", 3: "h3", 4: "h6"}
 
 
-@nb.njit(cache=True)
-def _load_segment(b, lane, s, seg_A, seg_lam, seg_f, seg_d, A, lam, f, d):
-    n = A.shape[0]
-    for i in range(n):
-        d[i, lane] = seg_d[b, s, i]
-        for j in range(n):
-            A[i, j, lane] = seg_A[b, s, i, j]
-    for i in range(lam.shape[0]):
-        lam[i, lane] = seg_lam[b, s, i]
-        f[i, lane] = seg_f[b, s, i]
+def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -> tuple[str, Packed]:
+    """Source of ``step(buf, par, h)``: one RK4 step of size ``h`` for ``lanes`` scenarios, in place.
+
+    ``buf`` is one flat array: rows ``y`` (N + :func:`out_rows`), the state then what the step
+    reports of the lanes; rows ``q`` (:func:`lane_rows`), the lanes' commands and plant
+    parameters. ``par`` holds the packed gains. Row ``k`` holds lane ``b`` at ``k * lanes + b``.
+    One array with constant offsets lets LLVM prove that the lanes do not overlap, so it
+    vectorises the lane loop without run-time alias checks; the gains are read into scalars
+    before the loop. ``a_pattern`` (n, n) marks the entries of the lanes' ``A`` that may be
+    nonzero (default all)."""
+    law, plant = loop.law, loop.plant
+    pk = Packed()
+    src = LawSource(law, pk)
+    pk.add("B_p", plant.B)
+    pk.add("E", plant.E)
+    g, sat = law.gains, law.saturation
+    n, m, l, p = law.n, law.m, law.l, law.p
+    act = sat.rate_limited
+    if act:
+        pk.add("rate_max", sat.rate_max)
+        pk.add("rate_bandwidth", np.array([sat.rate_bandwidth]))
+    o_th, o_lh = 3 * n, 3 * n + m * p
+    # evolving states other than Theta: (name, row in y, size)
+    blocks = [("x", 0, n), ("xm", n, n)] + ([("ed", 2 * n, n)] if g.tsh else [])
+    blocks += [("lh", o_lh, m)] if g.adapt_lambda else []
+    blocks += [("act", o_lh + m, m)] if act else []
+    fixed = ([] if g.tsh else [("ed", 2 * n, n)]) + ([] if g.adapt_lambda else [("lh", o_lh, m)])
+    rows = lane_rows(n, m, l)
+    N = loop.layout.size
+    R = N + out_rows(m)
+    body = [f"r_{j} = q[{rows['r'] + j}, b]" for j in range(l)]
+    a_nz = np.ones((n, n), dtype=bool) if a_pattern is None else np.asarray(a_pattern, dtype=bool)
+    body += [f"A_{j}_{k} = q[{rows['A'] + j * n + k}, b]" for j in range(n) for k in range(n) if a_nz[j, k]]
+    body += [f"lam_{i} = q[{rows['lam'] + i}, b]" for i in range(m)]
+    body += [f"f_{i} = q[{rows['f'] + i}, b]" for i in range(m)]
+    body += [f"d_{j} = q[{rows['d'] + j}, b]" for j in range(n)]
+    body += [f"{name}1_{j} = y[{row + j}, b]" for name, row, size in blocks + fixed for j in range(size)]
+    body += src.step_terms(lambda i, j: f"y[{o_th + i * p + j}, b]", lambda j: f"r_{j}")
+    body += [f"er_{j} = {dot([(pk.ref('E', j, k), f'r_{k}') for k in range(l)])}" for j in range(n)]
+    for s in (1, 2, 3, 4):
+        def at(name: str, s: int = s) -> Callable[[int], str]:
+            evolving = any(b[0] == name for b in blocks)
+            return lambda idx: f"{name}{s if evolving else 1}_{idx}"
+
+        corr = (_STAGE[s] if s > 1 else None) if g.adaptive else None
+        body += src.stage(s, at("x"), at("xm"), at("ed"), at("lh"), at("act") if act else None, corr)
+        for j in range(n):  # plant (5.1)
+            inputs = [(pk.ref("B_p", j, i), f"(lam_{i}*u{s}_{i} + f_{i})") for i in range(m)]
+            states = [(f"A_{j}_{k}" if a_nz[j, k] else None, f"x{s}_{k}") for k in range(n)]
+            body.append(f"dx{s}_{j} = d_{j} + {dot(states)} + {dot(inputs)} + er_{j}")
+        if act:
+            body += [f"dact{s}_{i} = rate_limit(us{s}_{i} - act{s}_{i}, {pk.get('rate_max', i)}, "
+                     f"{pk.get('rate_bandwidth', 0)})" for i in range(m)]  # fmt: skip
+        if s == 1:
+            body += [f"out[{N + i}, b] = uc1_{i}" for i in range(m)]
+            body += [f"out[{N + m + i}, b] = u1_{i}" for i in range(m)]
+            us = "us" if act else "u"
+            body += [f"out[{N + 2 * m + i}, b] = 1.0 if {us}1_{i} != uc1_{i} else 0.0" for i in range(m)]
+            body.append(f"out[{N + 3 * m}, b] = {' + '.join(f'(x1_{j} - xm1_{j})**2' for j in range(n))}")
+        for name, row, size in blocks:
+            deriv = "dlh" if name == "lh" else f"d{name}"
+            for j in range(size):
+                k = f"{deriv}{s}_{j}"
+                if s == 1:
+                    body.append(f"acc_{name}_{j} = {name}1_{j} + h6*{k}")
+                else:
+                    body.append(f"acc_{name}_{j} = acc_{name}_{j} + {_ACC[s]}*{k}")
+                if s < 4:
+                    body.append(f"{name}{s + 1}_{j} = {name}1_{j} + {_STAGE[s + 1][0]}*{k}")
+                else:
+                    body.append(f"out[{row + j}, b] = acc_{name}_{j}")
+    if g.adaptive:  # Theta_{n+1} = Theta_n - sum_s c_s v_s w_s^T
+        body += [f"a{s}_{i} = {_ACC[s]}*v{s}_{i}" for s in (1, 2, 3, 4) for i in range(m)]
+        body += [f"asum_{i} = a1_{i} + a2_{i} + a3_{i} + a4_{i}" for i in range(m)]
+        for i in range(m):
+            for j in range(p):
+                if src.weight_is_held(j):  # w_j is the same at every stage
+                    upd = f"asum_{i}*wr_{j}"
+                else:
+                    upd = " + ".join(f"a{s}_{i}*w{s}_{j}" for s in (1, 2, 3, 4))
+                body.append(f"out[{o_th + i * p + j}, b] = y[{o_th + i * p + j}, b] - ({upd})")
+    # divergence: |x_{n+1}|^2, and a sum that is NaN when any new state is not finite
+    body.append(f"out[{N + 3 * m + 1}, b] = {' + '.join(f'acc_x_{j}**2' for j in range(n))}")
+    written = [f"acc_{name}_{j}" for name, _, size in blocks for j in range(size)]
+    if g.adaptive:
+        written += [f"y[{o_th + k}, b]" for k in range(m * p)]
+    body.append(f"out[{N + 3 * m + 2}, b] = 0.0 * ({' + '.join(written)})")
+    # rows of lanes: array[row, b] is array[row * lanes + b] of the flat arrays the step takes
+    base = {"y": 0, "out": 0, "q": R * lanes}
+
+    def flat(mt: re.Match) -> str:
+        return f"buf[{base[mt[1]] + int(mt[2]) * lanes} + b]"
+
+    body = [re.sub(r"\b(y|out|q)\[(\d+), b\]", flat, line) for line in body]
+    # the gains are read into scalars before the lane loop: no loads the loop must prove apart
+    used = sorted({int(k) for line in body for k in re.findall(r"\bpar\[(\d+)\]", line)})
+    head = [f"p_{k} = par[{k}]" for k in used]
+    body = [re.sub(r"\bpar\[(\d+)\]", r"p_\1", line) for line in body]
+    source = "\n".join([
+        '"""Generated by vadapt.sim.kernel.step_source: one RK4 step of a closed loop over lanes."""',
+        "import numba as nb",
+        "import numpy as np",
+        "from vadapt.control.saturation import clip, ellipse_scale, rate_limit  # noqa: F401",
+        "",
+        "",
+        '@nb.njit(cache=True, fastmath={"contract"})  # fused multiply-adds',
+        "def step(buf, par, h):",
+        *("    " + line for line in head),
+        "    h2 = 0.5 * h",
+        "    h3 = h / 3.0",
+        "    h6 = h / 6.0",
+        f"    for b in range(np.uint64({lanes})):  # unsigned: no negative-index wraparound",
+        *("        " + line for line in body),
+        "",
+    ])  # fmt: skip
+    return source, pk
 
 
-@nb.njit(parallel=True, cache=True)
+def lane_rows(n: int, m: int, l: int) -> dict[str, int]:
+    """First rows of the per-lane inputs in ``q``: ``r`` (l), ``A`` (n n, row-major), ``lam``,
+    ``f`` (m), ``d`` (n)."""
+    return {"r": 0, "A": l, "lam": l + n * n, "f": l + n * n + m, "d": l + n * n + 2 * m, "size": l + n * n + 2 * m + n}
+
+
+def out_rows(m: int) -> int:
+    """Rows the step writes after the state: ``u_c``, ``u``, whether ``sat(u_c) != u_c`` (1.0 or
+    0.0) (m each), then ``|x - x_m|^2`` at the step's start, ``|x|^2`` at its end, and a value
+    that is 0 when every new state is finite (NaN otherwise)."""
+    return 3 * m + 3
+
+
+def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -> tuple[Callable, np.ndarray]:
+    """:func:`rk4_batch` compiled around the step of :func:`step_source` for ``loop``, and the
+    packed parameters. Both live in one generated module, so numba caches them on disk."""
+    source, pk = step_source(loop, lanes, a_pattern)
+    return _compiled(source), pk.values
+
+
+@lru_cache(maxsize=64)
+def _compiled(source: str) -> Callable:
+    driver = inspect.getsource(rk4_batch)
+    imports = "from vadapt.sim.kernel import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM"
+    module = f"{source}\n{imports}\n\n\n@nb.njit(parallel=True, cache=True)\n{driver}"
+    return compile_source("batch", module, (clip, ellipse_scale, rate_limit)).rk4_batch
+
+
 def rk4_batch(
-    y0, dt, nsteps, save_every, n, m, l, lanes,
-    seg_t, seg_A, seg_lam, seg_f, seg_d, Bp, E,
-    Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn, Krn, umin, umax, sat_kind, adaptive, tsh, adapt_lambda,
-    rate_max, rate_bw, cmd_t, cmd_v, t_metric, div_bound,
+    y0, dt, nsteps, save_every, n, m, l,
+    lanes, nq, seg_t, seg_q, par, cmd_t, cmd_v, t_metric, div_bound,
     Y, U, UC, metrics, sat_steps, t_div,
 ):  # fmt: skip
     """Integrate every scenario of a batch sharing one law; write samples, metrics, divergence.
 
-    Shapes: ``y0 (B, N)``; ``seg_* (B, S, ...)`` with ``seg_t`` padded by ``inf``; ``cmd_t (B, K)``
-    padded by ``inf``, ``cmd_v (B, K, l)``; outputs ``Y (B, T, N)``, ``U``/``UC (B, T, m)`` (T may
-    be 0 to keep metrics only), ``metrics (B, 4)``, ``sat_steps (B, m)``, ``t_div (B,)`` (NaN if
-    none). A diverged lane stops being recorded (its later samples are NaN).
+    A template: its source is compiled (``parallel=True``) inside each generated module next to
+    the ``step`` it calls, for ``lanes`` lanes and ``nq`` rows of lane inputs (:func:`compile_batch`);
+    ``par`` holds the packed gains.
+    Shapes: ``y0 (B, N)``; ``seg_t (B, S)`` segment start times padded by ``inf``, ``seg_q (B, S,
+    Q)`` their plant parameters in the rows of :func:`lane_rows` (the command rows unused);
+    ``cmd_t (B, K)`` padded by ``inf``, ``cmd_v (B, K, l)``; outputs ``Y (B, T, N)``, ``U``/``UC
+    (B, T, m)`` (T may be 0 to keep metrics only), ``metrics (B, 4)``, ``sat_steps (B, m)``,
+    ``t_div (B,)`` (NaN if none). A diverged lane stops being recorded (its later samples are NaN).
     """
     nb_batch, N = y0.shape
     nseg = seg_t.shape[1]
     ncmd = cmd_t.shape[1]
     T = Y.shape[1]
-    p = n + l + 1
     nchunks = (nb_batch + lanes - 1) // lanes
     for c in nb.prange(nchunks):
         b0 = c * lanes
         L = min(lanes, nb_batch - b0)
-        y = np.empty((N, L))
+        R = N + 3 * m + 3  # N + out_rows(m)
+        buf = np.zeros((R + nq) * lanes)  # lanes beyond L stay zero: a zero lane stays zero
+        y = buf[: R * lanes].reshape((R, lanes))  # state, then the rows of out_rows
+        q = buf[R * lanes :].reshape((nq, lanes))
         for lane in range(L):
             for j in range(N):
                 y[j, lane] = y0[b0 + lane, j]
-        yt = np.empty((N, L))
-        kk = np.empty((N, L))
-        acc = np.empty((N, L))
-        A = np.empty((n, n, L))
-        lam = np.empty((m, L))
-        f = np.empty((m, L))
-        d = np.empty((n, L))
-        r = np.zeros((l, L))
-        work = np.empty((2 * p + 3 * m + n, L))
-        u_c = np.empty((m, L))
-        u = np.empty((m, L))
-        pu = np.empty((m, L))
-        u_sat = np.empty((m, L))
-        clipped = u_sat if rate_max.shape[0] > 0 else u  # magnitude saturation of the command
         seg = np.zeros(L, dtype=np.int64)
         ck = np.full(L, -1, dtype=np.int64)
         alive = np.ones(L, dtype=np.bool_)
         err_sq = np.zeros(L)
         err_max = np.zeros(L)
         count = np.zeros(L)
-        tot = np.empty(L)
-        xn2 = np.empty(L)
         for lane in range(L):
-            _load_segment(b0 + lane, lane, 0, seg_A, seg_lam, seg_f, seg_d, A, lam, f, d)
+            for j in range(l, nq):
+                q[j, lane] = seg_q[b0 + lane, 0, j]
         isave = 0
         for k in range(nsteps + 1):
             t = k * dt
@@ -140,80 +235,47 @@ def rk4_batch(
                     s += 1
                 if s != seg[lane]:
                     seg[lane] = s
-                    _load_segment(b, lane, s, seg_A, seg_lam, seg_f, seg_d, A, lam, f, d)
-                q = ck[lane]
-                while q + 1 < ncmd and cmd_t[b, q + 1] <= tm:
-                    q += 1
-                ck[lane] = q
-                for j in range(l):
-                    r[j, lane] = cmd_v[b, q, j] if q >= 0 else 0.0
-            closed_loop_rhs(
-                y, kk, r, n, m, l, A, Bp, lam, f, d, E, Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn, Krn,
-                umin, umax, sat_kind, adaptive, tsh, adapt_lambda, rate_max, rate_bw, work, u_c, u, u_sat, pu,
-            )  # fmt: skip
-            if k % save_every == 0 and isave < T:
+                    for j in range(l, nq):
+                        q[j, lane] = seg_q[b, s, j]
+                r = ck[lane]
+                while r + 1 < ncmd and cmd_t[b, r + 1] <= tm:
+                    r += 1
+                if r != ck[lane]:
+                    ck[lane] = r
+                    for j in range(l):
+                        q[j, lane] = cmd_v[b, r, j]
+            saving = k % save_every == 0 and isave < T
+            if saving:
                 for lane in range(L):
-                    b = b0 + lane
-                    ok = alive[lane]
                     for j in range(N):
-                        Y[b, isave, j] = y[j, lane] if ok else np.nan
+                        Y[b0 + lane, isave, j] = y[j, lane] if alive[lane] else np.nan
+            # the last call only evaluates the inputs at t_final (a step of size 0)
+            step(buf, par, dt if k < nsteps else 0.0)  # noqa: F821 (defined in the generated module)
+            if saving:
+                for lane in range(L):
+                    ok = alive[lane]
                     for i in range(m):
-                        U[b, isave, i] = u[i, lane] if ok else np.nan
-                        UC[b, isave, i] = u_c[i, lane] if ok else np.nan
+                        UC[b0 + lane, isave, i] = y[N + i, lane] if ok else np.nan
+                        U[b0 + lane, isave, i] = y[N + m + i, lane] if ok else np.nan
                 isave += 1
             for lane in range(L):
                 b = b0 + lane
                 if alive[lane] and t >= t_metric[b] - 1e-9 * dt:
-                    e2 = 0.0
-                    for j in range(n):
-                        e2 += (y[j, lane] - y[n + j, lane]) ** 2
+                    e2 = y[N + 3 * m, lane]
                     err_sq[lane] += e2
                     count[lane] += 1.0
                     e_norm = np.sqrt(e2)
                     err_max[lane] = max(err_max[lane], e_norm)
                     metrics[b, ERR_FINAL] = e_norm
                     for i in range(m):
-                        if clipped[i, lane] != u_c[i, lane]:
-                            sat_steps[b, i] += 1
-            if k == nsteps:
-                break
-            h2 = 0.5 * dt
-            for j in range(N):
-                for lane in range(L):
-                    acc[j, lane] = y[j, lane] + dt / 6.0 * kk[j, lane]
-                    yt[j, lane] = y[j, lane] + h2 * kk[j, lane]
-            for stage in range(3):
-                closed_loop_rhs(
-                    yt, kk, r, n, m, l, A, Bp, lam, f, d, E, Am, Bm, Bs, BsTP, Gu, Gw, Gl, Kxn,
-                    Krn, umin, umax, sat_kind, adaptive, tsh, adapt_lambda, rate_max, rate_bw, work,
-                    u_c, u, u_sat, pu,
-                )  # fmt: skip
-                if stage < 2:
-                    wy = h2 if stage == 0 else dt
-                    for j in range(N):
-                        for lane in range(L):
-                            acc[j, lane] += dt / 3.0 * kk[j, lane]
-                            yt[j, lane] = y[j, lane] + wy * kk[j, lane]
-                else:
-                    for j in range(N):
-                        for lane in range(L):
-                            y[j, lane] = acc[j, lane] + dt / 6.0 * kk[j, lane]
-            # divergence: a non-finite entry makes the lane's sum of |y| non-finite
-            for lane in range(L):
-                tot[lane] = 0.0
-                xn2[lane] = 0.0
-            for j in range(N):
-                for lane in range(L):
-                    tot[lane] += abs(y[j, lane])
-            for j in range(n):
-                for lane in range(L):
-                    xn2[lane] += y[j, lane] * y[j, lane]
-            for lane in range(L):
-                if alive[lane] and (not np.isfinite(tot[lane]) or xn2[lane] > div_bound * div_bound):
-                    alive[lane] = False
-                    t_div[b0 + lane] = t + dt
-                    for j in range(N):
-                        y[j, lane] = 0.0
+                        sat_steps[b, i] += y[N + 2 * m + i, lane]
+                # divergence: |x| above the bound, or a state not finite
+                if k < nsteps and alive[lane]:
+                    if not y[N + 3 * m + 2, lane] == 0.0 or y[N + 3 * m + 1, lane] > div_bound * div_bound:
+                        alive[lane] = False
+                        t_div[b] = t + dt
+                        for j in range(N):
+                            y[j, lane] = 0.0
         for lane in range(L):
             b = b0 + lane
             metrics[b, ERR_SQ_SUM] = err_sq[lane]

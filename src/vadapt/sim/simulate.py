@@ -79,7 +79,7 @@ def simulate(
     divergence_bound: float = 1e3,
     metrics_from: float | Sequence[float] | None = None,
     chunk: int = 4096,
-    lanes: int = 64,
+    lanes: int = kernel.LANES,
     check_dt: bool = True,
 ) -> xr.Dataset:
     """Simulate a batch of closed loops with fixed-step RK4.
@@ -206,31 +206,28 @@ def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
     segs = [plant_segments(lp.plant, fl) for lp, fl in zip(loops, fails, strict=True)]
     S = max(len(s) for s in segs)
     B = len(loops)
+    rows = kernel.lane_rows(n, m, l)
     seg_t = np.full((B, S), np.inf)
-    seg_A = np.zeros((B, S, n, n))
-    seg_lam = np.zeros((B, S, m))
-    seg_f = np.zeros((B, S, m))
-    seg_d = np.zeros((B, S, n))
+    seg_q = np.zeros((B, S, rows["size"]))
     for b, sg in enumerate(segs):
         for s, (t0, pl) in enumerate(sg):
             seg_t[b, s] = t0
-            seg_A[b, s], seg_lam[b, s], seg_f[b, s], seg_d[b, s] = pl.A, pl.Lambda, pl.f, pl.d
+            seg_q[b, s, rows["A"] : rows["lam"]] = pl.A.ravel()
+            seg_q[b, s, rows["lam"] : rows["f"]] = pl.Lambda
+            seg_q[b, s, rows["f"] : rows["d"]] = pl.f
+            seg_q[b, s, rows["d"] : rows["size"]] = pl.d
     K = max(s.times.size for s in schedules)
     cmd_t = np.full((B, K), np.inf)
     cmd_v = np.zeros((B, K, l))
     for b, sch in enumerate(schedules):
         cmd_t[b, : sch.times.size] = sch.times
         cmd_v[b, : sch.times.size] = sch.values
-    lp = loops[0]
-    law, g = lp.law, lp.law.gains
-    kernel.rk4_batch(
+    a_part = seg_q[:, :, rows["A"] : rows["lam"]]
+    rk4, par = kernel.compile_batch(loops[0], lanes, np.any(a_part != 0.0, axis=(0, 1)).reshape(n, n))
+    rk4(
         np.stack([x.initial_state() for x in loops]), float(dt), int(nsteps), int(save_every),
-        n, m, l, int(lanes), seg_t, seg_A, seg_lam, seg_f, seg_d, lp.plant.B, lp.plant.E,
-        law.reference.A_m, law.reference.B_m, g.B_s, law.BsTP, g.Gamma_u, g.Gamma_omega,
-        g.Gamma_lambda, law.nominal.K_x, law.nominal.K_r, law.saturation.u_min,
-        law.saturation.u_max, law.saturation.code, g.adaptive, g.tsh, g.adapt_lambda,
-        law.saturation.rate_max if law.saturation.rate_limited else np.zeros(0),
-        float(law.saturation.rate_bandwidth), cmd_t, cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound),
+        n, m, l, int(lanes), rows["size"], seg_t, seg_q, par, cmd_t, cmd_v,
+        np.ascontiguousarray(t_metric, dtype=float), float(bound),
         out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
     )  # fmt: skip
 

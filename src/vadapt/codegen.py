@@ -1,0 +1,115 @@
+"""Straight-line kernels generated for one structure of equations, compiled by numba, cached on disk.
+
+The simulator's inner loop runs over lanes (scenarios) with every state of a lane held in a scalar,
+so that LLVM vectorises the loop across scenarios with all intermediate values in registers. Such
+code is specialised to the dimensions and the sparsity pattern of the gain matrices, so it is
+generated: :class:`Packed` gathers the matrices into one parameter vector (values are passed at run
+time, only the pattern of nonzero entries is baked into the source) and :func:`compile_source`
+writes the source to a cache folder and imports it, where numba's ``cache=True`` keeps the machine
+code between processes. The folder is ``$VADAPT_KERNEL_CACHE`` or ``~/.cache/vadapt/kernels``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import inspect
+import os
+import sys
+import tempfile
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+
+from vadapt.models.validation import Array
+
+
+class Packed:
+    """Matrices packed into one float vector; :meth:`ref` names an entry in generated source."""
+
+    def __init__(self, name: str = "par") -> None:
+        self.name = name
+        self._chunks: list[Array] = []
+        self._size = 0
+        self._where: dict[str, tuple[int, tuple[int, ...], Array]] = {}
+
+    def add(self, key: str, value: Array) -> None:
+        """Append ``value`` (any shape) under ``key``."""
+        a = np.ascontiguousarray(value, dtype=float)
+        self._where[key] = (self._size, a.shape, a != 0.0)
+        self._chunks.append(a.ravel())
+        self._size += a.size
+
+    def ref(self, key: str, *index: int) -> str | None:
+        """``par[k]`` for entry ``index`` of ``key``, or None when the entry is structurally zero."""
+        off, shape, nonzero = self._where[key]
+        if not nonzero[index]:
+            return None
+        return f"{self.name}[{off + int(np.ravel_multi_index(index, shape))}]"
+
+    def get(self, key: str, *index: int) -> str:
+        """``par[k]`` for entry ``index`` of ``key``, whether zero or not."""
+        off, shape, _ = self._where[key]
+        return f"{self.name}[{off + int(np.ravel_multi_index(index, shape))}]"
+
+    @property
+    def values(self) -> Array:
+        """The packed vector."""
+        return np.concatenate(self._chunks) if self._chunks else np.zeros(0)
+
+    @property
+    def pattern(self) -> bytes:
+        """The structure (keys, shapes, nonzero pattern) that generated source depends on."""
+        parts = [f"{k}{s}".encode() + np.packbits(nz).tobytes() for k, (_, s, nz) in self._where.items()]
+        return b"|".join(parts)
+
+
+def dot(terms: list[tuple[str | None, str]]) -> str:
+    """``a1*b1 + a2*b2 + ...`` of the pairs whose coefficient is not structurally zero."""
+    kept = [f"{a}*{b}" for a, b in terms if a is not None]
+    return " + ".join(kept) if kept else "0.0"
+
+
+def cache_dir() -> Path:
+    """The folder generated kernels (and numba's cache of them) live in."""
+    env = os.environ.get("VADAPT_KERNEL_CACHE")
+    base = Path(env) if env else Path.home() / ".cache" / "vadapt" / "kernels"
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        probe = base / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError:  # read-only home: compile in a private temporary folder instead
+        base = Path(tempfile.gettempdir()) / f"vadapt-kernels-{os.getuid()}"
+        base.mkdir(parents=True, exist_ok=True)
+    return base
+
+
+_LOADED: dict[str, ModuleType] = {}
+
+
+def compile_source(prefix: str, source: str, depends: tuple = ()) -> ModuleType:
+    """Import generated ``source`` as a module (written once to the cache folder, by content hash).
+
+    ``depends`` are the compiled functions the source calls: their source goes into the hash (as a
+    comment in the module), since numba's cache does not notice when a callee changes.
+    """
+    stamp = hashlib.sha256("".join(inspect.getsource(f.py_func) for f in depends).encode()).hexdigest()
+    source = f"{source}\n# depends on {stamp}\n"
+    digest = hashlib.sha256(source.encode()).hexdigest()[:20]
+    name = f"_vadapt_{prefix}_{digest}"
+    if name in _LOADED:
+        return _LOADED[name]
+    path = cache_dir() / f"{name}.py"
+    if not path.exists() or path.read_text() != source:
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(source)
+        os.replace(tmp, path)  # atomic: concurrent processes never see half a file
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    _LOADED[name] = module
+    return module
