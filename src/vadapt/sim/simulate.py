@@ -135,7 +135,8 @@ def simulate(
                 biggest[id(lp)] = r
         seen: set[tuple] = set()
         for lp, fl in zip(loops, fails, strict=True):
-            key = (id(lp), tuple((f.time, _bytes(f)) for f in fl))
+            # the check depends on the segments' A and B Lambda only, not on times, f or d
+            key = (id(lp), tuple(_bytes(f, ("A", "Lambda")) for f in sorted(fl, key=lambda e: e.time)))
             if key not in seen:
                 seen.add(key)
                 check_loop_step(lp, biggest[id(lp)], fl, dt)
@@ -165,9 +166,9 @@ def _allocate(size: int, n_save: int, lay) -> dict[str, np.ndarray]:
     }
 
 
-def _bytes(event: ParameterChange) -> bytes:
-    return b"|".join(b"-" if v is None else np.asarray(v).tobytes()
-                     for v in (event.A, event.Lambda, event.f, event.d))  # fmt: skip
+def _bytes(event: ParameterChange, fields: tuple[str, ...] = ("A", "Lambda", "f", "d")) -> bytes:
+    values = (getattr(event, k) for k in fields)
+    return b"|".join(b"-" if v is None else np.asarray(v).tobytes() for v in values)
 
 
 def _law_key(loop: ClosedLoop) -> tuple:
