@@ -9,15 +9,8 @@ The public API, imported lazily so that ``import vadapt`` (and the CLI) start fa
 
 from __future__ import annotations
 
-import os
 from importlib import import_module
 from typing import Any
-
-# numba's OpenMP workers spin after a parallel batch by default; on a 2-core machine that spinning
-# slowed the single-threaded simulator by about 20 % (and the 2-thread one by as much). Passive
-# waiting costs nothing here (one parallel region per batch). Set before numba loads OpenMP; an
-# explicit OMP_WAIT_POLICY of the user's wins.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 __version__ = "0.1.0"
 

@@ -10,7 +10,7 @@ NumPy around vadapt's compiled law (:meth:`~vadapt.control.law.AdaptiveLaw.evalu
 :func:`compiled_law_rhs`), to show what part of the gap is the right-hand side's cost. Every
 method is checked against one reference: SciPy's DOP853 at rtol 1e-10, integrated piecewise
 between command switches. The baselines get the loosest tolerance (a ladder of half decades) whose
-deviation is no larger than vadapt's at ``dt`` = 2 ms. Timings are medians over repeats in this
+deviation is no larger than vadapt's at ``dt`` = 2 ms. Timings are medians over interleaved rounds in this
 process; ratios are against python-control on the NumPy right-hand side.
 """
 
@@ -235,9 +235,15 @@ def law_latency_us(loop: ClosedLoop) -> float:
     return float(np.median(runs) * 1e6)
 
 
-def run(*, batch: int = 1000, accuracy_cases: int = 3, repeats: int = 3, quick: bool = False,
+def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: bool = False,
         out_dir: Path | None = None) -> dict:  # fmt: skip
-    """Run the whole benchmark; return the JSON-ready result."""
+    """Run the whole benchmark; return the JSON-ready result.
+
+    Timings come in ``rounds`` interleaved rounds (in each, vadapt's batch on 1 and on all
+    threads, then one scenario of every baseline), so that every method sees the same phases of
+    a machine whose speed drifts (on the 2-core CI machine by about 25 % over minutes); the
+    ratios are of the medians over rounds.
+    """
     import numba
 
     loop, cs = cases(batch)
@@ -253,23 +259,14 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, repeats: int = 3, quick: 
                                 full.theta[i].values.reshape(t_eval.size, -1), full.lambda_hat[i]], axis=1)
                 for i in range(len(acc))]  # fmt: skip
     dev_vadapt = deviation(vad_traj)
-    results = []
     threads_all = numba.config.NUMBA_NUM_THREADS
     run_vadapt(loop, cs[:2])  # compile / load cache outside the timing
-    for threads in sorted({1, threads_all}):
-        numba.set_num_threads(threads)
-        times, _ = _timed(lambda: run_vadapt(loop, cs), repeats)
-        results.append({"method": "vadapt", "batch": batch, "threads": threads,
-                        "seconds_per_scenario": _stats([t / batch for t in times]),
-                        "max_deviation": dev_vadapt, "settings": f"RK4, dt = {DT * 1e3:g} ms"})  # fmt: skip
-    numba.set_num_threads(threads_all)
 
-    def ladder(fn) -> tuple[float, float]:
+    def ladder(fn) -> float:
         for tol in TOLERANCES:
-            d = deviation([fn(c, tol) for c in acc[:1]])
-            if d <= dev_vadapt:
-                return tol, d
-        return TOLERANCES[-1], d
+            if deviation([fn(acc[0], tol)]) <= dev_vadapt:
+                return tol
+        return TOLERANCES[-1]
 
     baselines = (
         ("python-control", "NumPy right-hand side", lambda c, tol: run_python_control(loop, c, t_eval, tol)),
@@ -277,15 +274,28 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, repeats: int = 3, quick: 
         ("python-control (vadapt's compiled law)", "plant in NumPy around AdaptiveLaw.evaluate",
          lambda c, tol: run_python_control(loop, c, t_eval, tol, compiled_law_rhs)),
     )  # fmt: skip
-    for name, rhs_note, fn in baselines:
-        tol, _ = ladder(fn)
-        times, trajs = [], []
-        for c in acc:
-            t0 = time.perf_counter()
-            trajs.append(fn(c, tol))
-            times.append(time.perf_counter() - t0)
+    tols = {name: ladder(fn) for name, _, fn in baselines}
+    thread_counts = sorted({1, threads_all})
+    times: dict = {("vadapt", t): [] for t in thread_counts} | {name: [] for name, _, _ in baselines}
+    trajs: dict[str, list] = {name: [] for name, _, _ in baselines}
+    for k in range(max(rounds, len(acc))):
+        for threads in thread_counts:
+            numba.set_num_threads(threads)
+            t, _ = _timed(lambda: run_vadapt(loop, cs), 1)
+            times["vadapt", threads].append(t[0] / batch)
+        numba.set_num_threads(threads_all)
+        for name, _, fn in baselines:
+            t, traj = _timed(lambda fn=fn, name=name, k=k: fn(acc[k % len(acc)], tols[name]), 1)
+            times[name].append(t[0])
+            if k < len(acc):
+                trajs[name].append(traj)
+    results = [{"method": "vadapt", "batch": batch, "threads": t, "seconds_per_scenario": _stats(times["vadapt", t]),
+                "max_deviation": dev_vadapt, "settings": f"RK4, dt = {DT * 1e3:g} ms"}
+               for t in thread_counts]  # fmt: skip
+    for name, rhs_note, _ in baselines:
+        tol = tols[name]
         results.append({"method": name, "batch": len(acc), "threads": 1,
-                        "seconds_per_scenario": _stats(times), "max_deviation": deviation(trajs),
+                        "seconds_per_scenario": _stats(times[name]), "max_deviation": deviation(trajs[name]),
                         "settings": f"RK45, rtol = {tol:g}, atol = {tol * 1e-2:g}; {rhs_note}"})  # fmt: skip
     t0 = time.perf_counter()
     default = run_python_control(loop, acc[0], t_eval, None)

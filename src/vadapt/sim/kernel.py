@@ -122,7 +122,7 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -
     # divergence: |x_{n+1}|^2, and a sum that is NaN when any new state is not finite
     body.append(f"out[{N + 3 * m + 1}, b] = {' + '.join(f'acc_x_{j}**2' for j in range(n))}")
     written = [f"acc_{name}_{j}" for name, _, size in blocks for j in range(size)]
-    if g.adaptive:
+    if g.adaptive:  # y and out are the same rows (in place): these read the new Theta
         written += [f"y[{o_th + k}, b]" for k in range(m * p)]
     body.append(f"out[{N + 3 * m + 2}, b] = 0.0 * ({' + '.join(written)})")
     # rows of lanes: array[row, b] is array[row * lanes + b] of the flat arrays the step takes
