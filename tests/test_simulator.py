@@ -209,6 +209,8 @@ def test_empty_horizon_and_late_metrics():
         simulate(_loop(False), Constant(0.1), t_final=0.001, dt=0.01)
     ds = simulate(_loop(False), Constant(0.1), t_final=1.0, dt=0.01, metrics_from=5.0)
     assert np.isnan(ds.error_rms[0]) and np.isnan(ds.error_max[0])
+    with pytest.raises(ModelError, match="lanes = 0"):
+        simulate(_loop(False), Constant(0.1), t_final=1.0, dt=0.01, lanes=0)
 
 
 def test_kernel_step_is_textbook_rk4_on_the_whole_state():
@@ -248,3 +250,16 @@ def test_kernel_step_is_textbook_rk4_on_the_whole_state():
                 ds.theta[0, -1].values.ravel(), ds.lambda_hat[0, -1].values]  # fmt: skip
     assert np.abs(got - z).max() < 1e-11 * max(1.0, np.abs(z).max())
     assert np.abs(z[4:14] - law.gains.Theta0.ravel()).max() > 1e-3  # Theta did adapt
+
+
+def test_kernel_cache_falls_back_when_its_folder_cannot_be_made(tmp_path, monkeypatch):
+    """An unusable $VADAPT_KERNEL_CACHE (here a path below a file) must not stop a simulation."""
+    from vadapt import codegen
+
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv("VADAPT_KERNEL_CACHE", str(blocker / "kernels"))
+    folder = codegen.cache_dir()
+    assert folder.is_dir() and blocker not in folder.parents
+    monkeypatch.setenv("VADAPT_KERNEL_CACHE", str(tmp_path / "kc"))
+    assert codegen.cache_dir() == tmp_path / "kc"

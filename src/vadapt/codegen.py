@@ -58,12 +58,6 @@ class Packed:
         """The packed vector."""
         return np.concatenate(self._chunks) if self._chunks else np.zeros(0)
 
-    @property
-    def pattern(self) -> bytes:
-        """The structure (keys, shapes, nonzero pattern) that generated source depends on."""
-        parts = [f"{k}{s}".encode() + np.packbits(nz).tobytes() for k, (_, s, nz) in self._where.items()]
-        return b"|".join(parts)
-
 
 def dot(terms: list[tuple[str | None, str]]) -> str:
     """``a1*b1 + a2*b2 + ...`` of the pairs whose coefficient is not structurally zero."""

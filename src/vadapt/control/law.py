@@ -57,12 +57,6 @@ class LawSource:
         if sat.kind == "elliptical":
             pack.add("inv_u_max", 1.0 / sat.u_max)
 
-    @property
-    def key(self) -> tuple:
-        """Everything besides the packed values that the emitted source depends on."""
-        g = self.law.gains
-        return (self.n, self.m, self.l, self.law.saturation.kind, g.adaptive, g.tsh, g.adapt_lambda)
-
     def step_terms(self, theta, r) -> list[str]:
         """Terms constant while the command ``r`` is held (over an RK4 step), (2.4):
         ``Mx_{i}_{j} = K_nom_x + Theta_x`` and ``c0_{i} = K_nom_r r + Theta_r r + k_f`` (so that

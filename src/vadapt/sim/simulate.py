@@ -95,7 +95,8 @@ def simulate(
     metrics_from : start time (s) of the error metrics; default the first failure's time (0 if
         none).
     chunk : scenarios per kernel call (bounds memory).
-    lanes : scenarios integrated together, SIMD-style, by one thread (see :mod:`vadapt.sim.kernel`).
+    lanes : scenarios integrated together, SIMD-style, by one thread (see :mod:`vadapt.sim.kernel`);
+        each lane count compiles its own kernel.
     check_dt : refuse a ``dt`` outside RK4's stability region (:class:`StepSizeError`).
 
     Returns
@@ -111,6 +112,8 @@ def simulate(
         raise StepSizeError(f"dt = {dt} s is not a positive step; give dt > 0 in seconds")
     if save_every < 1:
         raise ModelError("save_every must be >= 1 (save every k-th step)")
+    if int(lanes) != lanes or lanes < 1 or chunk < 1:
+        raise ModelError(f"lanes = {lanes} and chunk = {chunk} must be whole numbers >= 1 (scenarios)")
     loops = _as_batch(loop, ClosedLoop)
     commands = _as_batch(command, (Schedule, *Command.__args__))  # type: ignore[attr-defined]
     fails = _failure_batch(failures)
