@@ -42,7 +42,7 @@ class LawSource:
 
     Names in the emitted code: ``u{s}_{i}``, ``uc{s}_{i}`` (input, command), ``v{s}_{i}``,
     ``w{s}_{j}`` (the factors of ``Theta_dot = -v w^T``), ``dxm{s}_{j}``, ``ded{s}_{j}``,
-    ``dlh{s}_{i}`` for stage ``s``.
+    ``dlh{s}_{i}`` for stage ``s``. The caller names the commands ``r_{j}``.
     """
 
     def __init__(self, law: AdaptiveLaw, pack: Packed) -> None:
