@@ -3,15 +3,14 @@
 The workload is the chapter-5 closed loop (transport aircraft, adaptive allocation with TSH,
 125 states) under random single-actuator lock failures and random pilot doublets over 30 s.
 
-The baselines are what a user of ``solve_ivp`` or ``control.nlsys`` writes: the closed loop
-(5.1), (4.18), (5.4)-(5.14) as a right-hand side in NumPy (:func:`numpy_rhs`, written out here,
-independently of vadapt's generated kernels). One more row runs python-control on the plant in
-NumPy around vadapt's compiled law (:meth:`~vadapt.control.law.AdaptiveLaw.evaluate`,
-:func:`compiled_law_rhs`), to show what part of the gap is the right-hand side's cost. Every
-method is checked against one reference: SciPy's DOP853 at rtol 1e-10, integrated piecewise
-between command switches. The baselines get the loosest tolerance (a ladder of half decades) whose
-deviation is no larger than vadapt's at ``dt`` = 2 ms. Timings are medians over interleaved rounds in this
-process; ratios are against python-control on the NumPy right-hand side.
+Every method is checked against one reference: SciPy's DOP853 at rtol 1e-10, integrated
+piecewise between command switches, on the right-hand side a user of ``solve_ivp`` or
+``control.nlsys`` would write (:func:`closed_loop_rhs`: the plant in NumPy around the one
+compiled law). All methods integrate the same equations, so the deviations measure integration
+error; the law itself is checked against hand-written formulas in ``tests/test_simulator.py``.
+The baselines get the loosest tolerance (a ladder of half decades) whose deviation is no larger
+than vadapt's at ``dt`` = 2 ms. Timings are medians over interleaved rounds in this process;
+ratios are against python-control.
 """
 
 from __future__ import annotations
@@ -70,43 +69,10 @@ def cases(count: int, seed: int = 0, t_final: float = T_FINAL) -> tuple[ClosedLo
     return loop, out
 
 
-def numpy_rhs(loop: ClosedLoop, case: Case):
-    """The closed loop as a function ``f(t, z)`` in NumPy, as a user of ``solve_ivp`` or
-    ``control.nlsys`` writes it: plant (5.1) with the failure switched in at its time, the
-    adaptive law (5.4)-(5.14) with TSH (4.18), rectangular saturation (5.2)."""
-    law, lay = loop.law, loop.layout
-    g, n, m, l = law.gains, law.n, law.m, law.l
-    if law.saturation.kind != "rectangular" or not (g.tsh and g.adapt_lambda and g.adaptive):
-        raise ValueError("numpy_rhs is written for the chapter-5 law: rectangular saturation, TSH, lambda_hat")
-    A_m, B_m, B_s, BsTP = law.reference.A_m, law.reference.B_m, g.B_s, law.BsTP
-    Gu, GwT, Gl, Kx, Kr = g.Gamma_u, g.Gamma_omega.T, g.Gamma_lambda, law.nominal.K_x, law.nominal.K_r
-    lo, hi = law.saturation.u_min, law.saturation.u_max
-    before, after = loop.plant, case.failure.apply(loop.plant)
-
-    def rhs(t: float, z: np.ndarray) -> np.ndarray:
-        pl = after if t >= case.failure.time else before
-        r = case.command(t)
-        x, xm, ed = z[lay.x], z[lay.x_m], z[lay.e_delta]
-        Theta, lh = z[lay.theta].reshape(m, n + l + 1), z[lay.lambda_hat]
-        omega = np.r_[x, r, 1.0]
-        u_c = Kx @ x + Kr @ r + Theta @ omega
-        u = np.clip(u_c, lo, hi)
-        du = u - u_c
-        s = BsTP @ (x - xm - ed)
-        return np.concatenate([
-            pl.A @ x + pl.B @ (pl.Lambda * u + pl.f) + pl.E @ r + pl.d,
-            A_m @ xm + B_m @ r,
-            A_m @ ed + B_s @ (lh * du),
-            -np.outer(Gu @ s, GwT @ omega).ravel(),
-            Gl @ (du * s),
-        ])  # fmt: skip
-
-    return rhs
-
-
-def compiled_law_rhs(loop: ClosedLoop, case: Case):
-    """``f(t, z)``: the plant (5.1) in NumPy around vadapt's compiled law
-    (:meth:`~vadapt.control.law.AdaptiveLaw.evaluate`)."""
+def closed_loop_rhs(loop: ClosedLoop, case: Case):
+    """The closed loop as a function ``f(t, z)`` for ``solve_ivp`` / ``control.nlsys``: the plant
+    (5.1) in NumPy around the one compiled law (:meth:`~vadapt.control.law.AdaptiveLaw.evaluate`),
+    as a user of those tools would wire it."""
     law, n = loop.law, loop.law.n
     before, after = loop.plant, case.failure.apply(loop.plant)
 
@@ -129,7 +95,7 @@ def reference(loop: ClosedLoop, case: Case, t_eval: np.ndarray) -> np.ndarray:
     """DOP853, rtol 1e-10, piecewise between switches: (samples, states)."""
     from scipy.integrate import solve_ivp
 
-    rhs = compiled_law_rhs(loop, case)
+    rhs = closed_loop_rhs(loop, case)
     z = loop.initial_state()
     out = np.empty((t_eval.size, z.size))
     b = _breaks(case)
@@ -144,21 +110,19 @@ def reference(loop: ClosedLoop, case: Case, t_eval: np.ndarray) -> np.ndarray:
 
 
 def run_scipy(loop: ClosedLoop, case: Case, t_eval: np.ndarray, rtol: float) -> np.ndarray:
-    """What a user writes: one ``solve_ivp`` RK45 call over the horizon on :func:`numpy_rhs`."""
+    """What a user writes: one ``solve_ivp`` RK45 call over the horizon."""
     from scipy.integrate import solve_ivp
 
-    sol = solve_ivp(numpy_rhs(loop, case), (0.0, T_FINAL), loop.initial_state(), method="RK45",
+    sol = solve_ivp(closed_loop_rhs(loop, case), (0.0, T_FINAL), loop.initial_state(), method="RK45",
                     rtol=rtol, atol=rtol * 1e-2, t_eval=t_eval)  # fmt: skip
     return sol.y.T
 
 
-def run_python_control(loop: ClosedLoop, case: Case, t_eval: np.ndarray, rtol: float | None,
-                       rhs_of=numpy_rhs) -> np.ndarray:  # fmt: skip
-    """``control.nlsys`` + ``input_output_response`` on ``rhs_of(loop, case)`` (default
-    tolerances when ``rtol`` is None)."""
+def run_python_control(loop: ClosedLoop, case: Case, t_eval: np.ndarray, rtol: float | None) -> np.ndarray:
+    """``control.nlsys`` + ``input_output_response`` (default tolerances when ``rtol`` is None)."""
     import control as ct
 
-    rhs = rhs_of(loop, case)
+    rhs = closed_loop_rhs(loop, case)
     z0 = loop.initial_state()
     sys_ = ct.nlsys(lambda t, x, u, params: rhs(t, x), None, states=z0.size, inputs=0, outputs=z0.size)
     kw = {} if rtol is None else {"solve_ivp_kwargs": {"rtol": rtol, "atol": rtol * 1e-2}}
@@ -268,23 +232,19 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
                 return tol
         return TOLERANCES[-1]
 
-    baselines = (
-        ("python-control", "NumPy right-hand side", lambda c, tol: run_python_control(loop, c, t_eval, tol)),
-        ("scipy", "NumPy right-hand side", lambda c, tol: run_scipy(loop, c, t_eval, tol)),
-        ("python-control (vadapt's compiled law)", "plant in NumPy around AdaptiveLaw.evaluate",
-         lambda c, tol: run_python_control(loop, c, t_eval, tol, compiled_law_rhs)),
-    )  # fmt: skip
-    tols = {name: ladder(fn) for name, _, fn in baselines}
+    baselines = (("python-control", lambda c, tol: run_python_control(loop, c, t_eval, tol)),
+                 ("scipy", lambda c, tol: run_scipy(loop, c, t_eval, tol)))  # fmt: skip
+    tols = {name: ladder(fn) for name, fn in baselines}
     thread_counts = sorted({1, threads_all})
-    times: dict = {("vadapt", t): [] for t in thread_counts} | {name: [] for name, _, _ in baselines}
-    trajs: dict[str, list] = {name: [] for name, _, _ in baselines}
+    times: dict = {("vadapt", t): [] for t in thread_counts} | {name: [] for name, _ in baselines}
+    trajs: dict[str, list] = {name: [] for name, _ in baselines}
     for k in range(max(rounds, len(acc))):
         for threads in thread_counts:
             numba.set_num_threads(threads)
             t, _ = _timed(lambda: run_vadapt(loop, cs), 1)
             times["vadapt", threads].append(t[0] / batch)
         numba.set_num_threads(threads_all)
-        for name, _, fn in baselines:
+        for name, fn in baselines:
             t, traj = _timed(lambda fn=fn, name=name, k=k: fn(acc[k % len(acc)], tols[name]), 1)
             times[name].append(t[0])
             if k < len(acc):
@@ -292,17 +252,17 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
     results = [{"method": "vadapt", "batch": batch, "threads": t, "seconds_per_scenario": _stats(times["vadapt", t]),
                 "max_deviation": dev_vadapt, "settings": f"RK4, dt = {DT * 1e3:g} ms"}
                for t in thread_counts]  # fmt: skip
-    for name, rhs_note, _ in baselines:
+    for name, _ in baselines:
         tol = tols[name]
         results.append({"method": name, "batch": len(acc), "threads": 1,
                         "seconds_per_scenario": _stats(times[name]), "max_deviation": deviation(trajs[name]),
-                        "settings": f"RK45, rtol = {tol:g}, atol = {tol * 1e-2:g}; {rhs_note}"})  # fmt: skip
+                        "settings": f"RK45, rtol = {tol:g}, atol = {tol * 1e-2:g}"})  # fmt: skip
     t0 = time.perf_counter()
     default = run_python_control(loop, acc[0], t_eval, None)
     results.append({"method": "python-control (default tolerances)", "batch": 1, "threads": 1,
                     "seconds_per_scenario": _stats([time.perf_counter() - t0]),
                     "max_deviation": float(np.nanmax(np.abs(default - refs[0]))),
-                    "settings": "RK45, solve_ivp defaults; NumPy right-hand side"})  # fmt: skip
+                    "settings": "RK45, solve_ivp defaults"})  # fmt: skip
     pc = next(r for r in results if r["method"] == "python-control")["seconds_per_scenario"]["median"]
     for r in results:
         r["ratio_to_python_control"] = pc / r["seconds_per_scenario"]["median"]

@@ -80,7 +80,7 @@ def cache_dir() -> Path:
     return base
 
 
-_LOADED: dict[str, ModuleType] = {}
+_LOADED: dict[tuple[str, str], ModuleType] = {}  # per process, by generated source
 
 
 def compile_source(prefix: str, source: str, depends: tuple = ()) -> ModuleType:
@@ -89,21 +89,20 @@ def compile_source(prefix: str, source: str, depends: tuple = ()) -> ModuleType:
     ``depends`` are the compiled functions the source calls: their source goes into the hash (as a
     comment in the module), since numba's cache does not notice when a callee changes.
     """
+    if (prefix, source) in _LOADED:
+        return _LOADED[prefix, source]
     stamp = hashlib.sha256("".join(inspect.getsource(f.py_func) for f in depends).encode()).hexdigest()
-    source = f"{source}\n# depends on {stamp}\n"
-    digest = hashlib.sha256(source.encode()).hexdigest()[:20]
-    name = f"_vadapt_{prefix}_{digest}"
-    if name in _LOADED:
-        return _LOADED[name]
+    text = f"{source}\n# depends on {stamp}\n"
+    name = f"_vadapt_{prefix}_{hashlib.sha256(text.encode()).hexdigest()[:20]}"
     path = cache_dir() / f"{name}.py"
-    if not path.exists() or path.read_text() != source:
+    if not path.exists() or path.read_text() != text:
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(source)
+        tmp.write_text(text)
         os.replace(tmp, path)  # atomic: concurrent processes never see half a file
     spec = importlib.util.spec_from_file_location(name, path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     spec.loader.exec_module(module)
-    _LOADED[name] = module
+    _LOADED[prefix, source] = module
     return module

@@ -153,8 +153,9 @@ def lyapunov_solution(A_m: Array, Q: Array) -> Array:
 class AdaptiveLaw:
     """The adaptive law bound to its reference model, nominal gains and saturation.
 
-    Build with :func:`adaptive_law`. :meth:`evaluate` calls the same compiled :func:`law_rhs`
-    the batched simulator uses, for plants stepped one step at a time from Python.
+    Build with :func:`adaptive_law`. :meth:`evaluate` is compiled from the same
+    :class:`LawSource` as the batched simulator's kernel, for plants stepped one step at a time
+    from Python.
     """
 
     reference: ReferenceModel

@@ -139,7 +139,7 @@ def rate_limit(err: float, rate_max: float, bandwidth: float) -> float:
         v = bandwidth * err
     else:
         v = rate_max if err > 0 else (-rate_max if err < 0 else 0.0)
-    return min(max(v, -rate_max), rate_max)
+    return clip(v, -rate_max, rate_max)
 
 
 @nb.njit(cache=True)

@@ -19,7 +19,6 @@ from __future__ import annotations
 import inspect
 import re
 from collections.abc import Callable
-from functools import lru_cache
 
 import numba as nb
 import numpy as np
@@ -173,26 +172,21 @@ def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None)
     """:func:`rk4_batch` compiled around the step of :func:`step_source` for ``loop``, and the
     packed parameters. Both live in one generated module, so numba caches them on disk."""
     source, pk = step_source(loop, lanes, a_pattern)
-    return _compiled(source), pk.values
-
-
-@lru_cache(maxsize=64)
-def _compiled(source: str) -> Callable:
-    driver = inspect.getsource(rk4_batch)
     imports = "from vadapt.sim.kernel import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM"
-    module = f"{source}\n{imports}\n\n\n@nb.njit(parallel=True, cache=True)\n{driver}"
-    return compile_source("batch", module, (clip, ellipse_scale, rate_limit)).rk4_batch
+    module = f"{source}\n{imports}\n\n\n@nb.njit(parallel=True, cache=True)\n{inspect.getsource(rk4_batch)}"
+    return compile_source("batch", module, (clip, ellipse_scale, rate_limit)).rk4_batch, pk.values
 
 
 def rk4_batch(
     y0, dt, nsteps, save_every, n, m, l,
-    lanes, nq, seg_t, seg_q, par, cmd_t, cmd_v, t_metric, div_bound,
+    lanes, nr, nq, seg_t, seg_q, par, cmd_t, cmd_v, t_metric, div_bound,
     Y, U, UC, metrics, sat_steps, t_div,
 ):  # fmt: skip
     """Integrate every scenario of a batch sharing one law; write samples, metrics, divergence.
 
     A template: its source is compiled (``parallel=True``) inside each generated module next to
-    the ``step`` it calls, for ``lanes`` lanes and ``nq`` rows of lane inputs (:func:`compile_batch`);
+    the ``step`` it calls, for ``lanes`` lanes, ``nr`` rows of state and reports (N +
+    :func:`out_rows`) and ``nq`` rows of lane inputs (:func:`compile_batch`);
     ``par`` holds the packed gains.
     Shapes: ``y0 (B, N)``; ``seg_t (B, S)`` segment start times padded by ``inf``, ``seg_q (B, S,
     Q)`` their plant parameters in the rows of :func:`lane_rows` (the command rows unused);
@@ -208,10 +202,9 @@ def rk4_batch(
     for c in nb.prange(nchunks):
         b0 = c * lanes
         L = min(lanes, nb_batch - b0)
-        R = N + 3 * m + 3  # N + out_rows(m)
-        buf = np.zeros((R + nq) * lanes)  # lanes beyond L stay zero: a zero lane stays zero
-        y = buf[: R * lanes].reshape((R, lanes))  # state, then the rows of out_rows
-        q = buf[R * lanes :].reshape((nq, lanes))
+        buf = np.zeros((nr + nq) * lanes)  # lanes beyond L stay zero: a zero lane stays zero
+        y = buf[: nr * lanes].reshape((nr, lanes))  # state, then the rows of out_rows
+        q = buf[nr * lanes :].reshape((nq, lanes))
         for lane in range(L):
             for j in range(N):
                 y[j, lane] = y0[b0 + lane, j]
