@@ -101,6 +101,20 @@ def test_divergence_is_flagged_and_batch_continues():
     assert np.isfinite(ds.x[0, -1]).all()
 
 
+def test_overflow_is_flagged_when_the_bound_never_trips():
+    """|x| grows past the largest double (the squared bound 1e400 is inf): the first step whose new
+    state is not finite ends the lane; its neighbours in the chunk run on untouched."""
+    stable, unstable = _loop(False), _loop(False, K_x=((3.0, 3.0),))
+    ds = simulate([stable, unstable, stable], Constant(0.1), t_final=400.0, dt=0.01, divergence_bound=1e200)
+    assert ds.diverged.values.tolist() == [0, 1, 0]
+    k = round(float(ds.t_diverged[1]) / 0.01)
+    last = ds.x[1, k - 1].values
+    assert np.isfinite(last).all() and np.abs(last).max() > 1e306  # one step from overflow
+    assert np.isnan(ds.x[1, k:]).all()
+    np.testing.assert_array_equal(ds.x[0].values, ds.x[2].values)
+    assert np.isfinite(ds.x[0]).all()
+
+
 def test_failure_event_applies_at_its_time():
     loop = _loop(False)
     fail = ParameterChange(2.0, Lambda=np.array([0.0]), f=np.array([0.0]))

@@ -21,6 +21,8 @@ from pathlib import Path
 from types import ModuleType
 
 import numpy as np
+from numba.core import types
+from numba.extending import intrinsic
 
 from vadapt.models.validation import Array
 
@@ -65,6 +67,33 @@ def dot(terms: list[tuple[str | None, str]]) -> str:
     return " + ".join(kept) if kept else "0.0"
 
 
+def pairwise_sum(terms: list[str]) -> str:
+    """``terms`` summed as a balanced tree: a chain of log2(len) additions, not len."""
+    while len(terms) > 1:
+        terms = [f"({a} + {b})" for a, b in zip(terms[::2], terms[1::2], strict=False)] + terms[len(terms) // 2 * 2 :]
+    return terms[0] if terms else "0.0"
+
+
+@intrinsic
+def align_stack(typingctx):
+    """Called first in a generated function: its prologue aligns the stack to 32 bytes.
+
+    A step holds more values than there are vector registers, so LLVM spills 32-byte vectors to
+    the stack; on a stack aligned only to 16 bytes (the ABI) half of those slots straddle a cache
+    line, and which half depends on where the thread's stack starts: the same kernel then ran at
+    two speeds, 1.3x apart, from one process to the next. With the ``alignstack(32)`` attribute
+    the spills are aligned moves.
+    """
+
+    def lower(context, builder, sig, args):
+        attrs = builder.function.attributes
+        attrs.add("nounwind")  # numba functions never unwind; llvmlite writes no attribute list without one
+        attrs.alignstack = 32
+        return context.get_dummy_value()
+
+    return types.none(), lower
+
+
 def cache_dir() -> Path:
     """The folder generated kernels (and numba's cache of them) live in."""
     env = os.environ.get("VADAPT_KERNEL_CACHE")
@@ -83,6 +112,11 @@ def cache_dir() -> Path:
 _LOADED: dict[tuple[str, str], ModuleType] = {}  # per process, by generated source
 
 
+def _python(fn: object) -> object:
+    """The Python function behind a numba dispatcher or intrinsic."""
+    return getattr(fn, "py_func", None) or fn._defn
+
+
 def compile_source(prefix: str, source: str, depends: tuple = ()) -> ModuleType:
     """Import generated ``source`` as a module (written once to the cache folder, by content hash).
 
@@ -91,7 +125,7 @@ def compile_source(prefix: str, source: str, depends: tuple = ()) -> ModuleType:
     """
     if (prefix, source) in _LOADED:
         return _LOADED[prefix, source]
-    stamp = hashlib.sha256("".join(inspect.getsource(f.py_func) for f in depends).encode()).hexdigest()
+    stamp = hashlib.sha256("".join(inspect.getsource(_python(f)) for f in depends).encode()).hexdigest()
     text = f"{source}\n# depends on {stamp}\n"
     name = f"_vadapt_{prefix}_{hashlib.sha256(text.encode()).hexdigest()[:20]}"
     path = cache_dir() / f"{name}.py"
