@@ -41,6 +41,25 @@ def test_nan_is_refused():
 
 
 @pytest.mark.parametrize(
+    ("change", "error", "match"),
+    [
+        ({"A": np.eye(3)}, ShapeError, "A has shape 3x3 but must be 2x2"),
+        ({"Lambda": [1.0, 0.5]}, ShapeError, "Lambda has 2 elements but must have 1"),
+        ({"Lambda": [-0.5]}, ModelError, "negative effectiveness"),
+        ({"d": [0.0, np.inf]}, NonFiniteError, "d contains NaN"),
+        ({"B": np.eye(2)}, ModelError, "not \\['B'\\]"),
+    ],
+)
+def test_bad_failure_is_refused_and_the_plant_kept(change, error, match):
+    plant = linear_plant([[0.0, 1.0], [-1.0, -0.5]], [0.0, 1.0])
+    with pytest.raises(error, match=match):
+        plant.changed(**change)
+    after = plant.changed(Lambda=0.25, d=[0.1, 0.0])
+    assert after.Lambda.tolist() == [0.25] and after.d.tolist() == [0.1, 0.0]
+    assert plant.Lambda.tolist() == [1.0] and plant.d.tolist() == [0.0, 0.0] and after.B is plant.B
+
+
+@pytest.mark.parametrize(
     ("kwargs", "match"),
     [
         ({"Q": [[1.0, 0.5], [0.0, 1.0]]}, "Q is not symmetric"),

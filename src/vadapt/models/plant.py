@@ -15,8 +15,9 @@ Reference model (2.2)/(5.3)::
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -85,12 +86,6 @@ class LinearPlant:
             raise ModelError(f"A has shape {A.shape} but must be square")
         B = as_matrix("B", self.B, (n, None))
         m = B.shape[1]
-        lam = as_vector("Lambda", self.Lambda, m)
-        if np.any(lam < 0):
-            raise ModelError(
-                f"Lambda = {lam.tolist()} has a negative effectiveness; use 0 for a dead actuator "
-                "and values in (0, 1] for a partial loss"
-            )
         E = as_matrix("E", self.E, (n, None))
         for name, value in (
             ("A", A),
@@ -98,9 +93,8 @@ class LinearPlant:
             ("E", E),
         ):
             object.__setattr__(self, name, value)
-        object.__setattr__(self, "Lambda", lam)
-        object.__setattr__(self, "f", as_vector("f", self.f, m))
-        object.__setattr__(self, "d", as_vector("d", self.d, n))
+        for name in ("Lambda", "f", "d"):
+            object.__setattr__(self, name, _changeable(name, getattr(self, name), n, m))
         object.__setattr__(self, "x0", as_vector("x0", self.x0, n))
         object.__setattr__(
             self, "state_names", check_names("state", self.state_names or None, n, "x")
@@ -124,7 +118,24 @@ class LinearPlant:
         unknown = set(changes) - {"A", "Lambda", "f", "d"}
         if unknown:
             raise ModelError(f"a failure can change A, Lambda, f or d, not {sorted(unknown)}")
-        return replace(self, **changes)  # type: ignore[arg-type]
+        new = copy.copy(self)  # the other fields were validated when this plant was made
+        for name, value in changes.items():
+            object.__setattr__(new, name, _changeable(name, value, self.n, self.m))
+        return new
+
+
+def _changeable(name: str, value: ArrayLike, n: int, m: int) -> Array:
+    """``A``, ``Lambda``, ``f`` or ``d`` (the fields a failure may set), validated for ``n`` states
+    and ``m`` inputs."""
+    if name == "A":
+        return as_matrix("A", value, (n, n))
+    arr = as_vector(name, value, n if name == "d" else m)
+    if name == "Lambda" and np.any(arr < 0):
+        raise ModelError(
+            f"Lambda = {arr.tolist()} has a negative effectiveness; use 0 for a dead actuator "
+            "and values in (0, 1] for a partial loss"
+        )
+    return arr
 
 
 def linear_plant(

@@ -228,8 +228,12 @@ def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
         cmd_v[b, : sch.times.size] = sch.values
     a_part = seg_q[:, :, rows["A"] : rows["lam"]]
     rk4, par = kernel.compile_batch(loops[0], lanes, np.any(a_part != 0.0, axis=(0, 1)).reshape(n, n))
+    first: dict[int, np.ndarray] = {}  # a batch usually shares one loop object
+    for lp in loops:
+        if id(lp) not in first:
+            first[id(lp)] = lp.initial_state()
     rk4(
-        np.stack([x.initial_state() for x in loops]), float(dt), int(nsteps), int(save_every),
+        np.stack([first[id(lp)] for lp in loops]), float(dt), int(nsteps), int(save_every),
         n, m, l, int(lanes), lay.size + kernel.out_rows(m), rows["size"], seg_t, seg_q, par, cmd_t, cmd_v,
         np.ascontiguousarray(t_metric, dtype=float), float(bound),
         out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
