@@ -75,20 +75,24 @@ def pairwise_sum(terms: list[str]) -> str:
 
 
 @intrinsic
-def align_stack(typingctx):
-    """Called first in a generated function: its prologue aligns the stack to 32 bytes.
+def wide_kernel(typingctx):
+    """Called first in a generated kernel: sets two LLVM attributes of the function it is in.
 
-    A step holds more values than there are vector registers, so LLVM spills 32-byte vectors to
-    the stack; on a stack aligned only to 16 bytes (the ABI) half of those slots straddle a cache
-    line, and which half depends on where the thread's stack starts: the same kernel then ran at
-    two speeds, 1.3x apart, from one process to the next. With the ``alignstack(32)`` attribute
-    the spills are aligned moves.
+    ``prefer-vector-width=512``: LLVM's default for x86 server cores is 256-bit vectors even where
+    AVX-512 is present; the step, wide and free of dependencies across lanes, runs about 1.25x
+    faster with 512-bit ones (8 lanes per instruction). Without AVX-512 the attribute does nothing.
+    ``alignstack(64)``: a step holds more values than there are vector registers, so LLVM spills
+    vectors to the stack; on a stack aligned only to 16 bytes (the ABI) some of those slots
+    straddle cache lines, and which depends on where the thread's stack starts: the same kernel
+    ran at two speeds, 1.3x apart, from one process to the next. Aligned, the spills are aligned
+    moves.
     """
 
     def lower(context, builder, sig, args):
         attrs = builder.function.attributes
         attrs.add("nounwind")  # numba functions never unwind; llvmlite writes no attribute list without one
-        attrs.alignstack = 32
+        attrs.alignstack = 64
+        set.add(attrs, '"prefer-vector-width"="512"')  # a string attribute llvmlite has no name for
         return context.get_dummy_value()
 
     return types.none(), lower
