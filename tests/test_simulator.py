@@ -15,7 +15,7 @@ from vadapt.models.gains import NominalGains, adaptive_gains
 from vadapt.models.plant import ReferenceModel, linear_plant
 from vadapt.plants.failures import ParameterChange
 from vadapt.sim.closed_loop import closed_loop
-from vadapt.sim.simulate import load_trajectory, save_trajectory, simulate
+from vadapt.sim.simulate import load_trajectory, save_trajectory, simulate, trajectory_metrics
 
 A = np.array([[-0.5, 1.0], [-2.0, -0.3]])
 B = np.array([[0.0], [1.5]])
@@ -216,6 +216,28 @@ def test_lanes_of_one_law_equal_individual_runs():
         np.testing.assert_array_equal(one.x[0].values, batch.x[i].values)
         assert float(one.saturated_fraction[0, 0]) == float(batch.saturated_fraction[i, 0])
     assert float(batch.metrics_from[1]) == pytest.approx(1.2049)
+
+
+def test_metrics_summed_in_the_step_equal_those_of_the_saved_trajectory():
+    """The step sums ||x - x_m||^2 and saturation counts from each lane's metrics_from on; the
+    same numbers recomputed from every saved sample (plus a lane that diverges, whose final error
+    is undefined)."""
+    loop = _loop(True, sat=saturation("rectangular", 1, u_max=0.5))
+    fails = [[ParameterChange(t, Lambda=np.array([lam]), f=np.array([0.02]))]
+             for t, lam in ((0.733, 0.5), (1.2049, 0.8), (2.5, 0.3))]  # fmt: skip
+    fails.append([ParameterChange(0.5, A=2.0 * np.eye(2))])  # unstable, beyond what u can hold
+    cmds = [SquareWave(1.5, 2.0, seed=s) for s in (4, 5, 6, 7)]
+    ds = simulate(loop, cmds, fails, t_final=6.0, dt=0.005, divergence_bound=5.0)
+    assert ds.diverged.values.tolist() == [0, 0, 0, 1]
+    for i in range(4):
+        t0 = float(ds.metrics_from[i])
+        want = trajectory_metrics(ds, t0, i)
+        for key, value in want.items():
+            assert float(ds[key][i]) == pytest.approx(value, rel=1e-12, nan_ok=True), key
+        alive = (ds.time >= t0 - 1e-12) & np.isfinite(ds.u[i, :, 0])
+        frac = float((ds.u[i, alive, 0] != ds.u_c[i, alive, 0]).mean())
+        assert float(ds.saturated_fraction[i, 0]) == pytest.approx(frac, rel=1e-12)
+    assert np.isnan(ds.error_final[3]) and float(ds.saturated_fraction[:3].max()) > 0.05
 
 
 def test_empty_horizon_and_late_metrics():

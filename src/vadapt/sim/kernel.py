@@ -66,7 +66,8 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -
     fixed = ([] if g.tsh else [("ed", 2 * n, n)]) + ([] if g.adapt_lambda else [("lh", o_lh, m)])
     rows = lane_rows(n, m, l)
     N = loop.layout.size
-    R = N + out_rows(m)
+    rep = {k: N + v for k, v in out_rows(m).items()}  # rows of the reports, after the state
+    R = rep["size"]
     body = [f"r_{j} = q[{rows['r'] + j}, b]" for j in range(l)]
     a_nz = np.ones((n, n), dtype=bool) if a_pattern is None else np.asarray(a_pattern, dtype=bool)
     body += [f"A_{j}_{k} = q[{rows['A'] + j * n + k}, b]" for j in range(n) for k in range(n) if a_nz[j, k]]
@@ -90,12 +91,18 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -
         if act:
             body += [f"dact{s}_{i} = rate_limit(us{s}_{i} - act{s}_{i}, {pk.get('rate_max', i)}, "
                      f"{pk.get('rate_bandwidth', 0)})" for i in range(m)]  # fmt: skip
-        if s == 1:
-            body += [f"out[{N + i}, b] = uc1_{i}" for i in range(m)]
-            body += [f"out[{N + m + i}, b] = u1_{i}" for i in range(m)]
+        if s == 1:  # reports at the step's start; metrics taken while the lane's row `on` is 1
+            body.append(f"on = q[{rows['on']}, b]")
+            body += [f"out[{rep['uc'] + i}, b] = uc1_{i}" for i in range(m)]
+            body += [f"out[{rep['u'] + i}, b] = u1_{i}" for i in range(m)]
             us = "us" if act else "u"
-            body += [f"out[{N + 2 * m + i}, b] = 1.0 if {us}1_{i} != uc1_{i} else 0.0" for i in range(m)]
-            body.append(f"out[{N + 3 * m}, b] = {' + '.join(f'(x1_{j} - xm1_{j})**2' for j in range(n))}")
+            body += [f"out[{rep['sat'] + i}, b] = y[{rep['sat'] + i}, b] + (on if {us}1_{i} != uc1_{i} else 0.0)"
+                     for i in range(m)]  # fmt: skip
+            body += [f"e2 = on * ({' + '.join(f'(x1_{j} - xm1_{j})**2' for j in range(n))})",
+                     f"out[{rep['sq']}, b] = y[{rep['sq']}, b] + e2",
+                     f"out[{rep['max']}, b] = max(y[{rep['max']}, b], e2)",
+                     f"out[{rep['last']}, b] = y[{rep['last']}, b] + on * (e2 - y[{rep['last']}, b])",
+                     f"out[{rep['count']}, b] = y[{rep['count']}, b] + on"]  # fmt: skip
         for name, row, size in blocks:
             deriv = "dlh" if name == "lh" else f"d{name}"
             for j in range(size):
@@ -121,9 +128,9 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -
     # divergence: |x_{n+1}|^2, and a sum that is NaN when a new state is not finite. The new
     # states other than Theta hold every stage's derivative; Theta's update is a product of stage
     # values (v = Gamma_u s, w = Gamma_omega omega), finite when those are: so they alone are summed
-    body.append(f"out[{N + 3 * m + 1}, b] = {' + '.join(f'acc_x_{j}**2' for j in range(n))}")
+    body.append(f"out[{rep['x2']}, b] = {' + '.join(f'acc_x_{j}**2' for j in range(n))}")
     new = [f"acc_{name}_{j}" for name, _, size in blocks for j in range(size)]
-    body.append(f"out[{N + 3 * m + 2}, b] = 0.0 * {pairwise_sum(new)}")
+    body.append(f"out[{rep['fin']}, b] = 0.0 * {pairwise_sum(new)}")
     # rows of lanes: array[row, b] is array[row * lanes + b] of the flat arrays the step takes
     base = {"y": 0, "out": 0, "q": R * lanes}
 
@@ -142,6 +149,10 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -
         "from vadapt.codegen import wide_kernel",
         "from vadapt.control.saturation import clip, ellipse_scale, rate_limit  # noqa: F401",
         "",
+        "# rows of the reports (y) and of the lane inputs (q) that rk4_batch reads and writes",
+        *(f"ROW_{k.upper()} = {v}" for k, v in rep.items() if k != "size"),
+        f"ROW_ON = {rows['on']}",
+        "",
         "",
         '@nb.njit(cache=True, fastmath={"contract"})  # fused multiply-adds',
         "def step(buf, par, h):",
@@ -159,15 +170,20 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -
 
 def lane_rows(n: int, m: int, l: int) -> dict[str, int]:
     """First rows of the per-lane inputs in ``q``: ``r`` (l), ``A`` (n n, row-major), ``lam``,
-    ``f`` (m), ``d`` (n)."""
-    return {"r": 0, "A": l, "lam": l + n * n, "f": l + n * n + m, "d": l + n * n + 2 * m, "size": l + n * n + 2 * m + n}
+    ``f`` (m), ``d`` (n), then ``on`` (1.0 while the lane's metrics are taken, else 0.0)."""
+    d = l + n * n + 2 * m
+    return {"r": 0, "A": l, "lam": l + n * n, "f": l + n * n + m, "d": d, "on": d + n, "size": d + n + 1}
 
 
-def out_rows(m: int) -> int:
-    """Rows the step writes after the state: ``u_c``, ``u``, whether ``sat(u_c) != u_c`` (1.0 or
-    0.0) (m each), then ``|x - x_m|^2`` at the step's start, ``|x|^2`` at its end, and a value
-    that is 0 when every new state is finite (NaN otherwise)."""
-    return 3 * m + 3
+def out_rows(m: int) -> dict[str, int]:
+    """Rows the step writes after the state (offsets from N): ``uc``, ``u`` (m each) at the
+    step's start; what it sums while the lane's ``on`` is 1: ``sat`` (m; steps with
+    ``sat(u_c) != u_c``), ``sq`` (``|x - x_m|^2`` at the step's start), its ``max`` and ``last``
+    value, ``count`` (steps); then ``x2`` (``|x|^2`` at the step's end) and ``fin`` (0 when every
+    new state is finite, NaN otherwise)."""
+    o = 3 * m
+    return {"uc": 0, "u": m, "sat": 2 * m, "sq": o, "max": o + 1, "last": o + 2, "count": o + 3, "x2": o + 4,
+            "fin": o + 5, "size": o + 6}  # fmt: skip
 
 
 def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -> tuple[Callable, np.ndarray]:
@@ -200,7 +216,6 @@ def rk4_batch(
     nseg = seg_t.shape[1]
     ncmd = cmd_t.shape[1]
     T = Y.shape[1]
-    e2_row, fin_row, x2_row = N + 3 * m, N + 3 * m + 2, N + 3 * m + 1
     bound2 = div_bound * div_bound
     nchunks = (nb_batch + lanes - 1) // lanes
     for c in nb.prange(nchunks):
@@ -211,24 +226,16 @@ def rk4_batch(
         whole = np.zeros(size + 8)
         skip = (-whole.ctypes.data % 64) // 8
         buf = whole[skip : skip + size]
-        y = buf[: nr * lanes].reshape((nr, lanes))  # state, then the rows of out_rows
+        y = buf[: nr * lanes].reshape((nr, lanes))  # state, then the reports (out_rows)
         q = buf[nr * lanes :].reshape((nq, lanes))
         for lane in range(L):
             for j in range(N):
                 y[j, lane] = y0[b0 + lane, j]
+            for j in range(l, ROW_ON):  # noqa: F821 (constants of the generated module)
+                q[j, lane] = seg_q[b0 + lane, 0, j]
         seg = np.zeros(L, dtype=np.int64)
         ck = np.full(L, -1, dtype=np.int64)
         alive = np.ones(L, dtype=np.bool_)
-        # per lane, 1.0 while its metrics are being taken (alive, t >= t_metric), else 0.0
-        on = np.zeros(lanes)
-        err_sq = np.zeros(lanes)
-        e2_max = np.zeros(lanes)
-        e2_last = np.zeros(lanes)
-        count = np.zeros(lanes)
-        sat = np.zeros((m, lanes))
-        for lane in range(L):
-            for j in range(l, nq):
-                q[j, lane] = seg_q[b0 + lane, 0, j]
         t_event = -1.0  # the lanes are visited (switches, metrics start) only at the next event
         isave = 0
         for k in range(nsteps + 1):
@@ -245,7 +252,7 @@ def rk4_batch(
                         s += 1
                     if s != seg[lane]:
                         seg[lane] = s
-                        for j in range(l, nq):
+                        for j in range(l, ROW_ON):  # noqa: F821
                             q[j, lane] = seg_q[b, s, j]
                     r = ck[lane]
                     while r + 1 < ncmd and cmd_t[b, r + 1] <= tm:
@@ -255,7 +262,7 @@ def rk4_batch(
                         for j in range(l):
                             q[j, lane] = cmd_v[b, r, j]
                     if t >= t_metric[b] - 1e-9 * dt:
-                        on[lane] = 1.0
+                        q[ROW_ON, lane] = 1.0  # noqa: F821
                     else:
                         t_event = min(t_event, t_metric[b])
                     if s + 1 < nseg:
@@ -273,40 +280,31 @@ def rk4_batch(
                 for lane in range(L):
                     ok = alive[lane]
                     for i in range(m):
-                        UC[b0 + lane, isave, i] = y[N + i, lane] if ok else np.nan
-                        U[b0 + lane, isave, i] = y[N + m + i, lane] if ok else np.nan
+                        UC[b0 + lane, isave, i] = y[ROW_UC + i, lane] if ok else np.nan  # noqa: F821
+                        U[b0 + lane, isave, i] = y[ROW_U + i, lane] if ok else np.nan  # noqa: F821
                 isave += 1
-            for lane in range(lanes):  # a dead or padding lane is zero and has on = 0
-                e2 = on[lane] * y[e2_row, lane]
-                err_sq[lane] += e2
-                count[lane] += on[lane]
-                e2_max[lane] = max(e2_max[lane], e2)
-                e2_last[lane] += on[lane] * (e2 - e2_last[lane])
-            for i in range(m):
-                for lane in range(lanes):
-                    sat[i, lane] += on[lane] * y[N + 2 * m + i, lane]
             if k == nsteps:
                 break
             # divergence: |x| above the bound, or a state not finite (the row is NaN); one test
             # for the chunk, lane by lane only when it fails
             flag = 0.0
             for lane in range(lanes):
-                flag += y[fin_row, lane] + (0.0 if y[x2_row, lane] <= bound2 else 1.0)
+                flag += y[ROW_FIN, lane] + (0.0 if y[ROW_X2, lane] <= bound2 else 1.0)  # noqa: F821
             if not flag == 0.0:
                 for lane in range(L):
-                    if alive[lane] and not (y[fin_row, lane] == 0.0 and y[x2_row, lane] <= bound2):
+                    fin, x2 = y[ROW_FIN, lane], y[ROW_X2, lane]  # noqa: F821
+                    if alive[lane] and not (fin == 0.0 and x2 <= bound2):
                         alive[lane] = False
-                        on[lane] = 0.0
                         t_div[b0 + lane] = t + dt
-                        for j in range(nr):  # a zero lane with a zero plant stays zero
+                        for j in range(N):  # a zero lane with a zero plant (and on = 0) stays zero
                             y[j, lane] = 0.0
                         for j in range(nq):
                             q[j, lane] = 0.0
         for lane in range(L):
             b = b0 + lane
-            metrics[b, ERR_SQ_SUM] = err_sq[lane]
-            metrics[b, ERR_MAX] = np.sqrt(e2_max[lane])
-            metrics[b, ERR_COUNT] = count[lane]
-            metrics[b, ERR_FINAL] = np.sqrt(e2_last[lane]) if alive[lane] else np.nan
+            metrics[b, ERR_SQ_SUM] = y[ROW_SQ, lane]  # noqa: F821
+            metrics[b, ERR_MAX] = np.sqrt(y[ROW_MAX, lane])  # noqa: F821
+            metrics[b, ERR_COUNT] = y[ROW_COUNT, lane]  # noqa: F821
+            metrics[b, ERR_FINAL] = np.sqrt(y[ROW_LAST, lane]) if alive[lane] else np.nan  # noqa: F821
             for i in range(m):
-                sat_steps[b, i] = sat[i, lane]
+                sat_steps[b, i] = y[ROW_SAT + i, lane]  # noqa: F821

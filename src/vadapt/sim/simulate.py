@@ -219,7 +219,7 @@ def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
             seg_q[b, s, rows["A"] : rows["lam"]] = pl.A.ravel()
             seg_q[b, s, rows["lam"] : rows["f"]] = pl.Lambda
             seg_q[b, s, rows["f"] : rows["d"]] = pl.f
-            seg_q[b, s, rows["d"] : rows["size"]] = pl.d
+            seg_q[b, s, rows["d"] : rows["on"]] = pl.d
     K = max(s.times.size for s in schedules)
     cmd_t = np.full((B, K), np.inf)
     cmd_v = np.zeros((B, K, l))
@@ -234,7 +234,7 @@ def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
             first[id(lp)] = lp.initial_state()
     rk4(
         np.stack([first[id(lp)] for lp in loops]), float(dt), int(nsteps), int(save_every),
-        n, m, l, int(lanes), lay.size + kernel.out_rows(m), rows["size"], seg_t, seg_q, par, cmd_t, cmd_v,
+        n, m, l, int(lanes), lay.size + kernel.out_rows(m)["size"], rows["size"], seg_t, seg_q, par, cmd_t, cmd_v,
         np.ascontiguousarray(t_metric, dtype=float), float(bound),
         out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
     )  # fmt: skip
