@@ -11,7 +11,11 @@ adaptive law (:class:`vadapt.control.law.LawSource`), so that LLVM vectorises it
 ``Theta_dot = -v w^T`` is rank one, so RK4's stage values of ``Theta`` are never formed,
 ``Theta_stage omega = Theta_n omega - c v (w^T omega)``, and ``Theta`` is written once per step;
 terms of the command (held at its mid-step value, so switches on the step grid are exact) are
-computed once per step. This is RK4 on the whole state, to rounding.
+computed once per step. This is RK4 on the whole state, to rounding. The step also sums each
+lane's metrics while the lane's input row ``on`` is 1, so that between steps the driver only
+switches a lane's inputs at its events (command switches, failures, the start of the metrics)
+and tests the chunk for divergence. :func:`vadapt.codegen.wide_kernel` has LLVM use 512-bit
+vectors (one for the 8 lanes, on AVX-512) and align the stack its spills go to.
 """
 
 from __future__ import annotations
@@ -211,6 +215,8 @@ def rk4_batch(
     ``cmd_t (B, K)`` padded by ``inf``, ``cmd_v (B, K, l)``; outputs ``Y (B, T, N)``, ``U``/``UC
     (B, T, m)`` (T may be 0 to keep metrics only), ``metrics (B, 4)``, ``sat_steps (B, m)``,
     ``t_div (B,)`` (NaN if none). A diverged lane stops being recorded (its later samples are NaN).
+    The generated module's constants ``ROW_*`` name the rows of :func:`out_rows` in ``y`` and
+    ``ROW_ON`` the row ``on`` of :func:`lane_rows` in ``q``.
     """
     nb_batch, N = y0.shape
     nseg = seg_t.shape[1]

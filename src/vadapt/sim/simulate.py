@@ -12,6 +12,7 @@ import json
 from collections.abc import Sequence
 from typing import Literal
 
+import numba
 import numpy as np
 import xarray as xr
 
@@ -232,12 +233,13 @@ def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
     for lp in loops:
         if id(lp) not in first:
             first[id(lp)] = lp.initial_state()
-    rk4(
-        np.stack([first[id(lp)] for lp in loops]), float(dt), int(nsteps), int(save_every),
-        n, m, l, int(lanes), lay.size + kernel.out_rows(m)["size"], rows["size"], seg_t, seg_q, par, cmd_t, cmd_v,
-        np.ascontiguousarray(t_metric, dtype=float), float(bound),
-        out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
-    )  # fmt: skip
+    with numba.parallel_chunksize(1):  # chunks handed out one by one: cores of unequal speed stay busy
+        rk4(
+            np.stack([first[id(lp)] for lp in loops]), float(dt), int(nsteps), int(save_every),
+            n, m, l, int(lanes), lay.size + kernel.out_rows(m)["size"], rows["size"], seg_t, seg_q, par, cmd_t,
+            cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound),
+            out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
+        )  # fmt: skip
 
 
 def _dataset(loop0, out, schedules, fails, t_metric, dt, nsteps, save_every, n_save) -> xr.Dataset:
