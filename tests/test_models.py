@@ -57,6 +57,8 @@ def test_bad_failure_is_refused_and_the_plant_kept(change, error, match):
     after = plant.changed(Lambda=0.25, d=[0.1, 0.0])
     assert after.Lambda.tolist() == [0.25] and after.d.tolist() == [0.1, 0.0]
     assert plant.Lambda.tolist() == [1.0] and plant.d.tolist() == [0.0, 0.0] and after.B is plant.B
+    with pytest.raises(ValueError, match="read-only"):  # shared arrays cannot be changed in place
+        after.B[0, 0] = 2.0
 
 
 @pytest.mark.parametrize(

@@ -102,8 +102,8 @@ def test_divergence_is_flagged_and_batch_continues():
 
 
 def test_overflow_is_flagged_when_the_bound_never_trips():
-    """|x| grows past the largest double (the squared bound 1e400 is inf): the first step whose new
-    state is not finite ends the lane; its neighbours in the chunk run on untouched."""
+    """|x| (or Theta) grows past the largest double (the squared bound is inf): the first step whose
+    new state is not finite ends the lane; its neighbours in the chunk run on untouched."""
     stable, unstable = _loop(False), _loop(False, K_x=((3.0, 3.0),))
     ds = simulate([stable, unstable, stable], Constant(0.1), t_final=400.0, dt=0.01, divergence_bound=1e200)
     assert ds.diverged.values.tolist() == [0, 1, 0]
@@ -113,6 +113,14 @@ def test_overflow_is_flagged_when_the_bound_never_trips():
     assert np.isnan(ds.x[1, k:]).all()
     np.testing.assert_array_equal(ds.x[0].values, ds.x[2].values)
     assert np.isfinite(ds.x[0]).all()
+    # with a magnitude limit, an overflowed Theta leaves u (and so x) finite: it must still end the lane
+    sat = _loop(True, sat=saturation("rectangular", 1, u_max=0.5))
+    ds = simulate(sat, Constant(0.1), [ParameterChange(0.5, A=2.0 * np.eye(2))], t_final=400.0, dt=0.01,
+                  divergence_bound=1e300)  # fmt: skip
+    k = round(float(ds.t_diverged[0]) / 0.01)
+    theta = ds.theta[0].values.reshape(ds.time.size, -1)
+    assert np.isfinite(theta[:k]).all() and np.abs(theta[k - 1]).max() > 1e300
+    assert np.isfinite(ds.x[0, :k]).all() and np.isnan(theta[k:]).all()
 
 
 def test_failure_event_applies_at_its_time():

@@ -90,9 +90,10 @@ def wide_kernel(typingctx):
 
     def lower(context, builder, sig, args):
         attrs = builder.function.attributes
-        attrs.add("nounwind")  # numba functions never unwind; llvmlite writes no attribute list without one
         attrs.alignstack = 64
-        set.add(attrs, '"prefer-vector-width"="512"')  # a string attribute llvmlite has no name for
+        # llvmlite's AttributeSet.add accepts only the attribute names it knows, and this string
+        # attribute is not one; the set is written out verbatim (checked with llvmlite 0.50)
+        set.add(attrs, '"prefer-vector-width"="512"')
         return context.get_dummy_value()
 
     return types.none(), lower
@@ -117,7 +118,7 @@ _LOADED: dict[tuple[str, str], ModuleType] = {}  # per process, by generated sou
 
 
 def _python(fn: object) -> object:
-    """The Python function behind a numba dispatcher or intrinsic."""
+    """The Python function behind a numba dispatcher or intrinsic (``_defn``: numba's name)."""
     return getattr(fn, "py_func", None) or fn._defn
 
 

@@ -96,6 +96,8 @@ class LinearPlant:
         for name in ("Lambda", "f", "d"):
             object.__setattr__(self, name, _changeable(name, getattr(self, name), n, m))
         object.__setattr__(self, "x0", as_vector("x0", self.x0, n))
+        for name in ("A", "B", "E", "Lambda", "f", "d", "x0"):  # shared by the plants a failure makes
+            getattr(self, name).setflags(write=False)
         object.__setattr__(
             self, "state_names", check_names("state", self.state_names or None, n, "x")
         )
@@ -120,7 +122,9 @@ class LinearPlant:
             raise ModelError(f"a failure can change A, Lambda, f or d, not {sorted(unknown)}")
         new = copy.copy(self)  # the other fields were validated when this plant was made
         for name, value in changes.items():
-            object.__setattr__(new, name, _changeable(name, value, self.n, self.m))
+            arr = _changeable(name, value, self.n, self.m)
+            arr.setflags(write=False)
+            object.__setattr__(new, name, arr)
         return new
 
 

@@ -20,6 +20,7 @@ vectors (one for the 8 lanes, on AVX-512) and align the stack its spills go to.
 
 from __future__ import annotations
 
+import functools
 import inspect
 import re
 from collections.abc import Callable
@@ -44,7 +45,7 @@ _ACC = {1: "h6", 2: "h3", 3: "h3", 4: "h6"}
 def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -> tuple[str, Packed]:
     """Source of ``step(buf, par, h)``: one RK4 step of size ``h`` for ``lanes`` scenarios, in place.
 
-    ``buf`` is one flat array: rows ``y`` (N + :func:`out_rows`), the state then what the step
+    ``buf`` is one flat array: rows ``y`` (N + ``out_rows(m)["size"]``), the state then what the step
     reports of the lanes; rows ``q`` (:func:`lane_rows`), the lanes' commands and plant
     parameters. ``par`` holds the packed gains. Row ``k`` holds lane ``b`` at ``k * lanes + b``.
     One array with constant offsets lets LLVM prove that the lanes do not overlap, so it
@@ -102,10 +103,10 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -
             us = "us" if act else "u"
             body += [f"out[{rep['sat'] + i}, b] = y[{rep['sat'] + i}, b] + (on if {us}1_{i} != uc1_{i} else 0.0)"
                      for i in range(m)]  # fmt: skip
-            body += [f"e2 = on * ({' + '.join(f'(x1_{j} - xm1_{j})**2' for j in range(n))})",
+            body += [f"e2 = ({' + '.join(f'(x1_{j} - xm1_{j})**2' for j in range(n))}) if on != 0.0 else 0.0",
                      f"out[{rep['sq']}, b] = y[{rep['sq']}, b] + e2",
                      f"out[{rep['max']}, b] = max(y[{rep['max']}, b], e2)",
-                     f"out[{rep['last']}, b] = y[{rep['last']}, b] + on * (e2 - y[{rep['last']}, b])",
+                     f"out[{rep['last']}, b] = e2 if on != 0.0 else y[{rep['last']}, b]",
                      f"out[{rep['count']}, b] = y[{rep['count']}, b] + on"]  # fmt: skip
         for name, row, size in blocks:
             deriv = "dlh" if name == "lh" else f"d{name}"
@@ -128,12 +129,14 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -
                     upd = f"asum_{i}*wr_{j}"
                 else:
                     upd = " + ".join(f"a{s}_{i}*w{s}_{j}" for s in (1, 2, 3, 4))
-                body.append(f"out[{o_th + i * p + j}, b] = y[{o_th + i * p + j}, b] - ({upd})")
-    # divergence: |x_{n+1}|^2, and a sum that is NaN when a new state is not finite. The new
-    # states other than Theta hold every stage's derivative; Theta's update is a product of stage
-    # values (v = Gamma_u s, w = Gamma_omega omega), finite when those are: so they alone are summed
+                k = o_th + i * p + j
+                body += [f"th_{k} = y[{k}, b] - ({upd})", f"out[{k}, b] = th_{k}"]
+    # divergence: |x_{n+1}|^2, and a sum that is NaN when a new state is not finite (a balanced
+    # sum: a chain of 125 additions would be the step's longest dependency). Theta must be in it:
+    # an overflowed Theta gives u_c = inf, which a magnitude limit turns back into a finite u
     body.append(f"out[{rep['x2']}, b] = {' + '.join(f'acc_x_{j}**2' for j in range(n))}")
     new = [f"acc_{name}_{j}" for name, _, size in blocks for j in range(size)]
+    new += [f"th_{o_th + k}" for k in range(m * p)] if g.adaptive else []
     body.append(f"out[{rep['fin']}, b] = 0.0 * {pairwise_sum(new)}")
     # rows of lanes: array[row, b] is array[row * lanes + b] of the flat arrays the step takes
     base = {"y": 0, "out": 0, "q": R * lanes}
@@ -195,12 +198,17 @@ def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None)
     packed parameters. Both live in one generated module, so numba caches them on disk."""
     source, pk = step_source(loop, lanes, a_pattern)
     imports = "from vadapt.sim.kernel import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM"
-    module = f"{source}\n{imports}\n\n\n@nb.njit(parallel=True, cache=True)\n{inspect.getsource(rk4_batch)}"
+    module = f"{source}\n{imports}\n\n\n@nb.njit(parallel=True, cache=True)\n{_driver_source()}"
     return compile_source("batch", module, (clip, ellipse_scale, rate_limit, wide_kernel)).rk4_batch, pk.values
 
 
+@functools.cache
+def _driver_source() -> str:
+    return inspect.getsource(rk4_batch)  # read once: a few ms of tokenising per call otherwise
+
+
 def rk4_batch(
-    y0, dt, nsteps, save_every, n, m, l,
+    y0, dt, nsteps, save_every, m, l,
     lanes, nr, nq, seg_t, seg_q, par, cmd_t, cmd_v, t_metric, div_bound,
     Y, U, UC, metrics, sat_steps, t_div,
 ):  # fmt: skip
@@ -208,7 +216,7 @@ def rk4_batch(
 
     A template: its source is compiled (``parallel=True``) inside each generated module next to
     the ``step`` it calls, for ``lanes`` lanes, ``nr`` rows of state and reports (N +
-    :func:`out_rows`) and ``nq`` rows of lane inputs (:func:`compile_batch`);
+    ``out_rows(m)["size"]``) and ``nq`` rows of lane inputs (:func:`compile_batch`);
     ``par`` holds the packed gains.
     Shapes: ``y0 (B, N)``; ``seg_t (B, S)`` segment start times padded by ``inf``, ``seg_q (B, S,
     Q)`` their plant parameters in the rows of :func:`lane_rows` (the command rows unused);
@@ -227,7 +235,8 @@ def rk4_batch(
     for c in nb.prange(nchunks):
         b0 = c * lanes
         L = min(lanes, nb_batch - b0)
-        # lanes beyond L stay zero (a zero lane stays zero); rows start on 64-byte boundaries
+        # lanes beyond L stay zero (a zero lane stays zero); the buffer starts on a 64-byte
+        # boundary, and so does every row when lanes is a multiple of 8 (the default 8)
         size = (nr + nq) * lanes
         whole = np.zeros(size + 8)
         skip = (-whole.ctypes.data % 64) // 8
@@ -247,7 +256,7 @@ def rk4_batch(
         for k in range(nsteps + 1):
             t = k * dt
             tm = t + 0.5 * dt if k < nsteps else t
-            if t + 1e-8 * dt >= t_event:  # early rather than late: the lanes test exactly
+            if t + 0.25 * dt >= t_event:  # early rather than late: the lanes test exactly
                 t_event = np.inf
                 for lane in range(L):
                     if not alive[lane]:

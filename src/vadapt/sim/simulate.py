@@ -236,7 +236,7 @@ def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
     with numba.parallel_chunksize(1):  # chunks handed out one by one: cores of unequal speed stay busy
         rk4(
             np.stack([first[id(lp)] for lp in loops]), float(dt), int(nsteps), int(save_every),
-            n, m, l, int(lanes), lay.size + kernel.out_rows(m)["size"], rows["size"], seg_t, seg_q, par, cmd_t,
+            m, l, int(lanes), lay.size + kernel.out_rows(m)["size"], rows["size"], seg_t, seg_q, par, cmd_t,
             cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound),
             out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
         )  # fmt: skip
