@@ -307,3 +307,20 @@ def test_kernel_cache_falls_back_when_its_folder_cannot_be_made(tmp_path, monkey
     assert folder.is_dir() and blocker not in folder.parents
     monkeypatch.setenv("VADAPT_KERNEL_CACHE", str(tmp_path / "kc"))
     assert codegen.cache_dir() == tmp_path / "kc"
+
+
+def test_wide_kernel_sets_its_llvm_attributes():
+    """The attributes go in through llvmlite's internals: a llvmlite upgrade that drops them would
+    only show as a slower simulator, so check the IR of a function that calls the intrinsic."""
+    import numba
+
+    from vadapt import codegen
+
+    @numba.njit
+    def twice(x):
+        codegen.wide_kernel()
+        return 2.0 * x
+
+    assert twice(1.5) == 3.0
+    ir = next(iter(twice.inspect_llvm().values()))
+    assert "alignstack=64" in ir and '"prefer-vector-width"="512"' in ir
