@@ -70,7 +70,8 @@ class Flight:
         """Fly ``sc``'s law (its baseline's with ``baseline``) on a freshly trimmed aircraft."""
         loop = sc.baseline if baseline else sc.loop
         plant = trimmed(self.aircraft, self.mach, self.altitude_m, effectors=bool(self.effector_failures))
-        return run_jsbsim(plant, loop, sc.command, sc.t_final, self.failure, self.effector_failures)
+        return run_jsbsim(plant, loop, sc.command, sc.t_final, self.failure, self.effector_failures, save=save,
+                          divergence_bound=sc.divergence_bound)  # fmt: skip
 
 
 def _needs_effectors(top: Table) -> bool:

@@ -1,9 +1,9 @@
 """The fixed-step solver: the classical RK4 method, written once.
 
 The batched kernel (:mod:`vadapt.sim.kernel`) generates its straight-line step from this method's
-tableau; a loop whose plant is integrated elsewhere (JSBSim, :mod:`vadapt.sim.jsbsim_loop`) steps
-the law's state with :meth:`RK4.step`. Its stability region, which bounds ``dt``, is in
-:mod:`vadapt.sim.stepsize`.
+tableau, also for a loop whose plant is integrated elsewhere (JSBSim, :mod:`vadapt.sim.jsbsim_loop`:
+the same step with the plant term held); :meth:`RK4.step` is the method for a Python right-hand
+side. Its stability region, which bounds ``dt``, is in :mod:`vadapt.sim.stepsize`.
 """
 
 from __future__ import annotations

@@ -1,0 +1,163 @@
+"""The generic compiled JSBSim closed loop (vadapt.sim.jsbsim_loop) on the real B747, checked against
+independent paths: the law stepped by RK4 in Python from AdaptiveLaw.evaluate, and the recorded inputs
+replayed open loop into a fresh aircraft through the plant classes' own step/set_inputs/state reads."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.linalg import solve_continuous_are
+
+import vadapt as va
+from vadapt.control.commands import Schedule
+from vadapt.errors import ModelError
+from vadapt.plants.jsbsim_effectors import JSBSimEffectorPlant
+from vadapt.plants.jsbsim_plant import JSBSimPlant
+from vadapt.scenario import example, load_scenario
+from vadapt.sim.jsbsim_loop import run_jsbsim
+from vadapt.sim.solver import RK4
+
+T_FINAL = 12.0  # s: the severe failure at 7 s and the first doublet at 10 s
+
+
+@pytest.fixture(scope="module")
+def severe():
+    return load_scenario(example("b747_severe"))
+
+
+def _trimmed(cls=JSBSimPlant) -> JSBSimPlant:
+    plant = cls("B747")
+    plant.trim(0.3, 1000.0)
+    return plant
+
+
+def _applied(u: np.ndarray, delay: int, gain: np.ndarray) -> np.ndarray:
+    """What the aircraft should receive at each step: gain * u(k - delay), at rest (0) before."""
+    out = np.zeros_like(u)
+    out[delay:] = u[: u.shape[0] - delay]
+    return out * gain
+
+
+def test_law_state_is_rk4_of_the_one_law_with_the_plant_held(severe) -> None:
+    loop, (t_fail, unc) = severe.loop, severe.runner.failure
+    ds = run_jsbsim(_trimmed(), loop, severe.command, T_FINAL, (t_fail, unc))
+    lay, dt = loop.layout, ds.attrs["dt_s"]
+    x, u = ds.x.values[0], ds.u.values[0]
+    s = np.concatenate([ds.x_m.values[0], ds.e_delta.values[0], ds.theta.values[0].reshape(x.shape[0], -1),
+                        ds.lambda_hat.values[0]], axis=1)  # fmt: skip
+    r = ds.r.values[0]
+    assert s.shape[1] == lay.controller.stop - lay.controller.start
+    for k in range(x.shape[0] - 1):
+        u_k, _, k1 = loop.law.evaluate(x[k], r[k], s[k])
+        np.testing.assert_allclose(u[k], u_k, rtol=1e-12, atol=1e-14)
+        expect = RK4.step(lambda st, k=k: loop.law.evaluate(x[k], r[k], st)[2], s[k], dt, k1=k1)
+        np.testing.assert_allclose(s[k + 1], expect, rtol=1e-11, atol=1e-13)
+    # the AOA integrator of (3.11): trapezoid rule on the measured alpha, command of the step
+    e_I = np.concatenate([[0.0], np.cumsum(dt * (0.5 * (x[:-1, 0] + x[1:, 0]) - r[:-1, 0]))])
+    np.testing.assert_allclose(x[:, 2], e_I, rtol=1e-9, atol=1e-13)
+    assert ds.metrics_from.item() == t_fail
+    assert np.abs(x[:, 0]).max() > 0.01  # the failure and the doublet moved the aircraft
+
+
+@pytest.mark.parametrize(("delay_s", "gain"), [(0.0, 1.0), (0.05, 0.9)])
+def test_replayed_inputs_reproduce_the_short_period_flight(severe, delay_s: float, gain: float) -> None:
+    loop, (t_fail, unc) = severe.loop, severe.runner.failure
+    ds = run_jsbsim(_trimmed(), loop, severe.command, T_FINAL, (t_fail, unc), input_delay_s=delay_s,
+                    input_gain=gain)  # fmt: skip
+    assert ds.attrs["input_delay_s"] == pytest.approx(delay_s)
+    x, u = ds.x.values[0], ds.u.values[0]
+    applied = _applied(u, round(delay_s * 120), np.array([gain]))
+    replay = _trimmed()
+    replay.schedule_failure(unc, t_fail)
+    alpha_trim = replay.trim_point.alpha_rad
+    for k in range(x.shape[0]):
+        alpha, q = replay.short_period_state()
+        assert alpha == pytest.approx(x[k, 0], abs=1e-11)
+        assert q == pytest.approx(x[k, 1], abs=1e-11)
+        assert replay.fdm["aero/alpha-rad"] - alpha_trim == pytest.approx(alpha, abs=1e-15)
+        assert replay.altitude_m == pytest.approx(ds.altitude.values[0, k], abs=1e-8)
+        if k < x.shape[0] - 1:
+            replay.step(float(applied[k, 0]))
+    if delay_s:
+        assert np.all(applied[:6] == 0.0) and np.any(u[:6] != 0.0)  # at rest before t = tau
+
+
+def _six_dof_loop(plant: JSBSimEffectorPlant) -> va.ClosedLoop:
+    """A law on the effector plant's 6-state model, every effector an input: LQR inner loop (the
+    reference model is that loop), TSH, rectangular limits; commands on alpha and the bank angle."""
+    model = plant.effector_model
+    A, B = model.A, model.B
+    R = np.diag([10.0] * 4 + [1.0] * 6)
+    P = solve_continuous_are(A, B, np.eye(6), R)
+    K_x = -np.linalg.solve(R, B.T @ P)
+    A_m = A + B @ K_x
+    K_r = np.linalg.pinv(B) @ -A_m[:, [0, 5]]  # about unit steady-state alpha and phi per unit command
+    B_m = B @ K_r  # matched: the nominal loop is the reference model
+    ref = va.ReferenceModel(A_m, B_m, command_names=("alpha_c", "phi_c"))
+    gains = va.adaptive_gains(B_s=B, n_commands=2, Q=np.eye(6), Gamma=0.5 * np.eye(9), tsh=True)
+    law = va.adaptive_law(ref, gains, va.NominalGains(K_x, K_r),
+                          va.saturation("rectangular", 10, u_max=0.2))  # fmt: skip
+    design = va.linear_plant(A, B, n_commands=2, state_names=model.state_names, input_names=model.input_names)
+    return va.closed_loop(design, law)
+
+
+def test_six_dof_law_drives_every_effector_and_reads_the_model_state() -> None:
+    plant = _trimmed(JSBSimEffectorPlant)
+    loop = _six_dof_loop(plant)
+    gain = np.linspace(0.8, 1.0, 10)
+    command = Schedule([0.0, 0.5, 1.5], [[0.0, 0.0], [0.02, 0.05], [0.0, 0.05]])
+    ds = run_jsbsim(plant, loop, command, 4.0, input_delay_s=1.0 / 60.0, input_gain=gain)
+    x, u = ds.x.values[0], ds.u.values[0]
+    assert ds.diverged.item() == 0
+    assert np.all(np.abs(u).max(axis=0) > 1e-5)  # every effector commanded
+    assert np.abs(u).max() <= 0.2 + 1e-12  # inside the limits
+    applied = _applied(u, 2, gain)
+    replay = _trimmed(JSBSimEffectorPlant)
+    for k in range(x.shape[0]):
+        np.testing.assert_allclose(replay.model_state(), x[k], atol=1e-11)
+        np.testing.assert_allclose(replay.positions(), ds.actuator_position.values[0, k], atol=1e-11)
+        if k < x.shape[0] - 1:
+            replay.set_inputs(applied[k])
+            replay.step()
+    assert np.abs(x[:, 0]).max() > 0.005 and np.abs(x[:, 5]).max() > 0.02  # alpha and bank commands flown
+
+
+def test_metrics_only_flight_has_the_full_flights_metrics(severe) -> None:
+    loop, failure = severe.loop, severe.runner.failure
+    full = run_jsbsim(_trimmed(), loop, severe.command, T_FINAL, failure)
+    brief = run_jsbsim(_trimmed(), loop, severe.command, T_FINAL, failure, save="metrics")
+    assert "time" not in brief.dims
+    on = full.time.values >= failure[0] - 1e-9
+    e2 = ((full.x - full.x_m) ** 2).sum("state").values[0][on]
+    assert brief.error_rms.item() == pytest.approx(np.sqrt(e2.mean()), rel=1e-12)
+    assert brief.error_max.item() == pytest.approx(np.sqrt(e2.max()), rel=1e-12)
+    assert brief.error_final.item() == pytest.approx(np.sqrt(e2[-1]), rel=1e-12)
+    for name in ("error_rms", "error_max", "error_final", "saturated_fraction", "diverged"):
+        np.testing.assert_array_equal(full[name].values, brief[name].values)
+
+
+def test_departure_is_flagged_at_the_sample_beyond_the_bound(severe) -> None:
+    ds = run_jsbsim(_trimmed(), severe.baseline, severe.command, severe.t_final, severe.runner.failure)
+    assert ds.diverged.item() == 1
+    alpha = ds.x.values[0, :, 0]
+    k = int(np.flatnonzero(np.isnan(alpha))[0]) - 1  # the last sample saved
+    assert abs(alpha[k]) > 0.25 >= np.abs(alpha[:k]).max()
+    assert ds.t_diverged.item() == pytest.approx(ds.time.values[k])
+
+
+def test_laws_the_aircraft_cannot_fly_and_bad_input_paths_are_one_line_errors(severe) -> None:
+    plant = _trimmed()
+    loop = severe.loop
+    with pytest.raises(ModelError, match="whole number of JSBSim steps"):
+        run_jsbsim(plant, loop, severe.command, 1.0, input_delay_s=0.003)
+    with pytest.raises(ModelError, match="input gain"):
+        run_jsbsim(plant, loop, severe.command, 1.0, input_gain=[1.0, 2.0])
+    renamed = va.closed_loop(va.linear_plant(loop.plant.A, loop.plant.B, E=loop.plant.E,
+                                             state_names=("alpha", "h", "e_I")), loop.law)  # fmt: skip
+    with pytest.raises(ModelError, match="state 'h'"):
+        run_jsbsim(plant, renamed, severe.command, 1.0)
+    effector = va.closed_loop(va.linear_plant(loop.plant.A, loop.plant.B, E=loop.plant.E, input_names=("e1",),
+                                              state_names=("alpha", "q", "e_I")), loop.law)  # fmt: skip
+    with pytest.raises(ModelError, match=r"input 'e1'.*JSBSimEffectorPlant"):
+        run_jsbsim(plant, effector, severe.command, 1.0)
+    assert plant.time == 0.0  # refused before flying
