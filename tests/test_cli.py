@@ -45,7 +45,10 @@ def test_rlas_json_keys():
 
 def test_verify_json_windows():
     data = strict_json.loads(_run("verify", str(example_path()), "--json").stdout)
-    assert [set(w) for w in data["windows"]] == [{"t1", "relative_mismatch"}] * len(data["windows"])
+    assert [set(w) for w in data["windows"]] == [{"t1", "relative_mismatch", "skill"}] * len(data["windows"])
+    for w in data["windows"]:  # per state, 1 - the RLAS's error / the reference model's (x = x_m)
+        assert set(w["skill"]) == {"alpha", "q"}
+        assert all(s <= 1.0 for s in w["skill"].values())
 
 
 def _rlas_by_hand(sc, gamma_diag, Q, theta_xc, r_c):

@@ -136,9 +136,11 @@ def test_severe_failure_nominal_diverges_adaptive_tracks(plant: JSBSimPlant) -> 
 
 def test_figs_3_16_3_17_are_flagged_not_reproduced_on_the_b747(plant: JSBSimPlant) -> None:
     """At 80-85 s the RLAS tracks the design model's adaptive alpha once the window clears the
-    switch (below 50 % from 80.5 s on) but not the B747's at any start: the verdict row says so."""
+    switch (below 50 % from 80.5 s on) but not the B747's at any start; the same loop on the B747's
+    4-state linearisation (phugoid) loses it too, on its short-period part it does not: the verdict
+    row says so and names the phugoid."""
     from vadapt.analysis.rlas import theta_xc_readout
-    from vadapt.experiments.chapter3_nonlinear import SQUARE, late_window_check
+    from vadapt.experiments.chapter3_nonlinear import SQUARE, late_window_check, same_loop_runs
     from vadapt.sim.case import FailureCase
     from vadapt.sim.simulate import simulate
 
@@ -147,12 +149,15 @@ def test_figs_3_16_3_17_are_flagged_not_reproduced_on_the_b747(plant: JSBSimPlan
     t_final = 86.0
     ds_lin = simulate(design.adaptive, SQUARE, [fail0], t_final=t_final, dt=design.dt)
     theta_xc = theta_xc_readout(FailureCase(design.adaptive, (fail0,)), ds_lin, t_final)[:, :3]
-    ad = run_jsbsim(plant, design.adaptive, SQUARE, t_final, (0.0, SEVERE))
-    check = late_window_check(design, ad, ds_lin, fail0, theta_xc)
+    runs = same_loop_runs(design, ds_lin, t_final)
+    check = late_window_check(design, runs, fail0, theta_xc)
     assert check["row"][2].startswith("NOT reproduced on the B747")
+    assert "phugoid" in check["row"][3]
     assert min(check["b747"]) > 1.0 and max(check["model"][1:]) < 0.5  # starts 80, 80.5, 81, 82 s
+    assert min(check["longitudinal"]) > 1.0 and max(check["short_period"][1:]) < 0.5
     # the cause: the B747's alpha error differs from the design model's by most of its size (an
-    # independent read of the two trajectories over 80-85 s), the adaptive gains do not
+    # independent read of the two trajectories over 80-85 s), from its linearisation's by less
+    ad = runs["b747"]
     t = ad.time.values
     w = (t >= 80.0) & (t <= 85.0)
     e_b = (ad.x - ad.x_m).sel(state="alpha")[0].values[w]
@@ -160,3 +165,24 @@ def test_figs_3_16_3_17_are_flagged_not_reproduced_on_the_b747(plant: JSBSimPlan
     assert e_m.size == e_b.size
     assert np.linalg.norm(e_b - e_m) / np.linalg.norm(e_b) == pytest.approx(check["gap"], rel=1e-6)
     assert check["gap"] > 0.5 and check["theta_gap"] < 0.2
+    assert check["gap_longitudinal"] < 0.5 * check["gap"]
+
+
+def test_the_design_law_on_the_longer_linearisation_is_the_design_law(plant: JSBSimPlant) -> None:
+    """linearised_case puts the design's law on the 5-state [alpha, q, e_I, V, theta] model; with the
+    coupling of V and theta (and the elevator's lift) removed the loop is the design model's beside two
+    decoupled states, and the linear simulator's run equals the design model's run (to 1e-12)."""
+    from vadapt.experiments.chapter3_nonlinear import SQUARE, design_view, linearised_case
+    from vadapt.sim.simulate import simulate
+
+    design = make_design(plant)
+    ds = simulate(design.adaptive, SQUARE, [design.failure(SEVERE, 0.0)], t_final=20.0, dt=design.dt)
+    case = linearised_case(design, "longitudinal", SEVERE, 0.0, phugoid_coupling=False)
+    assert case.loop.plant.state_names == ("alpha", "q", "e_I", "V", "theta")
+    long = design_view(simulate(case.loop, SQUARE, list(case.failures), t_final=20.0, dt=design.dt))
+    for v in ("x", "x_m", "theta", "u"):
+        np.testing.assert_allclose(long[v].values, ds[v].values, rtol=0, atol=1e-12, err_msg=v)
+    # with the coupling, the 4-state model's (alpha, q, V, theta) block is the identified linearisation
+    A = linearised_case(design, "longitudinal", SEVERE, 0.0).loop.plant.A
+    order = [1, 3, 0, 2]  # alpha, q, V, theta in Linearisation's [V, alpha, theta, q]
+    np.testing.assert_array_equal(A[np.ix_([0, 1, 3, 4], [0, 1, 3, 4])], design.linear.A[np.ix_(order, order)])

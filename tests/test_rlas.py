@@ -158,3 +158,32 @@ def test_rlas_eigenvalue_sum_is_independent_of_gamma(sp):
     assert max(gammas) / min(gammas) > 1e5  # gamma varied over five decades
     # the printed 3.4 modes (zeta 0.518, omega_n 4.95 rad/s, tau 3.57 s) need a sum of -5.408 1/s
     assert -2 * 0.518 * 4.95 - 1 / 3.57 == pytest.approx(trace_am + 0.7 * -3.6764 * 0.211, abs=2e-3)
+
+
+def test_rlas_skill_on_the_design_model_is_the_closed_form():
+    """Theorem 2.2 on the B747's design model (3.11), constant command, severe failure: at t1 = 40 s
+    the RLAS predicts every state (skill above 0.99), and the reference model alone (x = x_m) errs by
+    what the RLAS's free response says in closed form: ||e||^2 over the window is z0^T W z0 with
+    W = int_0^T e^{M^T s} c c^T e^{M s} ds from the Lyapunov equation
+    M^T W + W M = e^{M^T T} c c^T e^{M T} - c c^T, per state."""
+    from scipy.linalg import expm, solve_continuous_lyapunov
+
+    from vadapt.analysis.rlas import predict_window
+    from vadapt.experiments import chapter3_nonlinear as c3
+    from vadapt.sim.case import FailureCase
+
+    design = c3.make_design(c3.trimmed_plant())
+    fail0 = design.failure(c3.SEVERE, 0.0)
+    case = FailureCase(design.adaptive, (fail0,))
+    model = rlas(case, c3.STEP.value, theta_xc=estimate_theta_xc(case, c3.STEP.value, dt=0.01).theta_xc)
+    ds = simulate(design.adaptive, c3.STEP, [fail0], t_final=45.0, dt=design.dt)
+    pred = predict_window(model, ds, case.theta_star, 40.0, 5.0)
+    assert np.all(pred.skill > 0.99)
+    z0 = np.r_[pred.e_sim[0], (ds.theta[0].sel(time=pred.time[0]).values - case.theta_star) @ model.omega_mc]
+    M, T = model.matrix, pred.time[-1] - pred.time[0]
+    E = expm(M * T)
+    for j in range(model.n):
+        c = np.eye(M.shape[0])[:, [j]]
+        W = solve_continuous_lyapunov(M.T, E.T @ c @ c.T @ E - c @ c.T)
+        sampled = pred.reference_error[j] * np.sqrt(design.dt)  # sum over samples -> integral over the window
+        assert sampled == pytest.approx(np.sqrt(z0 @ W @ z0), rel=0.01)

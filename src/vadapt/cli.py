@@ -348,8 +348,10 @@ def verify(
     table = Table(title=f"RLAS vs simulation, {ver.window_s:g} s windows")
     table.add_column("window start t1 [s]")
     table.add_column("relative RMS mismatch of e [%]")
-    for t, mismatch in zip(ver.t1, ver.relative_mismatch, strict=True):
-        table.add_row(f"{t:g}", f"{100 * mismatch:.2f}")
+    names = [str(s) for s in ver.trajectory.state.values]
+    table.add_column(f"skill over x = x_m per state ({', '.join(names)}) [-]")
+    for t, mismatch, w in zip(ver.t1, ver.relative_mismatch, ver.windows, strict=True):
+        table.add_row(f"{t:g}", f"{100 * mismatch:.2f}", ", ".join(f"{v:+.2f}" for v in w.skill))
     console.print(table)
 
 

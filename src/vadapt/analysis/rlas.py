@@ -385,9 +385,35 @@ class WindowPrediction:
 
     @property
     def relative_mismatch(self) -> float:
-        """``||e_sim - e_rlas|| / ||e_sim||`` (2-norms over the window's samples; 0 if ``e_sim = 0``)."""
+        """``||e_sim - e_rlas|| / ||e_sim||`` (2-norms over the window's samples; 0 if ``e_sim = 0``).
+
+        ``||e_sim||`` is the error of the reference model alone as a predictor (``x = x_m``, so
+        ``e = 0``): above 1 the RLAS predicts the state worse than ``x_m`` does (:attr:`skill`).
+        """
         denom = float(np.linalg.norm(self.e_sim))
         return float(np.linalg.norm(self.e_sim - self.e_rlas)) / denom if denom > 0 else 0.0
+
+    @property
+    def rlas_error(self) -> Array:
+        """Per state, ``||x_sim - x_rlas|| = ||e_sim - e_rlas||`` over the window (state units)."""
+        return np.linalg.norm(self.e_sim - self.e_rlas, axis=0)
+
+    @property
+    def reference_error(self) -> Array:
+        """Per state, the error of the reference model alone as a predictor, ``||x_sim - x_m|| = ||e_sim||``."""
+        return np.linalg.norm(self.e_sim, axis=0)
+
+    @property
+    def skill(self) -> Array:
+        """Per state, ``1 - rlas_error / reference_error`` (dimensionless; NaN where ``e_sim = 0``).
+
+        1: the RLAS predicts the state exactly; 0: no better than the reference model alone
+        (``x = x_m``); negative: worse than it. What the RLAS adds to ``x_m`` is the adaptive error
+        dynamics (2.15) started from the simulated ``e_a`` and ``delta_a``.
+        """
+        ref = self.reference_error
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(ref > 0, 1.0 - self.rlas_error / ref, np.nan)
 
 
 def predict_window(
@@ -452,12 +478,20 @@ class VerificationResult:
         return np.array([w.relative_mismatch for w in self.windows])
 
     def as_dict(self) -> dict:
-        """JSON-ready: ``theta_xc``, ``window_s`` and ``windows`` (``t1`` s, ``relative_mismatch``)."""
+        """JSON-ready: ``theta_xc``, ``window_s`` and ``windows`` (``t1`` s, ``relative_mismatch``, and
+        per state ``skill``, :attr:`WindowPrediction.skill`: 1 - the RLAS's error / the reference
+        model's, NaN written as null where the state's error is zero)."""
+        names = [str(s) for s in self.trajectory.state.values]
+
+        def skill(w: WindowPrediction) -> dict[str, float | None]:
+            return {n: (float(v) if np.isfinite(v) else None) for n, v in zip(names, w.skill, strict=True)}
+
         return {
             "theta_xc": self.theta_xc.ravel().tolist(),
             "window_s": self.window_s,
-            "windows": [{"t1": t, "relative_mismatch": m}
-                        for t, m in zip(self.t1.tolist(), self.relative_mismatch.tolist(), strict=True)],
+            "windows": [{"t1": t, "relative_mismatch": m, "skill": skill(w)}
+                        for t, m, w in zip(self.t1.tolist(), self.relative_mismatch.tolist(), self.windows,
+                                           strict=True)],
         }  # fmt: skip
 
     def plot(self, window: int = 0, ax=None) -> Figure:

@@ -31,7 +31,10 @@ from vadapt.analysis.flying_qualities import get_spec
 from vadapt.analysis.modes import Mode, modal_table
 from vadapt.analysis.rlas import estimate_theta_xc, predict_window, rlas, theta_xc_readout
 from vadapt.control.commands import Constant, Doublets, SquareWave
+from vadapt.control.law import adaptive_law
 from vadapt.experiments.summary import SummaryRow
+from vadapt.models.gains import NominalGains, adaptive_gains
+from vadapt.models.plant import ReferenceModel, linear_plant
 from vadapt.models.validation import Array
 from vadapt.plants.failures import ParameterChange
 from vadapt.plants.jsbsim_plant import JSBSimPlant, Linearisation, TrimPoint
@@ -44,7 +47,7 @@ from vadapt.plotting import figure, save
 from vadapt.scenario import Scenario, load_scenario
 from vadapt.scenario.jsbsim import trimmed
 from vadapt.sim.case import FailureCase
-from vadapt.sim.closed_loop import ClosedLoop
+from vadapt.sim.closed_loop import ClosedLoop, closed_loop
 from vadapt.sim.jsbsim_loop import DIVERGENCE_RAD, run_jsbsim
 from vadapt.sim.simulate import simulate
 
@@ -282,58 +285,207 @@ def _doublets(design: FlightDesign, plant: JSBSimPlant, out_dir: Path, row) -> l
 
 LATE_STARTS = (80.0, 80.5, 81.0, 82.0)  # s: window starts tried for figs 3-16/3-17
 TRACKS = 0.5  # the RLAS "tracks" a response when its relative alpha mismatch is below this
+SKILL_T1 = MISMATCH_T1 + LATE_STARTS[1:]  # s: windows of the skill rows
+#: The plants the same adaptive loop flies under the same failure and square wave (keys of the runs):
+#: in the linear simulator the design model, the B747's short-period linearisation (the design model
+#: plus the elevator's lift) and its 4-state linearisation (plus the phugoid); then the nonlinear
+#: aircraft on JSBSim.
+PLANTS = {
+    "model": "design model (3.11)",
+    "short_period": "B747's short-period linearisation (elevator lift)",
+    "longitudinal": "B747's 4-state linearisation (phugoid)",
+    "b747": "JSBSim B747",
+}
+_LIN = {"V": 0, "alpha": 1, "theta": 2, "q": 3}  # rows of Linearisation.A
 
 
-def late_window_check(design: FlightDesign, ad: xr.Dataset, ds_lin: xr.Dataset, failure: ParameterChange,
-                      theta_xc: Array) -> dict:  # fmt: skip
-    """Figs 3-16/3-17: does the RLAS track the adaptive alpha at 80-85 s, on the B747 and on the design model?
+def linearised_case(design: FlightDesign, which: str, unc: ShortPeriodUncertainty, time: float,
+                    *, phugoid_coupling: bool = True) -> FailureCase:  # fmt: skip
+    """The design's adaptive law on a linearisation of the aircraft, failed by ``unc`` of (3.1) at ``time`` (s).
 
-    The window is started at :data:`LATE_STARTS` (the first is a command switch); the cause of a
-    failure is measured: how far the B747's alpha error is from the design model's over the
-    window (``gap``, relative to the B747's), and how far its adaptive gains are at 80 s
-    (``theta_gap``, relative to the design model's gain error). Returns those, the relative alpha
-    mismatches ``b747`` and ``model`` per start, the RMS alpha errors (rad) and the summary ``row``.
+    ``which = "short_period"``: ``x = [alpha, q, e_I]`` (3.11) with the identified ``B`` (the elevator's
+    lift in the alpha row, which (3.1) leaves out); ``"longitudinal"``: ``x = [alpha, q, e_I, V, theta]``,
+    the 4-state model of :meth:`~vadapt.plants.jsbsim_plant.JSBSimPlant.linearise` with the integrator.
+    The law is the design's, unchanged on ``[alpha, q, e_I]``: on the longer state its reference model
+    is ``blockdiag(A_m, -I)``, ``Q = blockdiag(Q, I)`` and ``B_s`` zero in the ``V``, ``theta`` rows (so
+    ``P`` is block diagonal and ``B_s^T P e`` is the design law's), and the ``V``, ``theta`` columns of
+    ``Theta`` and ``K_nom`` are zero and not adapted. ``phugoid_coupling=False`` zeroes the coupling of
+    ``V``, ``theta`` to ``alpha``, ``q`` (both ways) and the elevator's lift: the design model exactly,
+    with two decoupled states beside it (the check of this construction). The failure makes the pitch
+    row ``lambda_alpha M_alpha, lambda_q M_q`` and the elevator ``lambda_delta (delta + d_trm)``, as on
+    the JSBSim aircraft.
+    """
+    base = design.adaptive
+    lin, law = design.linear, base.law
+    names = ("alpha", "q", "e_I") + (("V", "theta") if which == "longitudinal" else ())
+    n = len(names)
+    A, B = np.zeros((n, n)), np.zeros(n)
+    for i, a in enumerate(names):
+        B[i] = lin.B[_LIN[a], 0] if a in _LIN else 0.0
+        for j, b in enumerate(names):
+            A[i, j] = lin.A[_LIN[a], _LIN[b]] if a in _LIN and b in _LIN else 0.0
+    A[2, :3], E = base.plant.A[2], np.r_[base.plant.E[:, 0], np.zeros(n - 3)].reshape(n, 1)  # e_I_dot
+    if not phugoid_coupling:
+        A[:2, 3:] = A[3:, :2] = 0.0
+        B[0] = 0.0
+    units = dict(zip(base.plant.state_names, base.plant.state_units, strict=True)) | {"V": "m/s", "theta": "rad"}
+    plant = linear_plant(A, B, E=E, state_names=names, input_names=base.plant.input_names,
+                         state_units=[units[a] for a in names], input_units=base.plant.input_units)  # fmt: skip
+    extra = n - 3
+
+    def pad(M: Array, rows: int, cols: int, fill: float = 0.0) -> Array:
+        out = np.zeros((M.shape[0] + rows, M.shape[1] + cols))
+        out[: M.shape[0], : M.shape[1]] = M
+        out[M.shape[0] :, M.shape[1] :] = fill * np.eye(rows) if rows == cols else 0.0
+        return out
+
+    ref = ReferenceModel(pad(law.reference.A_m, extra, extra, -1.0), pad(law.reference.B_m, extra, 0),
+                         law.reference.command_names, law.reference.command_units)  # fmt: skip
+    g = law.gains
+    at = np.r_[np.arange(3), np.arange(3, g.p) + extra]  # the design's regressor entries in the longer one
+    p = g.p + extra
+    Gw = np.zeros((p, p))
+    Gw[np.ix_(at, at)] = g.Gamma_omega
+    adapted = np.zeros(p, bool)
+    adapted[at] = g.adapted
+    theta0 = np.zeros((g.m, p))
+    theta0[:, at] = g.Theta0
+    gains = adaptive_gains(B_s=pad(g.B_s, extra, 0), n_commands=ref.l, Q=pad(g.Q, extra, extra, 1.0), Gamma=Gw,
+                           Gamma_u=g.Gamma_u, Gamma_lambda=g.Gamma_lambda, Theta0=theta0, lambda_hat0=g.lambda_hat0,
+                           tsh=g.tsh, adapt_lambda=g.adapt_lambda, adaptive=g.adaptive, adapted=adapted)  # fmt: skip
+    nominal = NominalGains(pad(law.nominal.K_x, 0, extra), law.nominal.K_r)
+    loop = closed_loop(plant, adaptive_law(ref, gains, nominal, law.saturation))
+    der = design.derivatives
+    A_f = A.copy()
+    A_f[1, 0], A_f[1, 1] = unc.lambda_alpha * der.M_alpha, unc.lambda_q * der.M_q
+    fail = ParameterChange(
+        time=time,
+        A=A_f,
+        Lambda=np.array([unc.lambda_delta]),
+        f=np.array([unc.lambda_delta * unc.d_trm]),
+        label=short_period_failure(time, unc).label,
+    )
+    return FailureCase(loop, (fail,))  # fmt: skip
+
+
+def design_view(ds: xr.Dataset) -> xr.Dataset:
+    """``ds`` restricted to the design model's states ``[alpha, q, e_I]`` and regressor entries
+    (what the design's RLAS is compared with)."""
+    keep = ["alpha", "q", "e_I"]
+    reg = [str(r) for r in ds.regressor.values if r not in ("V", "theta")]
+    return ds.sel(state=keep, regressor=reg)
+
+
+def same_loop_runs(design: FlightDesign, ds_lin: xr.Dataset, t_final: float) -> dict:
+    """The adaptive loop under the severe failure from t = 0 and :data:`SQUARE` on each of :data:`PLANTS`.
+
+    ``ds_lin`` is the design model's run. The linearisations (:func:`linearised_case`) fly in the linear
+    simulator (restricted to the design's states by :func:`design_view`), the B747 on JSBSim.
+    """
+
+    def linear(which: str) -> xr.Dataset:
+        case = linearised_case(design, which, SEVERE, 0.0)
+        return design_view(simulate(case.loop, SQUARE, list(case.failures), t_final=t_final, dt=design.dt))
+
+    return {"model": ds_lin, "short_period": linear("short_period"), "longitudinal": linear("longitudinal"),
+            "b747": run_jsbsim(trimmed_plant(), design.adaptive, SQUARE, t_final, (0.0, SEVERE))}  # fmt: skip
+
+
+def window_skill(design: FlightDesign, ds: xr.Dataset, failure: ParameterChange, theta_xc: Array,
+                 starts: tuple[float, ...]) -> Array:  # fmt: skip
+    """Per window start (rows) and state (columns): the RLAS's skill over the reference model alone,
+    ``1 - ||x - x_rlas|| / ||x - x_m||`` (:attr:`vadapt.analysis.rlas.WindowPrediction.skill`)."""
+    return np.array([_prediction(design, ds, failure, theta_xc, t1)[1].skill for t1 in starts])
+
+
+def late_window_check(design: FlightDesign, runs: dict, failure: ParameterChange, theta_xc: Array) -> dict:
+    """Figs 3-16/3-17: does the RLAS track the adaptive alpha at 80-85 s, and what stops it on the B747?
+
+    ``runs`` are :func:`same_loop_runs`'. The window is started at :data:`LATE_STARTS` (the first is
+    a command switch) on each plant. The cause is measured: how far the B747's alpha error is from
+    the design model's and from its 4-state linearisation's over the window (``gap`` and
+    ``gap_longitudinal``, relative to the B747's), and how far its adaptive gains are at 80 s from
+    the design model run's (``theta_gap``, relative to that run's gain error). Returns those, the
+    relative alpha mismatch per start on each plant (keys of :data:`PLANTS`), the RMS alpha
+    errors (rad) and the summary ``row``.
     """
 
     def alpha_mismatch(ds: xr.Dataset, t1: float) -> float:
         pred = _prediction(design, ds, failure, theta_xc, t1)[1]
         return float(np.linalg.norm(pred.e_sim[:, 0] - pred.e_rlas[:, 0]) / np.linalg.norm(pred.e_sim[:, 0]))
 
-    on_b747 = [alpha_mismatch(ad, t1) for t1 in LATE_STARTS]
-    on_model = [alpha_mismatch(ds_lin, t1) for t1 in LATE_STARTS]
+    out: dict = {key: [alpha_mismatch(ds, t1) for t1 in LATE_STARTS] for key, ds in runs.items()}
+    ad = runs["b747"]
     t = ad.time.values
     w = (t >= LATE_STARTS[0]) & (t <= LATE_STARTS[0] + WINDOW)
-    e_b747 = (ad.x - ad.x_m).sel(state="alpha")[0].values[w]
-    e_model = (ds_lin.x - ds_lin.x_m).sel(state="alpha")[0].interp(time=t[w]).values
-    gap = np.linalg.norm(e_b747 - e_model) / np.linalg.norm(e_b747)
+
+    def e_alpha(ds: xr.Dataset) -> Array:
+        return (ds.x - ds.x_m).sel(state="alpha")[0].interp(time=t[w]).values
+
+    e_b747 = e_alpha(ad)
+    gap = {key: np.linalg.norm(e_b747 - e_alpha(runs[key])) / np.linalg.norm(e_b747)
+           for key in ("model", "longitudinal")}  # fmt: skip
     theta_star = FailureCase(design.adaptive, (failure,)).theta_star
-    th_b747, th_model = (ds.theta.sel(time=LATE_STARTS[0], method="nearest")[0].values for ds in (ad, ds_lin))
+    th_b747, th_model = (ds.theta.sel(time=LATE_STARTS[0], method="nearest")[0].values
+                         for ds in (ad, runs["model"]))  # fmt: skip
     th_gap = np.linalg.norm(th_b747 - th_model) / np.linalg.norm(th_model - theta_star)
-    verdict = "reproduced" if min(on_b747) < TRACKS else "NOT reproduced"
+    verdict = "reproduced" if min(out["b747"]) < TRACKS else "NOT reproduced"
     pct = lambda xs: ", ".join(f"{x:.0%}" for x in xs)  # noqa: E731
     rms = lambda e: np.sqrt(np.mean(e**2))  # noqa: E731
+    starts = ", ".join(f"{s:g}" for s in LATE_STARTS)
     row = (
-        "figs 3-16/3-17 (80-85 s): does the RLAS track the adaptive alpha response? (relative alpha mismatch)",
+        "figs 3-16/3-17 (80-85 s): does the RLAS track the adaptive alpha response? (relative alpha mismatch "
+        "||alpha - alpha_rlas|| / ||alpha - alpha_m||)",
         "yes: the RLAS tracks the adaptive response well after the transients",
-        f"{verdict} on the B747: {pct(on_b747)} for window starts {', '.join(f'{s:g}' for s in LATE_STARTS)} s; "
-        f"the same RLAS on the linear design model: {pct(on_model)}",
-        f"cause: the B747's alpha error is not the design model's: over {LATE_STARTS[0]:g}-"
-        f"{LATE_STARTS[0] + WINDOW:g} s they differ by {gap:.0%} of the B747's (RMS {rms(e_b747):.1e} rad on the "
-        f"B747, {rms(e_model):.1e} rad on the model), while the adaptive gains agree (Theta at {LATE_STARTS[0]:g} s "
-        f"within {th_gap:.0%} of the model's gain error); the RLAS is built on the design model, so no window "
-        f"start helps (the switch at the window start only costs the model run: {on_model[0]:.0%} at "
-        f"{LATE_STARTS[0]:g} s, {on_model[2]:.0%} at {LATE_STARTS[2]:g} s)",
+        f"{verdict} on the B747: {pct(out['b747'])} for window starts {starts} s. The same loop on the B747's "
+        f"4-state linearisation (phugoid): {pct(out['longitudinal'])}; on its short-period linearisation: "
+        f"{pct(out['short_period'])}; the design model in the linear simulator: {pct(out['model'])}",
+        f"cause: mostly the phugoid, a linear mode the design model leaves out (not the window start): adding V "
+        f"and theta to the linear model takes the {LATE_STARTS[0]:g} s mismatch from {out['short_period'][0]:.0%} "
+        f"to {out['longitudinal'][0]:.0%}; the nonlinearity adds the rest (the B747's alpha error over "
+        f"{LATE_STARTS[0]:g}-{LATE_STARTS[0] + WINDOW:g} s is {gap['longitudinal']:.0%} of its size away from the "
+        f"4-state linearisation's, {gap['model']:.0%} from the design model's; RMS {rms(e_b747):.1e} rad on the "
+        f"B747, {rms(e_alpha(runs['model'])):.1e} rad on the model), while the adaptive gains at "
+        f"{LATE_STARTS[0]:g} s agree with the model run's (within {th_gap:.0%} of its gain error). Above 100 % "
+        "the RLAS predicts alpha worse than the reference model alone (skill rows)",
     )
-    return {"b747": on_b747, "model": on_model, "gap": float(gap), "theta_gap": float(th_gap),
-            "rms_b747": float(rms(e_b747)), "rms_model": float(rms(e_model)), "row": row}  # fmt: skip
+    return out | {"gap": float(gap["model"]), "gap_longitudinal": float(gap["longitudinal"]),
+                  "theta_gap": float(th_gap), "rms_b747": float(rms(e_b747)),
+                  "rms_model": float(rms(e_alpha(runs["model"]))), "row": row}  # fmt: skip
+
+
+def _skill_rows(design: FlightDesign, runs: dict, failure: ParameterChange, theta_xc: Array, out_dir: Path,
+                row) -> Path:  # fmt: skip
+    """One row per plant of the RLAS's skill per window and state, and the figure of alpha's."""
+    names = [str(s) for s in runs["model"].state.values]
+    fig, ax = figure()
+    ax = ax[0, 0]
+    for key, ds in runs.items():
+        sk = window_skill(design, ds, failure, theta_xc, SKILL_T1)
+        cells = "; ".join(f"{t1:g} s: " + ", ".join(f"{v:+.2f}" for v in s) for t1, s in zip(SKILL_T1, sk,
+                                                                                             strict=True))  # fmt: skip
+        row(f"RLAS skill over the reference model alone, square wave, severe failure: {PLANTS[key]} "
+            f"(per window start: {', '.join(names)})", "not printed (figs 3-14 to 3-17 compare by eye)", cells,
+            f"skill = 1 - ||x - x_rlas|| / ||x - x_m|| over {WINDOW:g} s per state (1 exact, 0 no better than "
+            "x = x_m, negative worse); the same law, failure and command on every plant; design theta_xc; "
+            "windows up to 80 s start at a command switch")  # fmt: skip
+        ax.plot(SKILL_T1, sk[:, 0], "o-", label=PLANTS[key], lw=1.2)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xlabel("window start t1 [s]")
+    ax.set_ylabel("alpha skill: 1 - ||alpha - alpha_rlas|| / ||alpha - alpha_m|| [-]")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return save(fig, out_dir, "fig3-16_skill", "B747: what the RLAS adds to the reference model, alpha, "
+                "per 5 s window, square wave, severe failure")  # fmt: skip
 
 
 def _square_wave(design: FlightDesign, fail0: ParameterChange, theta_xc: Array, ds_lin: xr.Dataset, out_dir: Path,
                  row) -> list[Path]:  # fmt: skip
     """Figs 3-12 to 3-17, the RLAS mismatch per window, and the phugoid's effect on q."""
     figs = []
-    runs = {name: run_jsbsim(trimmed_plant(), loop, SQUARE, T_SQUARE, (0.0, SEVERE))
-            for name, loop in (("nominal", design.nominal), ("adaptive", design.adaptive))}  # fmt: skip
+    same = same_loop_runs(design, ds_lin, T_SQUARE)
+    runs = {"nominal": run_jsbsim(trimmed_plant(), design.nominal, SQUARE, T_SQUARE, (0.0, SEVERE)),
+            "adaptive": same["b747"]}  # fmt: skip
     ad = runs["adaptive"]
     t = ad.time.values
     for name, ds in runs.items():
@@ -365,7 +517,8 @@ def _square_wave(design: FlightDesign, fail0: ParameterChange, theta_xc: Array, 
     row("RLAS vs JSBSim per state, figs 3-14 to 3-17: ||x - x_rlas|| / ||x - x_m||",
         "transient at 0-5 s (frequency right); close at 80-85 s, q offset from the phugoid", "; ".join(per_state),
         "design theta_xc; RLAS at the window's command level, started from the JSBSim state")  # fmt: skip
-    row(*late_window_check(design, ad, ds_lin, fail0, theta_xc)["row"])
+    row(*late_window_check(design, same, fail0, theta_xc)["row"])
+    figs.append(_skill_rows(design, same, fail0, theta_xc, out_dir, row))
     for label, ds in (("JSBSim B747", ad), ("linear design model", ds_lin)):
         row(f"RLAS vs {label}, square wave: ||e - e_rlas|| / ||e|| (RMS ||e - e_rlas||) over {WINDOW:g} s",
             "RLAS frequency right at 0-5 s, tracks closely at 80-85 s",
