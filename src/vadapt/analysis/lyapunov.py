@@ -135,3 +135,142 @@ def lyapunov(case: FailureCase, ds: xr.Dataset, scenario: int = 0) -> xr.DataArr
             V[rows] = lyapunov_weights(law, plant).value(e_u[rows], tilde, plant.Lambda - lam_hat[rows])
     return xr.DataArray(V, coords={"time": time}, dims="time", name="V",
                         attrs={"long_name": "Lyapunov function (2.10)/(4.20)"})  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ModificationCheck:
+    """What the law's Lyapunov argument guarantees along one trajectory, and whether it held.
+
+    The guarantee depends on the law's modification (docs/modifications.md, (M.1)-(M.12)):
+    ``none`` ``V(t) <= V(t0)`` (Theorem 2.1); ``sigma`` ``V(t) <= V(t0) e^{-a (t - t0)} +
+    (b / a)(1 - e^{-a (t - t0)})`` (M.4); ``e`` ``V(t) <= max(V(t0), V_S)`` (M.7);
+    ``projection`` ``||Theta_i(t)|| <= theta_max_i`` for every row (M.9) and, with the ideal gains
+    inside the inner ball, ``V(t) <= V(t0)``; ``dead_zone`` the gain part of ``V`` at most
+    ``max(W(t0), V(t0) - e0^2)`` (M.12). ``t0`` is the time of the last failure (from then on
+    the ideal gains are constant).
+
+    Attributes
+    ----------
+    kind : str
+        The modification.
+    statement : str
+        The guarantee, in words.
+    value : xarray.DataArray
+        The quantity bounded (``V``, the gain part ``W`` of ``V``, or the largest ratio
+        ``||Theta_i|| / theta_max_i``), from ``t0`` on.
+    bound : xarray.DataArray
+        Its guaranteed upper bound at the same times.
+    V : xarray.DataArray
+        ``V(t)`` (:func:`lyapunov`) over the whole trajectory.
+    holds : bool
+        Whether ``value <= bound`` at every sample (to a relative ``1e-9`` of the bound's scale;
+        ``1e-6`` for the dead zone, whose switching the samples resolve only to a step).
+    conditions : dict
+        The constants of the bound (``a``, ``b``, ``V_S``, ...) and whether its assumptions hold
+        (``ideal_gains_inside`` for the projection).
+    """
+
+    kind: str
+    statement: str
+    value: xr.DataArray
+    bound: xr.DataArray
+    V: xr.DataArray
+    holds: bool
+    conditions: dict
+
+    @property
+    def worst(self) -> float:
+        """The largest ``value - bound`` (negative: the bound held with that room)."""
+        return float((self.value - self.bound).max())
+
+
+def modification_check(case: FailureCase, ds: xr.Dataset, scenario: int = 0) -> ModificationCheck:
+    """Check the Lyapunov bound of the law's robustness modification along a full trajectory.
+
+    The bounds (docs/modifications.md) hold under the matching conditions of the final plant,
+    ``Gamma_u`` commuting with ``Lambda``, and ``V_dot = -e_u^T Q e_u`` for the unmodified law
+    (no saturation, or TSH with ``lambda_hat`` adaptation); a trajectory outside them can break
+    the bound, and ``holds`` then says so.
+
+    Parameters
+    ----------
+    case : FailureCase
+        The loop (its law's :class:`~vadapt.models.gains.Modification`) and failures simulated.
+    ds : xarray.Dataset
+        A full trajectory of ``case`` (:func:`~vadapt.sim.simulate.simulate`, ``save="full"``).
+    scenario : int, default 0
+        Which scenario of the batch.
+
+    Returns
+    -------
+    ModificationCheck
+
+    Examples
+    --------
+    >>> from dataclasses import replace
+    >>> import vadapt as va
+    >>> sc = va.load_scenario(va.example("short_period_severe"))
+    >>> law = sc.loop.law
+    >>> gains = replace(law.gains, modification=va.modification("sigma", sigma=0.01))
+    >>> loop = va.closed_loop(sc.loop.plant, va.adaptive_law(law.reference, gains, law.nominal))
+    >>> case = va.FailureCase(loop, sc.failures)
+    >>> check = va.modification_check(case, va.simulate(loop, va.Constant(0.1), sc.failures, t_final=20.0, dt=0.005))
+    >>> check.holds, check.kind
+    (True, 'sigma')
+    """
+    law = case.loop.law
+    g, mod = law.gains, law.gains.modification
+    plant = case.final_plant
+    time = ds.time.values
+    V = lyapunov(case, ds, scenario)
+    after = time >= case.t_last - 1e-12
+    t = time[after]
+    Vt = V.values[after]
+    e_u = (ds.x - ds.x_m - ds.e_delta).isel(scenario=scenario).values[after]
+    W = Vt - np.einsum("ti,ij,tj->t", e_u, law.P, e_u)  # the gain part of V
+    lam, k = plant.Lambda, np.flatnonzero(g.adapted)
+    # ||Theta_tilde||_Lambda^2 >= g_min W (the law's rates, (M.3))
+    rates = [np.linalg.eigvalsh(g.Gamma_u).min() * np.linalg.eigvalsh(g.Gamma_omega[np.ix_(k, k)]).min()]
+    if g.adapt_lambda:
+        rates.append(np.linalg.eigvalsh(g.Gamma_lambda).min())
+    g_min = float(min(rates))
+    E = (case.ideal_gains(plant) - g.Theta0)[:, k]
+    K2 = float(np.einsum("ij,i,ij->", E, lam, E)) + (
+        float(np.sum((lam - g.lambda_hat0) ** 2)) if g.adapt_lambda else 0.0
+    )
+    q_min = float(np.linalg.eigvalsh(g.Q).min())
+    p_max = float(np.linalg.eigvalsh(law.P).max())
+    cond: dict = {"t0_s": float(case.t_last)}
+    tol = 1e-9
+    if mod.kind == "sigma":
+        a = min(q_min / p_max, mod.sigma * g_min)
+        b = mod.sigma * K2
+        dt = t - t[0]
+        bound = Vt[0] * np.exp(-a * dt) + b / a * (1.0 - np.exp(-a * dt))
+        value, statement = Vt, "V(t) <= V(t0) e^{-a(t-t0)} + (b/a)(1 - e^{-a(t-t0)}) (M.4)"
+        cond |= {"a_1_s": a, "b_1_s": b, "ball": b / a}
+    elif mod.kind == "e":
+        V_S = p_max * (mod.mu * K2 / q_min) ** 2 + K2 / g_min
+        bound = np.full(t.size, max(Vt[0], V_S))
+        value, statement = Vt, "V(t) <= max(V(t0), V_S) (M.7)"
+        cond |= {"V_S": V_S, "K2": K2}
+    elif mod.kind == "projection":
+        theta = ds.theta.isel(scenario=scenario).values[after][:, :, k]
+        value = (np.linalg.norm(theta, axis=2) / mod.theta_max).max(axis=1)
+        bound = np.ones(t.size)
+        inner = mod.theta_max / np.sqrt(1.0 + mod.tolerance)
+        inside = bool(np.all(np.linalg.norm(case.ideal_gains(plant)[:, k], axis=1) <= inner))
+        statement = "||Theta_i(t)|| <= theta_max_i for every row i (M.9)"
+        cond |= {"ideal_gains_inside": inside, "V_nonincreasing": bool(np.all(np.diff(Vt) <= tol * Vt[0]))}
+    elif mod.kind == "dead_zone":
+        bound = np.full(t.size, max(W[0], Vt[0] - mod.e0**2))
+        value, statement = W, "W(t) <= max(W(t0), V(t0) - e0^2), W the gain part of V (M.12)"
+        tol = 1e-6
+    else:
+        bound = np.full(t.size, Vt[0])
+        value, statement = Vt, "V(t) <= V(t0) (Theorem 2.1)"
+    scale = max(float(np.abs(bound).max()), 1e-300)
+    holds = bool(np.all(value <= bound + tol * scale))
+    coords = {"time": t}
+    return ModificationCheck(mod.kind, statement, xr.DataArray(value, coords=coords, dims="time"),
+                             xr.DataArray(bound, coords=coords, dims="time"), V, holds, cond)  # fmt: skip

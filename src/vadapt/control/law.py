@@ -10,6 +10,9 @@
                 (a column of a regressor entry that does not adapt has no update)
     lambda_hat_dot = Gamma_lambda diag(Delta_u) s                       (5.14)
 
+with the robustness modifications of :class:`~vadapt.models.gains.Modification` as switches of the
+same equations (sigma, e, projection, dead zone; docs/modifications.md).
+
 :class:`LawSource` writes these equations once, as source specialised to the law's dimensions
 and sparsity; the batched simulator (:mod:`vadapt.sim.kernel`) and :meth:`AdaptiveLaw.evaluate`
 (plants stepped from Python) are compiled from it. The controller state is
@@ -45,6 +48,12 @@ class LawSource:
     Names in the emitted code: ``u{s}_{i}``, ``uc{s}_{i}`` (input, command), ``v{s}_{i}``,
     ``w{s}_{j}`` (the factors of ``Theta_dot = -v w^T``), ``dxm{s}_{j}``, ``ded{s}_{j}``,
     ``dlh{s}_{i}`` for stage ``s``. The caller names the commands ``r_{j}``.
+
+    A modification (:class:`~vadapt.models.gains.Modification`) that keeps ``Theta_dot`` rank one
+    (the dead zone scales ``v``) keeps this form; the others (:attr:`explicit`) make
+    ``Theta_dot`` a full matrix: the caller then gives each stage's ``Theta`` (``theta`` of
+    :meth:`stage`) and reads ``dth{s}_{i}_{j}`` (:meth:`theta_rate`). Without a modification
+    the emitted source is the thesis's law, unchanged.
     """
 
     def __init__(self, law: AdaptiveLaw, pack: Packed) -> None:
@@ -58,6 +67,26 @@ class LawSource:
             pack.add(key, value)
         if sat.kind == "elliptical":
             pack.add("inv_u_max", 1.0 / sat.u_max)
+        # the modification, where something adapts (a frozen law has none)
+        mod = g.modification
+        self.mod = mod.kind if (g.adaptive or g.adapt_lambda) else "none"
+        #: Whether ``Theta_dot`` is a full matrix (sigma, e, projection): stage values of Theta are formed.
+        self.explicit = g.adaptive and self.mod in ("sigma", "e", "projection")
+        self.lambda_projection = self.mod == "projection" and g.adapt_lambda and np.isfinite(mod.lambda_max)
+        if self.mod in ("sigma", "e"):
+            pack.add("leak", np.array([mod.sigma if self.mod == "sigma" else mod.mu]))
+            pack.add("Theta0", g.Theta0)
+            pack.add("lambda_hat0", g.lambda_hat0)
+        elif self.mod == "dead_zone":
+            pack.add("P", law.P)
+            pack.add("e0sq", np.array([mod.e0**2]))
+        elif self.mod == "projection":
+            # f(theta) = ((1 + eps) |theta|^2 - theta_max^2) / (eps theta_max^2) = a |theta|^2 - 1/eps
+            eps = mod.tolerance
+            pack.add("proj_a", (1.0 + eps) / (eps * mod.theta_max**2))
+            pack.add("proj_b", np.array([1.0 / eps]))
+            if self.lambda_projection:
+                pack.add("lproj_a", np.array([(1.0 + eps) / (eps * mod.lambda_max**2)]))
 
     def step_terms(self, theta, r) -> list[str]:
         """Terms constant while the command ``r`` is held (over an RK4 step), (2.4):
@@ -67,6 +96,9 @@ class LawSource:
         n, m, l, p, pk = self.n, self.m, self.l, self.p, self.pk
         out = []
         for i in range(m):
+            if self.explicit:  # Theta changes from stage to stage: only K_nom_r r is held
+                out.append(f"c0_{i} = {dot([(pk.ref('K_r', i, j), r(j)) for j in range(l)])}")
+                continue
             for j in range(n):
                 kx = pk.ref("K_x", i, j)
                 out.append(f"Mx_{i}_{j} = {theta(i, j)}" + (f" + {kx}" if kx else ""))
@@ -89,17 +121,27 @@ class LawSource:
         step)."""
         return all(self.pk.ref("Gamma_omega", k, j) is None for k in range(self.n))
 
-    def stage(self, s: int, x, xm, ed, lh, actual=None, correction: tuple[str, int] | None = None) -> list[str]:
+    def theta_rate(self, s: int, i: int, j: int) -> str:
+        """Source of ``Theta_dot[i, j]`` at stage ``s`` (``0.0`` for an entry that does not adapt)."""
+        if not (self.law.gains.adaptive and self.adapted(j)):
+            return "0.0"
+        return f"dth{s}_{i}_{j}" if self.explicit else f"-v{s}_{i}*w{s}_{j}"
+
+    def stage(self, s: int, x, xm, ed, lh, actual=None, correction: tuple[str, int] | None = None,
+              theta=None) -> list[str]:  # fmt: skip
         """The law at one state (stage ``s``): command, saturation, hedge, derivatives.
 
         ``x(j)``, ``xm(j)``, ``ed(j)``, ``lh(i)`` give the sources of the states; ``Theta`` enters
-        through the step terms. ``actual(i)``, when given, is the actual actuator position
+        through the step terms, or, for an :attr:`explicit` law, as ``theta(i, j)`` (the stage's
+        ``Theta``). ``actual(i)``, when given, is the actual actuator position
         (rate-limited actuators), else ``u = sat(u_c)``. ``correction = (c, q)`` adds the
         rank-one term of an RK4 stage, ``Theta = Theta_n - c v{q} w{q}^T``.
         """
         n, m, l, p, pk = self.n, self.m, self.l, self.p, self.pk
         g, sat = self.law.gains, self.law.saturation
         out = []
+        if self.explicit and theta is None:
+            raise ValueError("LawSource.stage: an explicit (modified) law needs each stage's theta(i, j)")
         if correction is not None:
             c, q = correction
             omega = [x(j) for j in range(n)] + [f"r_{j}" for j in range(l)]
@@ -107,6 +149,13 @@ class LawSource:
             bias = f" + w{q}_{p - 1}" if self.adapted(p - 1) else ""
             out.append(f"g{s} = {c}*({dot(terms)}{bias})")
         for i in range(m):
+            if self.explicit:  # (2.4): u_c = K_nom_x x + K_nom_r r + Theta omega
+                omega = [x(j) for j in range(n)] + [f"r_{j}" for j in range(l)]
+                terms = [(pk.ref("K_x", i, j), x(j)) for j in range(n)] + [
+                    (theta(i, j), w) for j, w in enumerate(omega)
+                ]
+                out.append(f"uc{s}_{i} = {dot(terms)} + {theta(i, p - 1)} + c0_{i}")
+                continue
             uc = f"{dot([(f'Mx_{i}_{j}', x(j)) for j in range(n)])} + c0_{i}"
             if correction is not None:
                 uc += f" - g{s}*v{correction[1]}_{i}"
@@ -133,14 +182,77 @@ class LawSource:
             for j in range(n):
                 hedge = [(pk.ref("B_s", j, i), f"({lh(i)}*du{s}_{i})") for i in range(m)]
                 out.append(f"ded{s}_{j} = {dot([(pk.ref('A_m', j, k), ed(k)) for k in range(n)])} + {dot(hedge)}")
+        if self.mod == "dead_zone":  # no update while e_u^T P e_u < e0^2
+            quad = [(pk.ref("P", j, k), f"(eu{s}_{j}*eu{s}_{k})") for j in range(n) for k in range(n)]
+            out.append(f"dz{s} = 1.0 if {dot(quad)} >= {pk.get('e0sq', 0)} else 0.0")
+        elif self.mod == "e":  # the leakage rate mu ||e_u||
+            out.append(f"cl{s} = {pk.get('leak', 0)}*({' + '.join(f'eu{s}_{j}**2' for j in range(n))})**0.5")
+        elif self.mod == "sigma":
+            out.append(f"cl{s} = {pk.get('leak', 0)}")
         if g.adaptive:  # Theta_dot = -v w^T, (2.6), (5.11)-(5.13)
-            out += [f"v{s}_{i} = {dot([(pk.ref('Gamma_u', i, k), f's{s}_{k}') for k in range(m)])}" for i in range(m)]
+            for i in range(m):
+                rate = dot([(pk.ref("Gamma_u", i, k), f"s{s}_{k}") for k in range(m)])
+                out.append(f"v{s}_{i} = dz{s}*({rate})" if self.mod == "dead_zone" else f"v{s}_{i} = {rate}")
             out += [f"w{s}_{j} = {dot([(pk.ref('Gamma_omega', k, j), x(k)) for k in range(n)])} + wr_{j}"
                     for j in range(p) if self.adapted(j)]  # fmt: skip
+            if self.explicit:
+                out += self._theta_rates(s, theta)
         if g.adapt_lambda:  # (5.14)
             for i in range(m):
                 terms = [(pk.ref("Gamma_lambda", i, k), f"(du{s}_{k}*s{s}_{k})") for k in range(m)]
-                out.append(f"dlh{s}_{i} = {dot(terms)}")
+                if self.mod in ("sigma", "e"):  # leakage towards lambda_hat0
+                    terms = [(pk.ref("Gamma_lambda", i, k), f"(du{s}_{k}*s{s}_{k} - cl{s}*({lh(k)} - "
+                              f"{pk.get('lambda_hat0', k)}))") for k in range(m)]  # fmt: skip
+                rate = dot(terms)
+                out.append(f"dlh{s}_{i} = dz{s}*({rate})" if self.mod == "dead_zone" else f"dlh{s}_{i} = {rate}")
+            if self.lambda_projection:
+                out += self._projection(s, "l", lh, [f"dlh{s}_{i}" for i in range(m)], "Gamma_lambda",
+                                        range(m), "lproj_a", 0)  # fmt: skip
+                out += [f"dlh{s}_{i} = dlh{s}_{i} - lk{s}_0*lg{s}_0_{i}" for i in range(m)]
+        return out
+
+    def _theta_rates(self, s: int, theta) -> list[str]:
+        """``dth{s}_{i}_{j}``: the full ``Theta_dot`` of sigma-, e-modification or projection."""
+        m, p, pk = self.m, self.p, self.pk
+        cols = [j for j in range(p) if self.adapted(j)]
+        out = []
+        if self.mod in ("sigma", "e"):  # -Gamma_u (s omega^T + c (Theta - Theta0)) Gamma_omega
+            for i in range(m):
+                for j in cols:
+                    th0 = pk.ref("Theta0", i, j)
+                    out.append(f"dd{s}_{i}_{j} = {theta(i, j)}" + (f" - {th0}" if th0 else ""))
+            for i in range(m):
+                for j in cols:
+                    out.append(
+                        f"dg{s}_{i}_{j} = {dot([(pk.ref('Gamma_omega', k, j), f'dd{s}_{i}_{k}') for k in cols])}"
+                    )
+            for i in range(m):
+                for j in cols:
+                    leak = dot([(pk.ref("Gamma_u", i, k), f"dg{s}_{k}_{j}") for k in range(m)])
+                    out.append(f"dth{s}_{i}_{j} = -(v{s}_{i}*w{s}_{j} + cl{s}*({leak}))")
+            return out
+        # projection of each row (Gamma_u diagonal): nominal rate -v_i w, metric Gamma_omega
+        for i in range(m):
+            nominal = [f"(-v{s}_{i}*w{s}_{j})" for j in range(p)]
+            out += self._projection(s, f"t{i}_", lambda j, i=i: theta(i, j), nominal, "Gamma_omega", cols, "proj_a", i)
+            out += [f"dth{s}_{i}_{j} = -v{s}_{i}*w{s}_{j} - t{i}_k{s}_0*t{i}_g{s}_0_{j}" for j in cols]
+        return out
+
+    def _projection(self, s: int, tag: str, value, rate: list[str], metric: str, idx, a_key: str, a_i: int
+                    ) -> list[str]:  # fmt: skip
+        """The smooth convex projection (Lavretsky & Wise) of the rate ``rate`` of the vector
+        ``value(j)``, ``j`` in ``idx``, in the metric ``metric``: ``{tag}g{s}_0_{j} = (Gamma theta)_j``
+        and the factor ``{tag}k{s}_0 = f (theta^T r) / (theta^T Gamma theta)`` where ``f > 0`` and
+        ``theta^T r > 0`` (else 0), so that the projected rate is ``r - k Gamma theta``."""
+        pk = self.pk
+        g = f"{tag}g{s}_0"
+        out = [f"{g}_{j} = {dot([(pk.ref(metric, j, k), f'({value(k)})') for k in idx])}" for j in idx]
+        out.append(
+            f"{tag}f{s} = {pk.get(a_key, a_i)}*({' + '.join(f'({value(j)})**2' for j in idx)}) - {pk.get('proj_b', 0)}"
+        )
+        out.append(f"{tag}r{s} = {' + '.join(f'({value(j)})*{rate[j]}' for j in idx)}")
+        out.append(f"{tag}q{s} = {' + '.join(f'({value(j)})*{g}_{j}' for j in idx)}")
+        out.append(f"{tag}k{s}_0 = max({tag}f{s}, 0.0)*max({tag}r{s}, 0.0)/max({tag}q{s}, 1e-300)")
         return out
 
 
@@ -216,14 +328,14 @@ class AdaptiveLaw:
         xm, ed, th, lh = lay.x_m.start - c, lay.e_delta.start - c, lay.theta.start - c, lay.lambda_hat.start - c
         body = [f"r_{j} = r[{j}]" for j in range(self.l)]
         body += src.step_terms(lambda i, j: f"st[{th + i * p + j}]", lambda j: f"r_{j}")
+        theta = (lambda i, j: f"st[{th + i * p + j}]") if src.explicit else None
         body += src.stage(1, lambda j: f"x[{j}]", lambda j: f"st[{xm + j}]", lambda j: f"st[{ed + j}]",
-                          lambda i: f"st[{lh + i}]")  # fmt: skip
+                          lambda i: f"st[{lh + i}]", theta=theta)  # fmt: skip
         body += [f"out[{i}] = u1_{i}" for i in range(m)] + [f"out[{m + i}] = uc1_{i}" for i in range(m)]
         d = 2 * m
         body += [f"out[{d + xm + j}] = dxm1_{j}" for j in range(n)]
         body += [f"out[{d + ed + j}] = {f'ded1_{j}' if g.tsh else '0.0'}" for j in range(n)]
-        body += [f"out[{d + th + i * p + j}] = {f'-v1_{i}*w1_{j}' if g.adaptive and src.adapted(j) else '0.0'}"
-                 for i in range(m) for j in range(p)]  # fmt: skip
+        body += [f"out[{d + th + i * p + j}] = {src.theta_rate(1, i, j)}" for i in range(m) for j in range(p)]
         body += [f"out[{d + lh + i}] = {f'dlh1_{i}' if g.adapt_lambda else '0.0'}" for i in range(m)]
         source = "\n".join([
             '"""Generated by vadapt.control.law.AdaptiveLaw: the adaptive law for one lane."""',

@@ -15,6 +15,15 @@ n times, ``b`` l times).
 A subset of the regressor may be adapted (``adapted``): the rows and columns of ``Gamma_omega``
 of the other entries are zero, so their columns of ``Theta`` keep ``Theta0`` (Astrom & Wittenmark's
 example 5.7 adapts ``k_x`` and ``k_r`` only, no bias).
+
+A robustness modification (:class:`Modification`, docs/modifications.md) changes the updates::
+
+    sigma:       Theta_dot = -Gamma_u (s omega^T + sigma (Theta - Theta0)) Gamma_omega
+                 lambda_hat_dot = Gamma_lambda (diag(Delta_u) s - sigma (lambda_hat - lambda_hat0))
+    e:           the same with sigma -> mu ||e_u||
+    projection:  each row of Theta (on the adapted entries) and lambda_hat by the smooth convex
+                 projection operator, bounds theta_max (per row) and lambda_max
+    dead_zone:   no update while sqrt(e_u^T P e_u) < e0
 """
 
 from __future__ import annotations
@@ -87,6 +96,119 @@ class NominalGains:
         object.__setattr__(self, "K_r", K_r)
 
 
+MODIFICATIONS = ("none", "sigma", "e", "projection", "dead_zone")
+#: The parameters of each modification (the others must not be given).
+MODIFICATION_PARAMETERS = {"none": (), "sigma": ("sigma",), "e": ("mu",),
+                           "projection": ("theta_max", "lambda_max", "projection_tolerance"),
+                           "dead_zone": ("e0",)}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Modification:
+    """A robustness modification of the adaptive law (module docstring; docs/modifications.md).
+
+    Build with :func:`modification`. ``kind = "none"`` is the law of the thesis. ``sigma``
+    (sigma-modification) and ``mu`` (e-modification) are leakage rates (dimensionless: they scale
+    the adaptation rates); ``theta_max`` (m, gain units) bounds the norm of each row of ``Theta``
+    on its adapted entries, ``lambda_max`` (dimensionless; ``inf``: no projection) the norm of
+    ``lambda_hat``; ``tolerance`` is the projection's ``epsilon``: the operator acts in the band
+    ``theta_max / sqrt(1 + epsilon) < ||theta|| <= theta_max``; ``e0`` is the dead zone's width
+    on ``sqrt(e_u^T P e_u)`` (state units).
+    """
+
+    kind: str = "none"
+    sigma: float = 0.0
+    mu: float = 0.0
+    theta_max: Array | None = None
+    lambda_max: float = np.inf
+    tolerance: float = 0.1
+    e0: float = 0.0
+
+    @property
+    def leakage(self) -> bool:
+        """Whether the updates have a leakage term (sigma- or e-modification)."""
+        return self.kind in ("sigma", "e")
+
+    @property
+    def rank_one(self) -> bool:
+        """Whether ``Theta_dot`` stays the rank-one ``-v w^T`` of the thesis's law (none, dead zone)."""
+        return self.kind in ("none", "dead_zone")
+
+
+def modification(kind: str = "none", *, m: int = 1, prefix: str = "", **params: object) -> Modification:
+    """Create a validated :class:`Modification`.
+
+    Parameters
+    ----------
+    kind : {"none", "sigma", "e", "projection", "dead_zone"}
+        Which modification.
+    m : int, default 1
+        Number of inputs (rows of ``Theta``): ``theta_max`` is one value or ``m``.
+    prefix : str, default ""
+        Prepended to the parameter names in error messages (a scenario file's ``"adaptive."``).
+    **params
+        ``sigma`` (> 0) for ``"sigma"``; ``mu`` (> 0) for ``"e"``; ``theta_max`` (> 0, one or m
+        values), ``lambda_max`` (> 0, optional) and ``projection_tolerance`` (epsilon > 0,
+        default 0.1) for ``"projection"``; ``e0`` (> 0) for ``"dead_zone"``.
+
+    Returns
+    -------
+    Modification
+
+    Raises
+    ------
+    ModelError
+        On an unknown kind, a parameter of another modification, a missing, non-finite or
+        non-positive parameter; the message names the parameter.
+
+    Examples
+    --------
+    >>> import vadapt as va
+    >>> va.modification("sigma", sigma=0.01).sigma
+    0.01
+    >>> va.modification("projection", m=2, theta_max=5.0).theta_max.tolist()
+    [5.0, 5.0]
+    """
+    if kind not in MODIFICATIONS:
+        raise ModelError(f"'{prefix}modification' = {kind!r} is not a modification; use "
+                         + ", ".join(repr(k) for k in MODIFICATIONS))  # fmt: skip
+    allowed = MODIFICATION_PARAMETERS[kind]
+    for name in params:
+        if name not in allowed:
+            owner = next((k for k, v in MODIFICATION_PARAMETERS.items() if name in v), None)
+            why = f"is a parameter of modification = {owner!r}" if owner else "is not a parameter of any modification"
+            raise ModelError(f"'{prefix}{name}' {why}, but modification = {kind!r}; remove it or change the "
+                             "modification")  # fmt: skip
+
+    def positive(name: str, required: bool = True) -> Array | None:
+        if name not in params or params[name] is None:
+            if required:
+                raise ModelError(f"modification = {kind!r} needs '{prefix}{name}' (a number > 0)")
+            return None
+        value = np.atleast_1d(np.asarray(params[name], dtype=float))
+        if not np.all(np.isfinite(value)) or not np.all(value > 0):
+            shown = float(value[0]) if value.size == 1 else value.tolist()
+            raise ModelError(f"'{prefix}{name}' = {shown} must be finite and > 0")
+        return value
+
+    if kind == "sigma":
+        return Modification(kind, sigma=float(positive("sigma")[0]))
+    if kind == "e":
+        return Modification(kind, mu=float(positive("mu")[0]))
+    if kind == "dead_zone":
+        return Modification(kind, e0=float(positive("e0")[0]))
+    if kind == "projection":
+        th = positive("theta_max")
+        if th.size not in (1, m):
+            raise ModelError(f"'{prefix}theta_max' has {th.size} values; give one, or one per input ({m})")
+        lam = positive("lambda_max", required=False)
+        eps = positive("projection_tolerance", required=False)
+        return Modification(kind, theta_max=np.broadcast_to(th, (m,)).copy(),
+                            lambda_max=np.inf if lam is None else float(lam[0]),
+                            tolerance=0.1 if eps is None else float(eps[0]))  # fmt: skip
+    return Modification()
+
+
 @dataclass(frozen=True)
 class AdaptiveGains:
     """Parameters of the adaptive law (2.6), (4.19), (5.11)-(5.14).
@@ -107,6 +229,7 @@ class AdaptiveGains:
     adapt_lambda: bool = False
     adaptive: bool = True
     adapted: Array | None = None
+    modification: Modification = Modification()
 
     def __post_init__(self) -> None:
         mask = np.ones(self.p, bool) if self.adapted is None else np.asarray(self.adapted, bool)
@@ -151,6 +274,8 @@ def adaptive_gains(
     adapt_lambda: bool | None = None,
     adaptive: bool = True,
     adapted: ArrayLike | None = None,
+    modification: Modification | None = None,
+    prefix: str = "",
 ) -> AdaptiveGains:
     """Create validated :class:`AdaptiveGains`.
 
@@ -183,6 +308,10 @@ def adaptive_gains(
         Which regressor entries adapt (p booleans; default all). ``Gamma``'s rows and columns of
         the others are set to zero (their ``Theta`` columns stay at ``Theta0``); ``Gamma`` must be
         SPD on the adapted entries.
+    modification : Modification, optional
+        A robustness modification (:func:`modification`; default none).
+    prefix : str, default ""
+        Prepended to the modification's parameter names in error messages.
 
     Returns
     -------
@@ -230,6 +359,9 @@ def adaptive_gains(
         Th0 = Th0.reshape(1, -1)
     Th0 = as_matrix("Theta0", Th0, (m, p))
     lh0 = as_vector("lambda_hat0", lambda_hat0, m)
+    mod = modification or Modification()
+    if mod.kind == "projection":
+        _check_projection(mod, Gu, Th0, mask, lh0, prefix)
     return AdaptiveGains(
         Q=Q_arr,
         Gamma_u=Gu,
@@ -242,4 +374,22 @@ def adaptive_gains(
         adapt_lambda=bool(tsh if adapt_lambda is None else adapt_lambda),
         adaptive=bool(adaptive),
         adapted=mask,
+        modification=mod,
     )
+
+
+def _check_projection(mod: Modification, Gamma_u: Array, Theta0: Array, mask: Array, lambda_hat0: Array,
+                      prefix: str) -> None:  # fmt: skip
+    """The projection needs rows that adapt independently (``Gamma_u`` diagonal) and a start inside
+    its bounds: ``||Theta0 row i|| <= theta_max_i`` (adapted entries), ``||lambda_hat0|| <= lambda_max``."""
+    if np.count_nonzero(Gamma_u - np.diag(np.diag(Gamma_u))):
+        raise ModelError(f"'{prefix}modification' = 'projection' bounds each row of Theta and needs a diagonal "
+                         "Gamma_u (rows that adapt independently); give Gamma_u as one value per input")  # fmt: skip
+    norms = np.linalg.norm(Theta0[:, mask], axis=1)
+    for i in np.flatnonzero(norms > mod.theta_max):
+        raise ModelError(f"'{prefix}theta_max' = {mod.theta_max[i]:g} is below the norm of the initial gains "
+                         f"(row {i} of Theta0: {norms[i]:.4g}); the projection keeps ||Theta row|| <= theta_max "
+                         "from the start: give a larger theta_max")  # fmt: skip
+    if np.linalg.norm(lambda_hat0) > mod.lambda_max:
+        raise ModelError(f"'{prefix}lambda_max' = {mod.lambda_max:g} is below the norm of lambda_hat0 "
+                         f"({np.linalg.norm(lambda_hat0):.4g}): give a larger lambda_max")  # fmt: skip

@@ -19,6 +19,7 @@ import xarray as xr
 from vadapt.control.commands import Command, Constant, Doublets, Schedule, SquareWave, Step
 from vadapt.errors import ScenarioError, VadaptError
 from vadapt.limits import check, current
+from vadapt.models.gains import MODIFICATION_PARAMETERS, Modification, modification
 from vadapt.models.plant import LinearPlant
 from vadapt.plants.failures import Actuated, ActuatorFailure, ParameterChange, actuator_failure
 from vadapt.sim.case import FailureCase
@@ -126,6 +127,21 @@ def command_table(top: Table, loop: ClosedLoop) -> Command:
     command = read_command(ct, loop.law.reference.command_names)
     ct.done()
     return command
+
+
+def read_modification(t: Table, m: int) -> Modification:
+    """``modification`` (``"none"`` | ``"sigma"`` | ``"e"`` | ``"projection"`` | ``"dead_zone"``) and its
+    parameters (``sigma``, ``mu``, ``theta_max``, ``lambda_max``, ``projection_tolerance``, ``e0``)
+    of a controller table (docs/modifications.md); a parameter of another modification is refused."""
+    kind = t.get("modification", "none", kind=str)
+    params: dict[str, object] = {}
+    for name in sorted({p for ps in MODIFICATION_PARAMETERS.values() for p in ps}):
+        if name in t.data:
+            params[name] = t.array(name) if name == "theta_max" else t.number(name, positive=True)
+    try:
+        return modification(kind, m=m, prefix=f"{t.path}.", **params)
+    except VadaptError as exc:
+        raise ScenarioError(str(exc)) from None
 
 
 def read_actuator_failure(t: Table, model: Actuated) -> ActuatorFailure:

@@ -29,7 +29,15 @@ from vadapt.plants.short_period import (
     short_period_matrices,
     short_period_plant,
 )
-from vadapt.scenario.base import Scenario, built_once, command_table, finish, read_actuator_failure, read_failures
+from vadapt.scenario.base import (
+    Scenario,
+    built_once,
+    command_table,
+    finish,
+    read_actuator_failure,
+    read_failures,
+    read_modification,
+)
 from vadapt.sim.case import FailureCase
 from vadapt.sim.closed_loop import ClosedLoop, closed_loop
 from vadapt.toml_table import Table as _Table
@@ -166,6 +174,7 @@ def loops(top: _Table, pt: _Table, plant: LinearPlant, info: dict) -> tuple[Clos
         adapt_lambda=at.get("adapt_lambda", None, kind=bool),
         adaptive=at.get("enabled", True, kind=bool),
         adapted=_adapted(at.get("adapt", None, kind=list), plant, reference),
+        modification=read_modification(at, plant.m), prefix="adaptive.",
     )  # fmt: skip
     at.done()
     law = adaptive_law(reference, gains, nominal, sat)

@@ -9,7 +9,9 @@ body is the whole step of one scenario in straight-line scalar code, the plant (
 adaptive law (:class:`vadapt.control.law.LawSource`), so that LLVM vectorises it across scenarios
 (SIMD lanes = scenarios) with the states in registers. The step uses the structure of the law:
 ``Theta_dot = -v w^T`` is rank one, so RK4's stage values of ``Theta`` are never formed,
-``Theta_stage omega = Theta_n omega - c v (w^T omega)``, and ``Theta`` is written once per step;
+``Theta_stage omega = Theta_n omega - c v (w^T omega)``, and ``Theta`` is written once per step
+(a robustness modification that makes ``Theta_dot`` a full matrix, sigma, e or projection,
+integrates the adapted entries of ``Theta`` as RK4 states instead; the dead zone keeps rank one);
 terms of the command (held at its mid-step value, so switches on the step grid are exact) are
 computed once per step. This is RK4 on the whole state, to rounding. The step also sums each
 lane's metrics while the lane's input row ``on`` is 1, so that between steps the driver only
@@ -88,6 +90,10 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     body += [f"f_{i} = q[{rows['f'] + i}, b]" for i in range(m)]
     body += [f"d_{j} = q[{rows['d'] + j}, b]" for j in range(n)]
     body += [f"{name}1_{j} = y[{row + j}, b]" for name, row, size in blocks + fixed for j in range(size)]
+    explicit = src.explicit  # a modified law (sigma, e, projection): Theta's stage values are formed
+    theta_rk4 = [(i, j) for i in range(m) for j in range(p) if src.adapted(j)] if explicit else []
+    if explicit:
+        body += [f"th1_{k} = y[{o_th + k}, b]" for k in range(m * p)]
     body += src.step_terms(lambda i, j: f"y[{o_th + i * p + j}, b]", lambda j: f"r_{j}")
     body += [f"er_{j} = {dot([(pk.ref('E', j, k), f'r_{k}') for k in range(l)])}" for j in range(n)]
     for s in (1, 2, 3, 4):
@@ -96,8 +102,9 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
             evolving = any(b[0] == name for b in blocks)
             return lambda idx: f"{name}{s if evolving else 1}_{idx}"
 
-        corr = (_STAGE[s] if s > 1 else None) if g.adaptive else None
-        body += src.stage(s, at("x"), at("xm"), at("ed"), at("lh"), at("act") if act else None, corr)
+        corr = (_STAGE[s] if s > 1 else None) if g.adaptive and not explicit else None
+        theta = (lambda i, j, s=s: f"th{s if src.adapted(j) else 1}_{i * p + j}") if explicit else None
+        body += src.stage(s, at("x"), at("xm"), at("ed"), at("lh"), at("act") if act else None, corr, theta)
         for j in range(n):  # plant (5.1)
             inputs = [(pk.ref("B_p", j, i), f"(lam_{i}*u{s}_{i} + f_{i})") for i in range(m)]
             states = [(f"A_{j}_{k}" if a_nz[j, k] else None, f"x{s}_{k}") for k in range(n)]
@@ -129,7 +136,16 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
                     body.append(f"{name}{s + 1}_{j} = {name}1_{j} + {_STAGE[s + 1][0]}*{k}")
                 else:
                     body.append(f"out[{row + j}, b] = acc_{name}_{j}")
-    if g.adaptive:  # Theta_{n+1} = Theta_n - sum_s c_s v_s w_s^T
+        for i, j in theta_rk4:  # RK4 on the entries of Theta of a modified law
+            k, rate = i * p + j, src.theta_rate(s, i, j)
+            body.append(f"acc_th_{k} = " + (f"th1_{k} + h6*{rate}" if s == 1 else f"acc_th_{k} + {_ACC[s]}*{rate}"))
+            body.append(f"th{s + 1}_{k} = th1_{k} + {_STAGE[s + 1][0]}*{rate}" if s < 4
+                        else f"out[{o_th + k}, b] = acc_th_{k}")  # fmt: skip
+    if explicit:  # entries that do not adapt keep Theta0
+        body += [
+            f"out[{o_th + i * p + j}, b] = th1_{i * p + j}" for i in range(m) for j in range(p) if not src.adapted(j)
+        ]
+    elif g.adaptive:  # Theta_{n+1} = Theta_n - sum_s c_s v_s w_s^T
         body += [f"a{s}_{i} = {_ACC[s]}*v{s}_{i}" for s in (1, 2, 3, 4) for i in range(m)]
         body += [f"asum_{i} = a1_{i} + a2_{i} + a3_{i} + a4_{i}" for i in range(m)]
         for i in range(m):
@@ -148,7 +164,8 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     # an overflowed Theta gives u_c = inf, which a magnitude limit turns back into a finite u
     body.append(f"out[{rep['x2']}, b] = {' + '.join(f'acc_x_{j}**2' for j in range(n))}")
     new = [f"acc_{name}_{j}" for name, _, size in blocks for j in range(size)]
-    new += [f"th_{o_th + k}" for k in range(m * p)] if g.adaptive else []
+    new += [f"th_{o_th + k}" for k in range(m * p)] if g.adaptive and not explicit else []
+    new += [f"acc_th_{i * p + j}" for i, j in theta_rk4]
     body.append(f"out[{rep['fin']}, b] = 0.0 * {pairwise_sum(new)}")
     # rows of lanes: array[row, b] is array[row * lanes + b] of the flat arrays the step takes
     base = {"y": 0, "out": 0, "q": R * lanes}
