@@ -8,11 +8,14 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import control as ct
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from vadapt.analysis.lyapunov import lyapunov, modification_check
+from vadapt.analysis.margins import predicted_margins
+from vadapt.analysis.rlas import leakage_las
 from vadapt.cli import app
 from vadapt.control.commands import Constant
 from vadapt.control.law import adaptive_law
@@ -281,3 +284,58 @@ def test_lyapunov_bound_of_each_modification_holds(name, mod):
     assert check.kind == name and check.holds, (check.statement, check.worst)
     if name == "projection":
         assert check.conditions["ideal_gains_inside"] and check.conditions["V_nonincreasing"]
+
+
+def test_sigma_asymptote_and_its_las():
+    """leakage_las: the equilibrium is where a long simulation ends, and the LAS is the Jacobian of
+    the closed loop (plant + the law's one-lane evaluation) there, by central differences."""
+    sc, loop, case = _severe(modification("sigma", sigma=0.002))
+    las = leakage_las(case, 0.1)
+    ds = simulate(loop, Constant(0.1), sc.failures, t_final=600.0, dt=0.005, save="full", save_every=1000)
+    np.testing.assert_allclose(ds.x[0, -1].values, las.x_eq, atol=1e-9)
+    np.testing.assert_allclose(ds.theta[0, -1].values, las.theta_eq, atol=1e-9)
+    law, pl = loop.law, case.final_plant
+    x_m = law.reference.steady_state(np.array([0.1]))
+
+    def f(z):
+        u, _, d = law.evaluate(z[:2], [0.1], np.r_[x_m, np.zeros(2), z[2:], law.gains.lambda_hat0])
+        return np.r_[pl.A @ z[:2] + pl.B @ (pl.Lambda * u + pl.f) + pl.d, d[4:8]]
+
+    z0 = np.r_[las.x_eq, las.theta_eq.ravel()]
+    assert np.abs(f(z0)).max() < 1e-12
+    J = np.column_stack([(f(z0 + h) - f(z0 - h)) / 2e-6 for h in 1e-6 * np.eye(6)])
+    np.testing.assert_allclose(las.matrix, J, atol=1e-8)
+    assert las.eigenvalues.real.max() < 0  # the leak leaves no zero eigenvalue
+
+
+def test_sigma_margins_are_those_of_its_las():
+    """The loop broken at the plant input closes into the LAS of the leak; at the predicted delay
+    margin a Pade-delayed loop has a pair on the imaginary axis."""
+    _, _, case = _severe(modification("sigma", sigma=0.0005))
+    mg = predicted_margins(case, 0.1)
+    las = leakage_las(case, 0.1)
+    np.testing.assert_allclose(np.sort_complex(mg.adaptive.poles), np.sort_complex(las.eigenvalues), atol=1e-8)
+    tau, w = mg.adaptive.delay_margin_s, mg.adaptive.crossover_rad_s
+    num, den = ct.pade(tau, 14)
+    p = ct.feedback(ct.series(ct.tf(num, den), mg.loop), 1).poles()
+    k = np.argmin(np.abs(p - 1j * w))
+    assert abs(p[k].real) < 1e-6 and abs(p[k].imag - w) < 1e-6
+    # the unmodified law's margin at its own asymptote is close: the leak is slow beside the crossover
+    plain = predicted_margins(load_scenario(example("short_period_severe")).case, 0.1, [[-2.262, 0.0829]])
+    assert tau == pytest.approx(plain.adaptive.delay_margin_s, rel=0.2)
+
+
+@pytest.mark.parametrize("name", ["e", "dead_zone", "projection"])
+def test_margins_of_modified_laws(name):
+    mods = {"e": modification("e", mu=0.5), "dead_zone": modification("dead_zone", e0=0.01),
+            "projection": modification("projection", theta_max=2.95, projection_tolerance=0.05)}  # fmt: skip
+    _, _, case = _severe(mods[name])
+    th = np.array([[-2.262, 0.0829]])
+    if name != "projection":
+        with pytest.raises(ModelError, match=r"e-modification|dead zone"):
+            predicted_margins(case, 0.1, th)
+        return
+    with pytest.raises(ModelError, match="band"):  # ||Theta* + theta_c|| = 3.0 here, 1.06 below
+        predicted_margins(case, 0.1, [[0.3, 0.0]])
+    plain = predicted_margins(load_scenario(example("short_period_severe")).case, 0.1, th)
+    assert predicted_margins(case, 0.1, th).adaptive.delay_margin_s == plain.adaptive.delay_margin_s

@@ -15,6 +15,11 @@ Broken at the plant input, the controller is ``du = C(s) xi`` and the plant ``xi
 
     G(s) = (sI - A)^-1 B Lambda,      C(s) = (K_x + Theta_x,eq) - (gamma / s) Gamma_u B_s^T P
 
+(With sigma-modification the asymptote and ``C(s)`` are those of
+:func:`~vadapt.analysis.rlas.leakage_las`: the integrator becomes a set of lags; e-modification
+and the dead zone have no linearisation there and are refused; a projection whose operating point
+lies inside its inner ball leaves the loop unchanged, docs/modifications.md.)
+
 The loop closes with ``du_p = du`` (positive feedback), so in python-control's convention
 (negative unity feedback, ``1 + L = 0``) the loop transfer at the plant input is
 ``L(s) = -C(s) G(s)`` (m x m). Closed without delay, its state ``[xi; delta_a]`` obeys exactly
@@ -192,6 +197,27 @@ def _check_unsaturated(case: FailureCase, r_c: Array) -> None:
                          "smaller command; margins are linear and need the limits inactive")  # fmt: skip
 
 
+def _check_modification(case: FailureCase, r_c: Array, theta_xc: Array) -> None:
+    """Which modified laws have the linearisation used here (docs/modifications.md)."""
+    g = case.loop.law.gains
+    mod, n = g.modification, case.loop.law.n
+    if mod.kind == "e":
+        raise ModelError("e-modification's leak mu ||e_u|| is not differentiable on the asymptote (e = 0): its "
+                         "loop has no linearisation there; predict the margins of the scenario without it")  # fmt: skip
+    if mod.kind == "dead_zone":
+        raise ModelError("on the asymptote the error lies inside the dead zone and adaptation stops: the loop is "
+                         "the fixed-gain loop at the frozen gains; predict margins without the dead zone")  # fmt: skip
+    if mod.kind == "projection":
+        theta = case.theta_star.copy()
+        theta[:, :n] += theta_xc
+        norms = np.linalg.norm(theta[:, g.adapted], axis=1)
+        inner = mod.theta_max / np.sqrt(1.0 + mod.tolerance)
+        for i in np.flatnonzero(norms >= inner):
+            raise ModelError(f"the operating point's gains (row {i}: ||Theta* + theta_c|| = {norms[i]:.4g}) lie in "
+                             f"the projection's band (inner radius {inner[i]:.4g}), where the operator acts: no "
+                             "linearisation of the unmodified law applies; give a larger theta_max")  # fmt: skip
+
+
 def loop_transfer(case: FailureCase, r_c: float | Sequence[float], theta_xc: Array | None = None, *,
                   adaptive: bool = True):  # fmt: skip
     """The loop transfer ``L(s) = -C(s) G(s)`` at the plant input (module docstring), m x m.
@@ -222,7 +248,12 @@ def loop_transfer(case: FailureCase, r_c: float | Sequence[float], theta_xc: Arr
     inputs = case.loop.plant.input_names
     G = ct.ss(plant.A, plant.B * plant.Lambda, np.eye(n), np.zeros((n, m)), states=states,
               inputs=[f"du_p_{u}" for u in inputs], outputs=states)  # fmt: skip
-    if adaptive:
+    if adaptive and law.gains.modification.kind == "sigma":  # the leak's own asymptote (docs/modifications.md)
+        from vadapt.analysis.rlas import leakage_las
+
+        A_c, B_c, C_c, D_c = leakage_las(case, r).controller
+        C = ct.ss(A_c, B_c, C_c, D_c, states=[f"theta_a_{k}" for k in range(A_c.shape[0])])
+    elif adaptive:
         th = np.zeros((m, n)) if theta_xc is None else np.asarray(theta_xc, dtype=float).reshape(m, n)
         w = case.omega_mc(r)
         gamma = float(w @ law.gains.Gamma_omega @ w)
@@ -365,6 +396,11 @@ def predicted_margins(case: FailureCase, r_c: float | Sequence[float], theta_xc:
                          f"got {th.size}")  # fmt: skip
     th = th.reshape(law.m, law.n)
     _check_unsaturated(case, r)
+    _check_modification(case, r, th)
+    if law.gains.modification.kind == "sigma":  # the leak fixes the asymptote: theta_c is its gain error
+        from vadapt.analysis.rlas import leakage_las
+
+        th = leakage_las(case, r).theta_eq[:, : law.n] - case.theta_star[:, : law.n]
     L = loop_transfer(case, r, th)
     L_nom = loop_transfer(case, r, adaptive=False)
     w = case.omega_mc(r)

@@ -23,7 +23,7 @@ from scipy.linalg import expm
 
 from vadapt.analysis.modes import Mode, modal_table
 from vadapt.control.commands import Constant
-from vadapt.errors import VerdictError
+from vadapt.errors import ModelError, VerdictError
 from vadapt.models.plant import LinearPlant
 from vadapt.models.validation import Array
 from vadapt.sim.case import FailureCase
@@ -615,3 +615,104 @@ def root_locus_theta(case: FailureCase, r_c, theta_xc: Array, element: tuple[int
         th[element] = v
         out.append(rlas(case, r_c, theta_xc=th).eigenvalues)
     return np.array(out)
+
+
+@dataclass(frozen=True)
+class LeakageLAS:
+    """The asymptote of a sigma-modified law at a constant command, and the LAS about it.
+
+    With the leak (docs/modifications.md, (M.2)) the equilibrium is unique:
+    ``Theta_eq = Theta0 - s_eq omega_eq^T / sigma`` on the adapted entries and ``e_eq != 0``. The
+    state of the linearisation is ``[xi; vec(Theta_a)]`` (``xi = x - x_eq``, ``Theta_a`` on the
+    adapted entries, row-major), and the loop broken at the plant input has the controller
+    ``du = D_c xi + C_c z``, ``z_dot = A_c z + B_c xi`` (``z = vec(Theta_a)``).
+
+    Attributes
+    ----------
+    x_eq, e_eq : numpy.ndarray
+        The plant state and the tracking error at the equilibrium (state units).
+    theta_eq : numpy.ndarray
+        The gains at the equilibrium (m x p, gain units).
+    matrix : numpy.ndarray
+        The LAS ((n + k) x (n + k), 1/s), ``k`` the number of adapted entries of ``Theta``.
+    controller : tuple of numpy.ndarray
+        ``(A_c, B_c, C_c, D_c)``.
+    """
+
+    x_eq: Array
+    e_eq: Array
+    theta_eq: Array
+    matrix: Array
+    controller: tuple[Array, Array, Array, Array]
+
+    @property
+    def eigenvalues(self) -> Array:
+        """Eigenvalues, slowest first (1/s)."""
+        eig = np.linalg.eigvals(self.matrix)
+        return eig[np.argsort(np.abs(eig))]
+
+
+def leakage_las(case: FailureCase, r_c: float | Sequence[float]) -> LeakageLAS:
+    """Equilibrium and LAS of a sigma-modified law at the constant command ``r_c`` (docs/modifications.md).
+
+    The equilibrium solves, for the tracking error ``e`` (``x = x_mc + e``, the reference model at
+    ``x_mc``), ``x_dot = 0`` with ``Theta = Theta0 - B_s^T P e omega^T / sigma`` on the adapted entries
+    (SciPy's ``root`` from ``e = 0``); the actuators are assumed inside their limits (so
+    ``e_Delta = 0`` and ``lambda_hat = lambda_hat0``). Linearised about it::
+
+        xi_dot = (A + B Lambda (K_x + Theta_eq,x)) xi + B Lambda Theta_a omega_eq
+        Theta_a_dot = -Gamma_u (B_s^T P xi omega_eq^T + s_eq [xi; 0; 0]^T + sigma Theta_a) Gamma_omega
+
+    With ``sigma -> 0`` this is the LAS (2.11) about ``theta_c``; the leak makes every eigenvalue
+    stable (no zero eigenvalues).
+
+    Raises
+    ------
+    ModelError
+        When the law has no sigma-modification or no equilibrium is found.
+    """
+    from scipy.optimize import root
+
+    law, plant = case.loop.law, case.final_plant
+    g, mod = law.gains, law.gains.modification
+    if mod.kind != "sigma" or not g.adaptive:
+        raise ModelError("leakage_las needs a law with modification = 'sigma'")
+    n, m, p = law.n, law.m, law.p
+    r = np.atleast_1d(np.asarray(r_c, dtype=float))
+    x_mc = law.reference.steady_state(r)
+    BL = plant.B * plant.Lambda
+    a = np.flatnonzero(g.adapted)
+
+    idx = [i * p + j for i in range(m) for j in a]  # adapted entries of vec(Theta), row-major
+
+    def unpack(z: Array) -> tuple[Array, Array, Array, Array]:
+        e = z[:n]
+        theta = g.Theta0.copy().ravel()
+        theta[idx] = z[n:]
+        return e, theta.reshape(m, p), np.r_[x_mc + e, r, 1.0], law.BsTP @ e
+
+    def residual(z: Array) -> Array:  # x_dot = 0 and Theta_dot = 0 (on the adapted entries)
+        _, theta, omega, s = unpack(z)
+        u = law.nominal.K_x @ omega[:n] + law.nominal.K_r @ r + theta @ omega
+        x_dot = plant.A @ omega[:n] + BL @ u + plant.B @ plant.f + plant.E @ r + plant.d
+        leak = (np.outer(s, omega) + mod.sigma * (theta - g.Theta0)).ravel()[idx]
+        return np.r_[x_dot - law.reference.A_m @ x_mc - law.reference.B_m @ r, leak]
+
+    try:  # from the unmodified law's asymptote with theta_c = 0
+        start = case.theta_star.ravel()[idx]
+    except ModelError:
+        start = g.Theta0.ravel()[idx]
+    sol = root(residual, np.r_[np.zeros(n), start], tol=1e-14)
+    if not sol.success or not np.all(np.isfinite(sol.x)):
+        raise ModelError(f"no equilibrium of the sigma-modified loop found at delta_c = {r.tolist()} ({sol.message})")
+    e, theta, omega, s = unpack(sol.x)
+    G = np.kron(g.Gamma_u, g.Gamma_omega)[np.ix_(idx, idx)]
+    Sx = np.zeros((p, n))
+    Sx[:n, :] = np.eye(n)
+    B_c = -G @ (np.kron(law.BsTP, omega[:, None]) + np.kron(s[:, None], Sx))[idx]
+    A_c = -mod.sigma * G
+    C_c = np.kron(np.eye(m), omega[None, :])[:, idx]
+    D_c = law.nominal.K_x + theta[:, :n]
+    top = np.hstack([plant.A + BL @ D_c, BL @ C_c])
+    matrix = np.vstack([top, np.hstack([B_c, A_c])])
+    return LeakageLAS(x_mc + e, e, theta, matrix, (A_c, B_c, C_c, D_c))
