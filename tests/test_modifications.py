@@ -339,3 +339,41 @@ def test_margins_of_modified_laws(name):
         predicted_margins(case, 0.1, [[0.3, 0.0]])
     plain = predicted_margins(load_scenario(example("short_period_severe")).case, 0.1, th)
     assert predicted_margins(case, 0.1, th).adaptive.delay_margin_s == plain.adaptive.delay_margin_s
+
+
+def test_gust_drift_example():
+    """The example of docs/modifications.md: under an unmatched gust the thesis's law drifts
+    (||Theta|| still growing after 500 s); sigma, e and the dead zone of (M.12)'s width stop growing,
+    the projection stays at its bound."""
+    sc = load_scenario(example("short_period_gust_drift"))
+    base = sc.loop.law
+    norms = {}
+    for name, mod in (("none", modification()), ("sigma", modification("sigma", sigma=0.001)),
+                      ("e", modification("e", mu=1.0)), ("projection", modification("projection", theta_max=1.5)),
+                      ("dead_zone", modification("dead_zone", e0=0.41))):  # fmt: skip
+        loop = closed_loop(sc.loop.plant, adaptive_law(base.reference, replace(base.gains, modification=mod),
+                                                       base.nominal, base.saturation))  # fmt: skip
+        ds = simulate(loop, sc.command, sc.failures, t_final=1000.0, dt=sc.dt, save_every=200)
+        norms[name] = (ds.time.values, np.linalg.norm(ds.theta[0].values[:, 0, :], axis=1))
+    t, nrm = norms["none"]
+    assert nrm[-1] > 1.15 * nrm[np.searchsorted(t, 500.0)] and nrm[-1] > 4.5
+    for name in ("sigma", "e", "dead_zone"):
+        t, nrm = norms[name]
+        late = t >= 500.0
+        assert nrm[late].max() <= nrm[~late].max() * (1 + 1e-9) and nrm.max() < 2.5, name
+    assert norms["projection"][1].max() <= 1.5 * (1 + 1e-9)
+
+
+def test_transport_controller_takes_a_modification(tmp_path):
+    text = (
+        Path(example("transport_failure1"))
+        .read_text()
+        .replace("tsh = true", 'tsh = true\nmodification = "sigma"\nsigma = 0.01')
+    )
+    path = tmp_path / "t.toml"
+    path.write_text(text)
+    sc = load_scenario(path)
+    assert sc.loop.law.gains.modification.sigma == 0.01 and sc.baseline.law.gains.modification.kind == "none"
+    path.write_text(text.replace('kind = "adaptive"', 'kind = "nominal"'))
+    res = CliRunner().invoke(app, ["simulate", str(path), "--json"])
+    assert res.exit_code == 2 and "'controller.modification'" in res.stderr

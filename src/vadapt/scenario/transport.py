@@ -1,6 +1,7 @@
 """The chapter-5 transport (:mod:`vadapt.plants.transport_aircraft`) in scenario files, and its closed loops (5.3-5.4).
 
-``[plant] model = "transport"`` with ``variant``; ``[controller] kind`` = ``adaptive`` (with ``tsh``),
+``[plant] model = "transport"`` with ``variant``; ``[controller] kind`` = ``adaptive`` (with ``tsh`` and
+a robustness ``modification``, docs/modifications.md),
 ``nominal`` or ``fixed_allocation``; ``[[failures]]`` in the actuator words every plant shares
 (cumulative: several failures all stay in force), optionally with a new ``A``. The loops are the
 one adaptive law of :mod:`vadapt.control.law` with ``K_nom`` of Appendix A inside it and
@@ -14,11 +15,19 @@ import numpy as np
 from vadapt.control.law import adaptive_law
 from vadapt.control.nominal import pseudo_inverse_allocation
 from vadapt.errors import ModelError, ScenarioError
-from vadapt.models.gains import NominalGains, adaptive_gains
+from vadapt.models.gains import Modification, NominalGains, adaptive_gains
 from vadapt.models.validation import Array
 from vadapt.plants.failures import ParameterChange, failure_event
 from vadapt.plants.transport_aircraft import TransportModel, load_transport
-from vadapt.scenario.base import Scenario, built_once, command_table, finish, read_actuator_failure, read_failures
+from vadapt.scenario.base import (
+    Scenario,
+    built_once,
+    command_table,
+    finish,
+    read_actuator_failure,
+    read_failures,
+    read_modification,
+)
 from vadapt.sim.closed_loop import ClosedLoop, closed_loop
 from vadapt.toml_table import Table
 
@@ -28,10 +37,12 @@ def nominal_gains(model: TransportModel) -> NominalGains:
     return pseudo_inverse_allocation(model.plant.A, model.plant.B, model.reference, model.B_a)
 
 
-def _loop(model: TransportModel, B_s: Array, *, adaptive: bool, tsh: bool) -> ClosedLoop:
+def _loop(model: TransportModel, B_s: Array, *, adaptive: bool, tsh: bool,
+          modification: Modification | None = None) -> ClosedLoop:  # fmt: skip
     gains = adaptive_gains(
         B_s=B_s, n_commands=model.reference.l, Q=model.Q, Gamma_u=model.Gamma_i,
         Gamma_lambda=model.Gamma_i, lambda_hat0=model.lambda_hat0, tsh=tsh, adaptive=adaptive,
+        modification=modification, prefix="controller.",
     )  # fmt: skip
     law = adaptive_law(model.reference, gains, nominal_gains(model), model.limits)
     return closed_loop(model.plant, law)
@@ -42,12 +53,13 @@ def nominal_loop(model: TransportModel) -> ClosedLoop:
     return _loop(model, model.plant.B, adaptive=False, tsh=False)
 
 
-def adaptive_loop(model: TransportModel, *, tsh: bool = True) -> ClosedLoop:
+def adaptive_loop(model: TransportModel, *, tsh: bool = True, modification: Modification | None = None) -> ClosedLoop:
     """The adaptive allocation (5.4), (5.11)-(5.14); ``tsh`` adds the hedging of (5.10), (5.14).
 
-    ``Gamma_1 = Gamma_2 = Gamma_3 = Gamma_4 = Gamma_i`` as input-side rates, ``B_s = B_p``.
+    ``Gamma_1 = Gamma_2 = Gamma_3 = Gamma_4 = Gamma_i`` as input-side rates, ``B_s = B_p``;
+    ``modification`` a robustness modification of the law (docs/modifications.md).
     """
-    return _loop(model, model.plant.B, adaptive=True, tsh=tsh)
+    return _loop(model, model.plant.B, adaptive=True, tsh=tsh, modification=modification)
 
 
 def fixed_allocation_loop(model: TransportModel) -> ClosedLoop:
@@ -81,10 +93,13 @@ def parse(top: Table, pt: Table, name: str, description: str) -> Scenario:
         ctl = Table(top.get("controller", {}, kind=dict), "controller")
         kind = ctl.get("kind", "adaptive", kind=str)
         tsh = ctl.get("tsh", True, kind=bool)
+        mod = read_modification(ctl, model.plant.m)
         ctl.done()
         if kind not in CONTROLLERS:
             raise ScenarioError(f"key 'controller.kind' = {kind!r}; use one of {', '.join(CONTROLLERS)}")
-        loop = adaptive_loop(model, tsh=tsh) if kind == "adaptive" else CONTROLLERS[kind](model)
+        if mod.kind != "none" and kind != "adaptive":
+            raise ScenarioError(f"key 'controller.modification' applies to kind = 'adaptive', not {kind!r}")
+        loop = adaptive_loop(model, tsh=tsh, modification=mod) if kind == "adaptive" else CONTROLLERS[kind](model)
         return model, loop, nominal_loop(model)
 
     model, loop, nominal = built_once(top, pt, ("reference", "nominal", "adaptive", "controller"), build)
