@@ -25,6 +25,7 @@ CHAPTERS = {
     "chapter6": "vadapt.experiments.rate_limits",
     "beyond": "vadapt.experiments.beyond",
     "margins": "vadapt.experiments.margins",
+    "modifications": "vadapt.experiments.modifications",
 }
 
 

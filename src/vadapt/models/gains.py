@@ -108,10 +108,11 @@ class Modification:
     """A robustness modification of the adaptive law (module docstring; docs/modifications.md).
 
     Build with :func:`modification`. ``kind = "none"`` is the law of the thesis. ``sigma``
-    (sigma-modification) and ``mu`` (e-modification) are leakage rates (dimensionless: they scale
-    the adaptation rates); ``theta_max`` (m, gain units) bounds the norm of each row of ``Theta``
-    on its adapted entries, ``lambda_max`` (dimensionless; ``inf``: no projection) the norm of
-    ``lambda_hat``; ``tolerance`` is the projection's ``epsilon``: the operator acts in the band
+    (sigma-modification, dimensionless) and ``mu`` (e-modification, 1/state units: ``mu ||e_u||``
+    is dimensionless) are leakage rates that scale the adaptation rates; ``theta_max`` (m, gain
+    units) bounds the norm of each row of ``Theta`` on its adapted entries, ``lambda_max``
+    (dimensionless; ``inf``: no projection) the norm of ``lambda_hat``; ``tolerance`` is the
+    projection's ``epsilon``: the operator acts in the band
     ``theta_max / sqrt(1 + epsilon) < ||theta|| <= theta_max``; ``e0`` is the dead zone's width
     on ``sqrt(e_u^T P e_u)`` (state units).
     """
