@@ -57,3 +57,8 @@ class OutputPathError(VadaptError, ValueError):
 
 class VerdictError(VadaptError):
     """An analysis whose result would be meaningless (a diverged simulation, no converged estimate)."""
+
+
+class RejectedFlightError(VadaptError, RuntimeError):
+    """A scenario that cannot be flown as written: a flight condition that does not trim, or a flight
+    the simulator stops. A campaign records it as a row with its reason and failing verdicts."""

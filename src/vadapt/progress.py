@@ -30,6 +30,17 @@ def enable(on: bool = True) -> None:
     _ENABLED = on
 
 
+@contextmanager
+def silenced() -> Iterator[None]:
+    """No reports inside (a campaign's flights: the campaign reports its own progress)."""
+    global _ENABLED
+    was, _ENABLED = _ENABLED, False
+    try:
+        yield
+    finally:
+        _ENABLED = was
+
+
 def _interval() -> float:
     try:
         return max(0.0, float(os.environ.get("VADAPT_PROGRESS_INTERVAL_S", "10")))

@@ -14,7 +14,9 @@ scenario per call. The adaptive baselines get the loosest tolerance (a ladder of
 whose deviation is no larger than vadapt's at ``dt`` = 2 ms. Timings are medians over
 interleaved rounds in this process; ratios are against python-control (whole machine) and, per
 core, against each baseline. The campaign rows (:mod:`vadapt.benchmark.campaign`) give
-scenarios per second of a whole campaign, kernel only and end to end.
+scenarios per second of a whole campaign, kernel only and end to end; the JSBSim rows
+(:mod:`vadapt.benchmark.jsbsim`) bare JSBSim stepping against vadapt's closed loop on the B747, and
+JSBSim campaigns in flights per second.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from vadapt.benchmark import baselines
+from vadapt.benchmark import jsbsim as jsbsim_bench
 from vadapt.codegen import vector_target
 from vadapt.control.commands import Doublets, Schedule
 from vadapt.plants.failures import ParameterChange, failure_event, lock_at_fraction
@@ -322,6 +325,7 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
             for name in ("python-control", "python-control-numpy", "numba-plain", "scipy")
         }
     results += campaign_rows(rounds=1 if quick else 3, samples=40 if quick else 200)
+    results += jsbsim_bench.rows(quick=quick)
     extra = {
         "law_evaluation_us": law_latency_us(loop),
         "second_simulate_wall_s": startup_seconds(),
@@ -423,7 +427,7 @@ def print_table(res: dict) -> None:
                 "x numba-plain per core", "max deviation", "settings"):  # fmt: skip
         table.add_column(col)
     for r in res["results"]:
-        if r["method"].startswith("campaign"):
+        if r["method"].startswith(("campaign", "jsbsim")):
             continue
         s = r["seconds_per_scenario"]
         table.add_row(r["method"], str(r["threads"]), str(r["batch"]), f"{s['median'] * 1e3:.3f} ms",
@@ -444,6 +448,8 @@ def print_table(res: dict) -> None:
                 f"{r['method']}: {rate['end_to_end']:.0f} scenarios/s end to end, {rate['kernel']:.0f} "
                 f"scenarios/s kernel only{extra} ({r['settings']})"
             )
+    for line in jsbsim_bench.lines(res["results"]):
+        con.print(line)
     one = res["single_scenario"]
     con.print(
         f"second simulate of a new single scenario ({one['horizon_s']:g} s): {one['single_s'] * 1e3:.2f} ms; "

@@ -36,6 +36,9 @@ def run(
     scheduler: Annotated[
         str | None, typer.Option("--scheduler", help="Dask scheduler, tcp://HOST:PORT (default: run locally).")
     ] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", min=1, help="Local processes for JSBSim flights (default: all cores).")
+    ] = None,
 ) -> None:
     """Run a campaign into a results folder; rerun the same command to resume after a kill."""
     from vadapt.campaign.execute import run_campaign
@@ -49,7 +52,8 @@ def run(
         store = ResultStore.create(out, camp, command, notify)
         start = time.perf_counter()
         with progress(f"campaign {camp.name}", total=camp.size, unit="scenarios") as bar:
-            summary = run_campaign(camp, store, scheduler=scheduler, notify=notify, progress=bar.update)
+            summary = run_campaign(camp, store, scheduler=scheduler, notify=notify, progress=bar.update,
+                                   workers=workers)  # fmt: skip
         df = store.read()
     except VadaptError as exc:
         _fail(exc)

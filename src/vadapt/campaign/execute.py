@@ -16,9 +16,11 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
 import threading
+import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -27,9 +29,10 @@ import pyarrow as pa
 
 from vadapt.campaign import CampaignError
 from vadapt.campaign.space import Campaign
-from vadapt.campaign.specs import Trace, traces
+from vadapt.campaign.specs import Evaluation, Trace, traces
 from vadapt.campaign.store import Notify, ResultStore, worst_rows
-from vadapt.errors import VadaptError
+from vadapt.errors import RejectedFlightError, VadaptError
+from vadapt.progress import silenced
 from vadapt.sim.simulate import simulate
 
 Progress = Callable[[int], None]
@@ -47,8 +50,20 @@ METRICS = {
 }
 
 
-def simulate_params(campaign: Campaign, params: Sequence[dict[str, Any]], names: Sequence[str]) -> list[Trace]:
-    """Simulate the scenarios of ``params`` (batched), sampled every ``campaign.sample_dt`` s."""
+@dataclass(frozen=True)
+class Rejected:
+    """A scenario that could not be flown (:class:`~vadapt.errors.RejectedFlightError`): its reason."""
+
+    reason: str
+
+
+def simulate_params(campaign: Campaign, params: Sequence[dict[str, Any]],
+                    names: Sequence[str]) -> list[Trace | Rejected]:  # fmt: skip
+    """Simulate the scenarios of ``params`` (batched), sampled every ``campaign.sample_dt`` s.
+
+    JSBSim scenarios fly one after the other in this process (:func:`fly`)."""
+    if not campaign.batched:
+        return [fly(campaign, p, n) for p, n in zip(params, names, strict=True)]
     scenarios = [campaign.scenario(p, name=n) for p, n in zip(params, names, strict=True)]
     groups: dict[tuple, list[int]] = {}
     for i, sc in enumerate(scenarios):
@@ -68,22 +83,43 @@ def simulate_params(campaign: Campaign, params: Sequence[dict[str, Any]], names:
     return out
 
 
+def fly(campaign: Campaign, params: dict[str, Any], name: str) -> Trace | Rejected:
+    """One JSBSim scenario flown and sampled every ``campaign.sample_dt`` s, or why it was not: a
+    flight condition that does not trim, a flight JSBSim stops (:class:`Rejected`)."""
+    try:
+        sc = campaign.scenario(params, name=name)
+        with silenced():
+            ds = replace(sc, save_every=max(1, round(campaign.sample_dt / sc.dt))).run()
+    except RejectedFlightError as exc:
+        return Rejected(_first_line(exc))
+    return traces(ds, [sc])[0]
+
+
 def evaluate(campaign: Campaign, params: Sequence[dict[str, Any]], first: int = 0) -> dict[str, np.ndarray]:
     """Result columns for scenarios ``first, first + 1, ...`` with parameters ``params``.
 
     Columns: ``scenario``; ``param.<key>`` per dimension; metrics ``diverged``,
     ``t_diverged_s``, ``t_fail_s``, ``error_rms``, ``error_max``, ``error_final`` (state units),
     ``saturated_fraction`` (-); per spec ``robustness.<name>``, ``pass.<name>``, ``detail.<name>``.
+    A JSBSim campaign adds ``rejected``: why a scenario was not flown (``""`` when it was); such a
+    row has NaN metrics and fails every spec (robustness NaN, the reason in its detail).
     """
     index = np.arange(first, first + len(params), dtype=np.int64)
     runs = simulate_params(campaign, params, [f"scenario {i}" for i in index])
+    flown = [i for i, t in enumerate(runs) if isinstance(t, Trace)]
     cols: dict[str, np.ndarray] = {"scenario": index}
     for d in campaign.dimensions:
         cols[f"param.{d.key}"] = np.array([p[d.key] for p in params], dtype=d.dtype)
     for col, attr in METRICS.items():
-        cols[col] = np.array([getattr(t, attr) for t in runs])
+        empty = False if attr == "diverged" else np.nan
+        cols[col] = np.array([getattr(t, attr) if isinstance(t, Trace) else empty for t in runs])
+    if not campaign.batched:
+        cols["rejected"] = np.array([t.reason if isinstance(t, Rejected) else "" for t in runs], dtype=object)
     for spec in campaign.specs:
-        evals = spec.evaluate_many(runs)
+        evals: list[Evaluation] = [Evaluation(math.nan, t.reason) if isinstance(t, Rejected) else None
+                                   for t in runs]  # type: ignore[misc]  # fmt: skip
+        for i, e in zip(flown, spec.evaluate_many([runs[i] for i in flown]) if flown else [], strict=True):
+            evals[i] = e
         rob = np.array([e.robustness for e in evals], dtype=float)
         cols[f"robustness.{spec.name}"] = rob
         cols[f"pass.{spec.name}"] = rob > 0
@@ -120,8 +156,14 @@ class RunSummary:
 
 
 def run_campaign(campaign: Campaign, store: ResultStore, *, scheduler: str | None = None,
-                 progress: Progress | None = None, notify: Notify | None = None) -> RunSummary:  # fmt: skip
+                 progress: Progress | None = None, notify: Notify | None = None,
+                 workers: int | None = None) -> RunSummary:  # fmt: skip
     """Run every chunk not yet in ``store``: locally, or on the Dask scheduler at ``scheduler``.
+
+    Locally, a JSBSim campaign flies its chunks in ``workers`` processes (default
+    :func:`local_workers`, all the cores this process may use; JSBSim is not thread-safe, so
+    one process per core, each keeping one trimmed aircraft per flight condition); a linear
+    campaign runs in this process, the batched simulator spreading each batch over the cores.
 
     Holds the store's lock throughout; first checks the chunks already there (a damaged one is
     deleted and recomputed, ``notify`` says so). ``progress(n)`` is called with the number of
@@ -138,7 +180,9 @@ def run_campaign(campaign: Campaign, store: ResultStore, *, scheduler: str | Non
         done = resumed
         progress = progress or (lambda n: None)
         progress(done)
-        for chunk, table in _local(campaign, todo) if address is None else _dask(campaign, todo, address):
+        chunks = _local(campaign, todo, workers or local_workers()) if address is None else \
+            _dask(campaign, todo, address)  # fmt: skip
+        for chunk, table in chunks:
             store.write(chunk, table)
             done += table.num_rows
             progress(done)
@@ -168,7 +212,10 @@ def worst_histories(campaign: Campaign, df: pd.DataFrame, per_spec: int = HISTOR
     picks = sorted({int(df.scenario[i]) for spec in campaign.specs for i in worst_rows(df, spec.name, per_spec)})
     runs = simulate_params(campaign, [campaign.parameters[s] for s in picks], [f"scenario {s}" for s in picks])
     frames = [pd.DataFrame({"scenario": np.full(t.time.size, s, dtype=np.int64), "time_s": t.time} | t.signals)
-              for s, t in zip(picks, runs, strict=True)]  # fmt: skip
+              for s, t in zip(picks, runs, strict=True) if isinstance(t, Trace)]  # fmt: skip
+    if not frames:  # every pick was rejected: an empty table with the columns
+        frames = [pd.DataFrame({"scenario": np.zeros(0, dtype=np.int64), "time_s": np.zeros(0)}
+                               | {k: np.zeros(0) for k in campaign.signals})]  # fmt: skip
     return pa.Table.from_pandas(pd.concat(frames, ignore_index=True), preserve_index=False)
 
 
@@ -176,9 +223,46 @@ def _rows(campaign: Campaign, chunk: int) -> int:
     return min(campaign.chunk, campaign.size - chunk * campaign.chunk)
 
 
-def _local(campaign: Campaign, todo: Sequence[int]):
-    for chunk in todo:
-        yield chunk, run_chunk(campaign, chunk)
+def local_workers() -> int:
+    """The cores this process may run on (its CPU affinity): local JSBSim worker processes."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def _local(campaign: Campaign, todo: Sequence[int], workers: int):
+    if campaign.batched or workers <= 1 or len(todo) <= 1:
+        for chunk in todo:
+            yield chunk, run_chunk(campaign, chunk)
+        return
+    yield from _processes(campaign, todo, min(workers, len(todo)))
+
+
+def _processes(campaign: Campaign, todo: Sequence[int], workers: int):
+    """Chunks computed in ``workers`` new processes, as they finish (each result written here)."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    context = multiprocessing.get_context("spawn")  # no inherited threads or JSBSim objects
+    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_watch_parent, initargs=(os.getpid(),))
+    try:
+        futures = {pool.submit(run_chunk, campaign, c): c for c in todo}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in sorted(done, key=futures.get):
+                yield futures[future], future.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _watch_parent(parent: int) -> None:
+    """In a worker process: exit once the campaign's process is gone (killed), as its results would be."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
 def _dask(campaign: Campaign, todo: Sequence[int], scheduler: str):

@@ -30,12 +30,13 @@ import numpy as np
 
 from vadapt.campaign import CampaignError, Table
 from vadapt.campaign.specs import Spec, parse_specs, signal_names, signal_units
-from vadapt.errors import VadaptError
+from vadapt.errors import RejectedFlightError, VadaptError
 from vadapt.limits import Limits, check, current
 from vadapt.scenario import Scenario, parse_scenario
 from vadapt.toml_table import check_depth, read_toml
 
 CROSSED = ("grid", "values", "seeds")
+JSBSIM_CHUNK = 4  # default flights per chunk of a JSBSim campaign (each ~0.1 s: progress, balance)
 RANDOM = ("uniform", "normal")
 # memory per scenario while a campaign runs and is read back (parameter dict, result row, details)
 BYTES_PER_SCENARIO, BYTES_PER_DIMENSION, BYTES_PER_SPEC = 300, 150, 200
@@ -203,6 +204,7 @@ class Campaign:
     specs: tuple[Spec, ...]
     source: dict
     limits: Limits = field(default_factory=current)  # travels with the campaign to Dask workers
+    batched: bool = True  # linear scenarios (the batched simulator); False: JSBSim flights
 
     @property
     def size(self) -> int:
@@ -251,6 +253,8 @@ class Campaign:
         """The validated :class:`Scenario` for ``params``."""
         try:
             return parse_scenario(self.scenario_data(params), name=name, limits=self.limits)
+        except RejectedFlightError:
+            raise  # a result of the campaign (a row with its reason), not an error of the file
         except VadaptError as exc:
             shown = ", ".join(f"{k} = {v!r}" for k, v in params.items())
             raise CampaignError(f"{name} ({shown}): {exc}") from None
@@ -264,14 +268,22 @@ class Campaign:
         return hashlib.sha256(text.encode()).hexdigest()
 
     @cached_property
+    def _first(self) -> Scenario:
+        """Scenario 0, or the base scenario where scenario 0 cannot be flown (a condition that does not trim)."""
+        try:
+            return self.scenario(self.parameters[0])
+        except RejectedFlightError:
+            return parse_scenario(copy.deepcopy(self.base), name="base scenario", limits=self.limits)
+
+    @cached_property
     def signals(self) -> list[str]:
         """Signal names available to the specs."""
-        return signal_names(self.scenario(self.parameters[0]))
+        return signal_names(self._first)
 
     @cached_property
     def signal_units(self) -> dict[str, str]:
         """The unit of each signal (from the base scenario's plant and reference model)."""
-        return signal_units(self.scenario(self.parameters[0]))
+        return signal_units(self._first)
 
     def units(self, spec: Spec) -> str:
         """The unit of ``spec``'s robustness in this campaign."""
@@ -289,10 +301,6 @@ def parse_campaign(data: dict, base: dict) -> Campaign:
     top.require("scenario", kind=str)
     seed = top.integer("seed", 0, minimum=0)
     samples = top.integer("samples", 1, minimum=1)
-    run = Table(top.get("run", {}, kind=dict), "run")
-    chunk = run.integer("chunk", 64, minimum=1)
-    sample_dt = run.number("sample_dt", 0.05, positive=True)
-    run.done()
     fixed = Table(top.get("set", {}, kind=dict), "set")
     base = copy.deepcopy(base)
     for key in fixed.data:
@@ -302,11 +310,10 @@ def parse_campaign(data: dict, base: dict) -> Campaign:
         parsed = parse_scenario(copy.deepcopy(base), name="base scenario", limits=limits)
     except VadaptError as exc:
         raise CampaignError(f"key 'scenario' (with [set] applied): {exc}") from None
-    if not parsed.batched:
-        raise CampaignError(
-            "key 'scenario': campaigns run linear scenarios through the batched simulator; "
-            "a [plant] kind = 'jsbsim' scenario can only be simulated one at a time"
-        )
+    run = Table(top.get("run", {}, kind=dict), "run")
+    chunk = run.integer("chunk", 64 if parsed.batched else JSBSIM_CHUNK, minimum=1)
+    sample_dt = run.number("sample_dt", 0.05, positive=True)
+    run.done()
     space = Table(top.get("space", {}, kind=dict), "space")
     if not space.data:
         raise CampaignError(
@@ -317,7 +324,7 @@ def parse_campaign(data: dict, base: dict) -> Campaign:
     space.done()
     if samples > 1 and not any(d.random for d in dims):
         raise CampaignError(f"key 'samples' = {samples} needs a uniform or normal dimension to draw from")
-    probe = Campaign(name, description, base, dims, samples, seed, chunk, sample_dt, (), data, limits)
+    probe = Campaign(name, description, base, dims, samples, seed, chunk, sample_dt, (), data, limits, parsed.batched)
     n_specs = len(top.data.get("specs", {})) if isinstance(top.data.get("specs"), dict) else 0
     per = BYTES_PER_SCENARIO + BYTES_PER_DIMENSION * len(dims) + BYTES_PER_SPEC * n_specs
     check(f"keys 'samples' x 'space' ({probe.size:.4g} scenarios)", probe.size * per / 1e9, "max_memory_gb", "GB",
@@ -326,7 +333,8 @@ def parse_campaign(data: dict, base: dict) -> Campaign:
         _check_dimension(probe, dim)
     specs = parse_specs(top.get("specs", None, kind=dict), probe.signals)
     top.done()
-    return Campaign(name, description, base, dims, samples, seed, chunk, sample_dt, specs, data, limits)
+    return Campaign(name, description, base, dims, samples, seed, chunk, sample_dt, specs, data, limits,
+                    parsed.batched)  # fmt: skip
 
 
 def _check_dimension(probe: Campaign, dim: Dimension) -> None:
@@ -340,6 +348,8 @@ def _check_dimension(probe: Campaign, dim: Dimension) -> None:
             parse_scenario(data, name="scenario", limits=probe.limits)
         except CampaignError:
             raise
+        except RejectedFlightError:  # a condition that does not trim: a row with its reason, not a bad file
+            continue
         except VadaptError as exc:
             raise CampaignError(f"key '{where}' = {value!r}: {exc}") from None
 

@@ -403,6 +403,11 @@ class JSBSimEffectorPlant(JSBSimPlant):
         self._model = self.identify()
         return trim
 
+    def restore_trim(self) -> None:
+        """:meth:`JSBSimPlant.restore_trim`, with no effector failure scheduled."""
+        super().restore_trim()
+        self._scheduled = []
+
     def _trimmed_state(self) -> Array:
         if self._trim_state is None:
             raise TrimError("the aircraft is not trimmed; call trim(mach, altitude_m) first")

@@ -49,7 +49,7 @@ from pathlib import Path
 import jsbsim
 import numpy as np
 
-from vadapt.errors import VadaptError
+from vadapt.errors import RejectedFlightError, VadaptError
 from vadapt.models.validation import Array
 from vadapt.plants.short_period import ShortPeriodDerivatives, ShortPeriodUncertainty
 
@@ -61,8 +61,8 @@ class JSBSimModelError(VadaptError, ValueError):
     """An aircraft JSBSim cannot load, or whose definition has no elevator output to route."""
 
 
-class TrimError(VadaptError, RuntimeError):
-    """JSBSim could not trim the aircraft at the requested flight condition."""
+class TrimError(RejectedFlightError):
+    """JSBSim could not trim the aircraft at the requested flight condition (or it is not trimmed yet)."""
 
 
 class _QuietLogger(jsbsim.FGLogger):
@@ -143,6 +143,13 @@ _MOMENT = """<root>
     <direction><x>0</x><y>1</y><z>0</z></direction>
   </moment>
 </root>"""
+
+
+def _writable(fdm: jsbsim.FGFDMExec) -> list[str]:
+    """The writable properties of ``fdm`` outside ``ic/`` and ``simulation/`` (the state a reset clears)."""
+    lines = fdm.query_property_catalog("").splitlines()
+    names = [line.rsplit(" ", 1)[0] for line in lines if line.endswith("(RW)")]
+    return [n for n in names if not n.startswith(("ic/", "simulation/"))]
 
 
 def _elevator_component(fcs: ET.Element) -> tuple[ET.Element, ET.Element, ET.Element]:
@@ -254,6 +261,7 @@ class JSBSimPlant:
         self._identified: Linearisation | None = None
         self._pitch_row: ShortPeriodDerivatives | None = None
         self._failure: tuple[float, ShortPeriodUncertainty] | None = None
+        self._saved: dict[str, float] = {}
 
     def _extend_definition(self, top: ET.Element) -> None:
         """Further edits of the generated definition (none here; see :mod:`vadapt.plants.jsbsim_effectors`)."""
@@ -304,7 +312,30 @@ class JSBSimPlant:
         fdm["vadapt/elevator-trim-rad"] = self._trim.elevator_rad
         self._identified = self.linearise()
         self._pitch_row = self._identified.short_period
+        self._saved = {name: fdm[name] for name in _writable(fdm)}
         return self._trim
+
+    def restore_trim(self) -> None:
+        """Put the aircraft back at its trimmed state, time 0, healthy, for another flight.
+
+        ``reset_to_initial_conditions``, then every writable property (outside ``ic/`` and
+        ``simulation/``) as :meth:`trim` left it (the flight controls' trim, throttles, the vadapt
+        channels and failure properties), the engines running at their steady state, and
+        ``run_ic``. The state this gives does not depend on what was flown before (bit for bit; it
+        differs from the state right after :meth:`trim` by about 1e-9 rad, so fly every flight
+        from it). 0.7 ms on the B747, against 12-14 ms for a new FDM and 8 ms for a trim.
+        """
+        if self._trim is None:
+            raise TrimError("the aircraft is not trimmed; call trim(mach, altitude_m) first")
+        fdm = self.fdm
+        fdm.reset_to_initial_conditions(0)
+        for name, value in self._saved.items():
+            fdm[name] = value
+        fdm.get_propulsion().init_running(-1)
+        fdm.run_ic()
+        fdm.get_propulsion().get_steady_state()
+        fdm.run_ic()
+        self._failure = None
 
     @property
     def trim_point(self) -> TrimPoint:

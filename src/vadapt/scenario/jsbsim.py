@@ -22,6 +22,7 @@ is not in (3.1)).
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -30,7 +31,7 @@ import xarray as xr
 from vadapt.errors import FailureError, ScenarioError
 from vadapt.plants.failures import ParameterChange
 from vadapt.plants.jsbsim_effectors import EffectorFailure, JSBSimEffectorPlant
-from vadapt.plants.jsbsim_plant import JSBSimPlant
+from vadapt.plants.jsbsim_plant import JSBSimPlant, TrimError
 from vadapt.plants.short_period import (
     ShortPeriodDerivatives,
     ShortPeriodUncertainty,
@@ -48,12 +49,37 @@ _ELEVATOR = ("delta", "elevator")  # the (3.1) channel's names
 EffectorEvents = tuple[tuple[float, EffectorFailure], ...]
 
 
+_TRIMMED: dict[tuple, JSBSimPlant | TrimError] = {}  # trimmed(): one aircraft per flight condition and process
+_MAX_TRIMMED = 16
+# JSBSim is not thread-safe: every use of the shared aircraft (trim, flight) holds this lock
+LOCK = threading.RLock()
+
+
 def trimmed(aircraft: str, mach: float, altitude_m: float, *, effectors: bool = False) -> JSBSimPlant:
-    """A fresh ``aircraft`` trimmed (and identified) at ``mach``, ``altitude_m`` (m); with
-    ``effectors``, a :class:`JSBSimEffectorPlant` (every effector driven and failable)."""
-    plant = JSBSimEffectorPlant(aircraft) if effectors else JSBSimPlant(aircraft)
-    plant.trim(mach, altitude_m)
-    return plant
+    """``aircraft`` trimmed (and identified) at ``mach``, ``altitude_m`` (m); with ``effectors``, a
+    :class:`JSBSimEffectorPlant` (every effector driven and failable).
+
+    Trimmed once per flight condition and process, then shared: each flight starts with
+    :meth:`~vadapt.plants.jsbsim_plant.JSBSimPlant.restore_trim` (0.7 ms instead of a new aircraft
+    and a trim, 20 ms), which gives the same state whatever was flown before, so a flight's result
+    does not depend on the process or the flights before it. A condition that does not trim raises
+    :class:`~vadapt.plants.jsbsim_plant.TrimError` (remembered too). Hold :data:`LOCK` while using it.
+    """
+    key = (aircraft, float(mach), float(altitude_m), bool(effectors))
+    with LOCK:
+        if key not in _TRIMMED:
+            plant = JSBSimEffectorPlant(aircraft) if effectors else JSBSimPlant(aircraft)
+            try:
+                plant.trim(mach, altitude_m)
+            except TrimError as exc:
+                plant = exc
+            if len(_TRIMMED) >= _MAX_TRIMMED:
+                _TRIMMED.pop(next(iter(_TRIMMED)))
+            _TRIMMED[key] = plant
+        found = _TRIMMED[key]
+    if isinstance(found, TrimError):
+        raise TrimError(str(found))
+    return found
 
 
 @dataclass(frozen=True)
@@ -69,9 +95,11 @@ class Flight:
     def __call__(self, sc: Scenario, *, baseline: bool = False, save: Save = "full") -> xr.Dataset:
         """Fly ``sc``'s law (its baseline's with ``baseline``) on a freshly trimmed aircraft."""
         loop = sc.baseline if baseline else sc.loop
-        plant = trimmed(self.aircraft, self.mach, self.altitude_m, effectors=bool(self.effector_failures))
-        return run_jsbsim(plant, loop, sc.command, sc.t_final, self.failure, self.effector_failures, save=save,
-                          divergence_bound=sc.divergence_bound)  # fmt: skip
+        with LOCK:
+            plant = trimmed(self.aircraft, self.mach, self.altitude_m, effectors=bool(self.effector_failures))
+            plant.restore_trim()
+            return run_jsbsim(plant, loop, sc.command, sc.t_final, self.failure, self.effector_failures, save=save,
+                              save_every=sc.save_every, divergence_bound=sc.divergence_bound)  # fmt: skip
 
 
 def _needs_effectors(top: Table) -> bool:

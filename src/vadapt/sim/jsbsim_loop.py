@@ -147,7 +147,7 @@ class _Compiled:
     buf_size: int
 
 
-_CFG = ("dt", "t_metric", "delay", "last", "alpha_trim", "alpha_bound", "x2_bound")
+_CFG = ("dt", "t_metric", "delay", "last", "alpha_trim", "alpha_bound", "x2_bound", "every")
 _MEMO: dict[str, _Compiled] = {}
 
 
@@ -158,8 +158,9 @@ def _compiled(loop: ClosedLoop, w: Wiring, reads: tuple[str, ...]) -> _Compiled:
     ``io[:n_raw]`` holds the properties just read (``reads``); the step forms the plant state
     (measured, minus trim; integrators by the trapezoid rule), puts the command ``rr[k]`` and the
     metrics switch in the lane inputs of ``buf`` (:func:`~vadapt.sim.kernel.lane_rows`), saves the
-    sample in ``trace[k]`` (state, ``u``, ``u_c``, the reads), steps the law by the one generated RK4
-    step (:func:`~vadapt.sim.kernel.step_source` for one lane, plant term zero: zero-order hold),
+    sample in ``trace[k // every]`` every ``every`` steps (state, ``u``, ``u_c``, the reads), steps
+    the law by the one generated RK4 step (:func:`~vadapt.sim.kernel.step_source` for one lane,
+    plant term zero: zero-order hold),
     passes ``u`` through the delay line ``ring`` and the input gain into ``io[n_raw:n_raw + m]``, and
     sets ``io[n_raw + m]`` to 1 on a departure. The step's metric rows in ``buf`` sum the metrics
     as the linear simulator's do.
@@ -203,12 +204,14 @@ def _compiled(loop: ClosedLoop, w: Wiring, reads: tuple[str, ...]) -> _Compiled:
     body.append(f"ok = np.isfinite({' + '.join(f'x_{j}' for j in range(n))})")
     body += [f"buf[{R + rows['r'] + c}] = rr[k, {c}]" for c in range(l)]
     body.append(f"buf[{R + rows['on']}] = 1.0 if ok and k * dt >= {C['t_metric']} - 1e-9 else 0.0")
-    body += ["row = min(k, trace.shape[0] - 1)", f"for i in range({N}):", "    trace[row, i] = buf[i]"]
+    every = f"int({C['every']})"
+    body += [f"saving = k % {every} == 0", f"row = min(k // {every}, trace.shape[0] - 1)", "if saving:",
+             f"    for i in range({N}):", "        trace[row, i] = buf[i]"]  # fmt: skip
     body.append(f"step(buf, par, 0.0 if k >= {C['last']} else dt)")
     body += [f"u_{i} = buf[{N + rep['u'] + i}]" for i in range(m)]
-    body += [f"trace[row, {N + i}] = u_{i}" for i in range(m)]
-    body += [f"trace[row, {N + m + i}] = buf[{N + rep['uc'] + i}]" for i in range(m)]
-    body += [f"for i in range({len(reads)}):", f"    trace[row, {N + 2 * m} + i] = io[i]"]
+    body += ["if saving:"] + [f"    trace[row, {N + i}] = u_{i}" for i in range(m)]
+    body += [f"    trace[row, {N + m + i}] = buf[{N + rep['uc'] + i}]" for i in range(m)]
+    body += [f"    for i in range({len(reads)}):", f"        trace[row, {N + 2 * m} + i] = io[i]"]
     # the delay line (whole steps, at rest before t = tau) and the input gain
     a = len(reads)
     body += [f"delay = int({C['delay']})", "if delay > 0:", "    s = k % delay"]
@@ -258,6 +261,7 @@ def run_jsbsim(
     input_delay_s: float = 0.0,
     input_gain: ArrayLike = 1.0,
     save: Save = "full",
+    save_every: int = 1,
     divergence_bound: float = 1e3,
     show_progress: bool = True,
 ) -> xr.Dataset:
@@ -285,7 +289,9 @@ def run_jsbsim(
     input_gain : float or array, optional
         Gain on the plant input, one or one per input.
     save : {"full", "metrics"}, optional
-        Every step's sample, or the metrics only (no time dimension).
+        The samples (every ``save_every``-th step), or the metrics only (no time dimension).
+    save_every : int, optional
+        Steps between saved samples (the metrics count every step).
     divergence_bound : float, optional
         ``|x|`` beyond which a run counts as diverged (as for linear plants).
     show_progress : bool, optional
@@ -294,7 +300,7 @@ def run_jsbsim(
     Returns
     -------
     xarray.Dataset
-        As :func:`vadapt.sim.simulate.simulate`'s (one scenario, every step saved), plus
+        As :func:`vadapt.sim.simulate.simulate`'s (one scenario), plus
         ``airspeed`` (m/s), ``pitch`` (rad), ``altitude`` (m), ``elevator`` (surface position, rad),
         and on a :class:`JSBSimEffectorPlant` ``actuator_position`` (each effector's position,
         absolute: rad, throttle 0-1 for the engines). A failure is applied at the first step
@@ -350,8 +356,11 @@ def run_jsbsim(
         at_start = start[prop] * factor if where == "start" else 0.0
         par[comp.offsets + j] = zero[model.state_names[j]] if where == "trim" else at_start
     par[comp.gain : comp.gain + lay.m] = gain
+    every = int(save_every)
+    if every < 1:
+        raise ModelError(f"save_every = {save_every} must be a whole number of steps >= 1")
     cfg = dict(dt=dt, t_metric=t_metric, delay=delay, last=steps, alpha_trim=trim.alpha_rad,
-               alpha_bound=DIVERGENCE_RAD, x2_bound=divergence_bound**2)  # fmt: skip
+               alpha_bound=DIVERGENCE_RAD, x2_bound=divergence_bound**2, every=every)  # fmt: skip
     par[comp.cfg : comp.cfg + len(_CFG)] = [cfg[k] for k in _CFG]
     buf = np.zeros(comp.buf_size)
     buf[lay.controller] = loop.law.initial_state()
@@ -360,10 +369,11 @@ def run_jsbsim(
     schedule = command.to_schedule(steps * dt, lay.l)
     time = np.arange(steps + 1) * dt
     rr = np.ascontiguousarray(schedule(np.minimum(time + 0.5 * dt, steps * dt)).reshape(steps + 1, lay.l))
-    trace = np.full((steps + 1 if full else 1, comp.width), np.nan)
+    n_save = steps // every + 1 if full else 0
+    trace = np.full((max(n_save, 1), comp.width), np.nan)
     used = nodes if full else nodes[: len(needed)]
     k_stop, diverged = _fly(plant, comp, w, used, buf, par, io, ring, rr, trace, due, steps, show_progress)
-    out = allocate(1, steps + 1 if full else 0, lay)
+    out = allocate(1, n_save, lay)
     rep = comp.reports
     out["metrics"][0, ERR_SQ_SUM] = buf[rep["sq"]]
     out["metrics"][0, ERR_MAX] = np.sqrt(buf[rep["max"]])
@@ -374,9 +384,9 @@ def run_jsbsim(
         out["t_div"][0] = time[k_stop]
     N, m = lay.size, lay.m
     if full:
-        trace[k_stop + 1 :] = np.nan
+        trace[k_stop // every + 1 :] = np.nan
         out["Y"][0], out["U"][0], out["UC"][0] = trace[:, :N], trace[:, N : N + m], trace[:, N + m : N + 2 * m]
-    ds = trajectory_dataset(loop, out, [schedule], [events], np.array([t_metric]), dt, steps)
+    ds = trajectory_dataset(loop, out, [schedule], [events], np.array([t_metric]), dt, steps, every)
     if full:
         raw = trace[:, N + 2 * m :]
         for name, prop, factor, unit in _EXTRAS:

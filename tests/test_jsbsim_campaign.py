@@ -1,0 +1,176 @@
+"""JSBSim campaigns on the real B747: worker processes, a real Dask scheduler, resume after SIGKILL, and a
+flight condition that does not trim recorded as a row with its reason."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import psutil
+import pyarrow.parquet as pq
+import pytest
+
+from vadapt.campaign.execute import run_campaign
+from vadapt.campaign.space import load_campaign
+from vadapt.campaign.store import ResultStore
+from vadapt.scenario import example
+
+pytestmark = pytest.mark.filterwarnings("ignore:typing.io is deprecated:DeprecationWarning")
+# 4 failure times x 2 severities x 3 Mach numbers: 16 flights, and 8 rows at Mach 0.05, which does not trim
+CAMPAIGN = f"""
+name = "B747 test campaign"
+scenario = "{example("b747_severe")}"
+
+[set]
+"simulation.t_final" = 15.0
+
+[space]
+"failures.0.time" = {{ grid = [2.0, 4.0, 6.0, 8.0] }}
+"failures.0.lambda_delta" = {{ grid = [0.5, 0.8] }}
+"plant.mach" = {{ grid = [0.3, 0.35, 0.05] }}
+
+[specs.peak]
+kind = "peak_error"
+bound = 0.05
+
+[specs.divergence]
+kind = "divergence"
+
+[run]
+chunk = 1
+"""
+N_ROWS, N_FLOWN = 24, 16
+
+
+@pytest.fixture(scope="module")
+def campaign_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("b747") / "campaign.toml"
+    path.write_text(CAMPAIGN)
+    return path
+
+
+@pytest.fixture(scope="module")
+def serial_store(campaign_file, tmp_path_factory) -> ResultStore:
+    """The campaign computed in this process (one worker)."""
+    camp = load_campaign(campaign_file)
+    store = ResultStore.create(tmp_path_factory.mktemp("serial") / "results", camp, ["test"])
+    summary = run_campaign(camp, store, workers=1)
+    assert (summary.scenarios, summary.computed) == (N_ROWS, N_ROWS)
+    return store
+
+
+@pytest.fixture(scope="module")
+def serial(serial_store) -> pd.DataFrame:
+    return serial_store.read()
+
+
+def test_untrimmable_condition_is_a_failing_row_with_its_reason(serial) -> None:
+    df = serial
+    rejected = df[df["param.plant.mach"] == 0.05]
+    flown = df[df["param.plant.mach"] != 0.05]
+    assert len(rejected) == N_ROWS - N_FLOWN and len(flown) == N_FLOWN
+    assert rejected.rejected.str.contains("could not trim B747 at Mach 0.05").all()
+    assert (flown.rejected == "").all()
+    for spec in ("peak", "divergence"):
+        assert not rejected[f"pass.{spec}"].any() and rejected[f"robustness.{spec}"].isna().all()
+        assert rejected[f"detail.{spec}"].str.contains("could not trim").all()
+    assert rejected.error_max.isna().all() and not rejected.diverged.any()
+    assert flown.error_max.notna().all() and flown["pass.divergence"].all()
+
+
+def test_a_row_is_the_flight_vadapt_simulate_flies(campaign_file, serial) -> None:
+    """Bit for bit: each flight starts from the restored trimmed state, whatever was flown before."""
+    camp = load_campaign(campaign_file)
+    for i in (3, 22):  # Mach 0.3 and 0.35 (the Mach number varies fastest)
+        sc = camp.scenario(camp.parameters[i])
+        ds = sc.run(save="metrics")
+        row = serial.iloc[i]
+        assert row["param.plant.mach"] != 0.05
+        assert row.error_max == ds.error_max.item() and row.error_rms == ds.error_rms.item()
+        assert row["robustness.peak"] == pytest.approx(0.05 - ds.error_max.item(), abs=1e-15)
+        assert row.t_fail_s == camp.parameters[i]["failures.0.time"]
+
+
+def test_worker_processes_give_the_serial_rows(campaign_file, serial_store, serial, tmp_path) -> None:
+    camp = load_campaign(campaign_file)
+    store = ResultStore.create(tmp_path / "results", camp, ["test"])
+    run_campaign(camp, store, workers=2)
+    pd.testing.assert_frame_equal(store.read(), serial)
+    hist = serial_store.read_histories()
+    assert len(hist) and set(hist.scenario) <= set(serial.scenario[serial.rejected == ""])
+    pd.testing.assert_frame_equal(store.read_histories(), hist)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_dask_scheduler_gives_the_serial_rows(campaign_file, serial, tmp_path) -> None:
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    dask = [sys.executable, "-m", "dask"]
+    logs = [open(tmp_path / f"{name}.log", "w") for name in ("scheduler", "worker")]
+    procs = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              stdout=logs[0], stderr=subprocess.STDOUT)]  # fmt: skip
+    try:
+        worker = [*dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard"]
+        procs.append(subprocess.Popen(worker, stdout=logs[1], stderr=subprocess.STDOUT))
+        from distributed import Client
+
+        with Client(address, timeout="60s") as client:
+            client.wait_for_workers(1, timeout=60)
+        camp = load_campaign(campaign_file)
+        store = ResultStore.create(tmp_path / "results", camp, ["test"])
+        run_campaign(camp, store, scheduler=address)
+        pd.testing.assert_frame_equal(store.read(), serial)
+    finally:
+        for proc in reversed(procs):
+            proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        for log in logs:
+            log.close()
+
+
+def test_resume_after_sigkill_loses_and_repeats_nothing(campaign_file, serial, tmp_path) -> None:
+    out = tmp_path / "results"
+    cmd = [sys.executable, "-m", "vadapt.campaign.cli", "campaign", "run", str(campaign_file), "--out", str(out),
+           "--workers", "2"]  # fmt: skip
+    with open(tmp_path / "killed.log", "w") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 180
+        while not list((out / "chunks").glob("chunk-*.parquet")) and time.monotonic() < deadline:
+            assert proc.poll() is None, (tmp_path / "killed.log").read_text()
+            time.sleep(0.005)
+        workers = psutil.Process(proc.pid).children(recursive=True)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    _, alive = psutil.wait_procs(workers, timeout=10)  # the worker processes follow their campaign
+    assert not alive, alive
+    before = {p.name: p.stat() for p in (out / "chunks").glob("chunk-*.parquet")}
+    assert 0 < len(before) < N_ROWS, f"{len(before)} of {N_ROWS} chunks when killed"
+    for name in before:
+        assert pq.read_table(out / "chunks" / name).num_rows == 1  # a chunk exists whole or not at all
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert f"{N_ROWS - len(before)} run" in res.stdout and f"{len(before)} already done" in res.stdout
+    for name, st in before.items():  # finished chunks were not recomputed
+        now = (out / "chunks" / name).stat()
+        assert (now.st_ino, now.st_mtime_ns) == (st.st_ino, st.st_mtime_ns)
+    resumed = ResultStore(out).read()
+    assert not resumed.scenario.duplicated().any()
+    pd.testing.assert_frame_equal(resumed, serial)
+    assert np.isfinite(resumed.error_max[resumed.rejected == ""]).all()
