@@ -10,7 +10,7 @@ from scipy.linalg import solve_continuous_are
 
 import vadapt as va
 from vadapt.control.commands import Schedule
-from vadapt.errors import ModelError
+from vadapt.errors import ModelError, ScenarioError
 from vadapt.plants.jsbsim_effectors import JSBSimEffectorPlant
 from vadapt.plants.jsbsim_plant import JSBSimPlant
 from vadapt.scenario import example, load_scenario
@@ -161,3 +161,47 @@ def test_laws_the_aircraft_cannot_fly_and_bad_input_paths_are_one_line_errors(se
     with pytest.raises(ModelError, match=r"input 'e1'.*JSBSimEffectorPlant"):
         run_jsbsim(plant, effector, severe.command, 1.0)
     assert plant.time == 0.0  # refused before flying
+
+
+def test_restored_trim_flies_the_same_flight_whatever_flew_before(severe) -> None:
+    """restore_trim (what campaigns and scenarios fly from) is exact: bit for bit, after any flight."""
+    effector = load_scenario(example("b747_effector_failures"))
+    plant = _trimmed(JSBSimEffectorPlant)
+    physical = effector.runner.effector_failures
+
+    def fly_effector():
+        plant.restore_trim()
+        return run_jsbsim(plant, effector.loop, effector.command, T_FINAL, None, physical)
+
+    first = fly_effector()
+    plant.restore_trim()
+    other = run_jsbsim(plant, severe.loop, severe.command, T_FINAL, (1.0, severe.runner.failure[1]))
+    assert plant.fdm["vadapt/lambda-delta"] == severe.runner.failure[1].lambda_delta
+    again = fly_effector()
+    assert plant.fdm["vadapt/lambda-delta"] == 1.0 and plant.fdm["propulsion/engine[0]/seized"] == 1.0
+    assert not np.array_equal(first.x.values, other.x.values)
+    for name in ("x", "x_m", "theta", "u", "actuator_position", "altitude"):
+        np.testing.assert_array_equal(first[name].values, again[name].values)
+
+
+def test_scenario_input_path_keys_reach_the_flight(tmp_path) -> None:
+    text = example("b747_severe").read_text().replace('mach = 0.3\n', 'mach = 0.3\ninput_delay_s = 0.1\n'
+                                                      'input_gain = 0.9\n')  # fmt: skip
+    text = text.replace("t_final = 40.0", "t_final = 9.0")
+    path = tmp_path / "delayed.toml"
+    path.write_text(text)
+    sc = load_scenario(path)
+    ds = sc.run()
+    assert ds.attrs["input_delay_s"] == pytest.approx(0.1)
+    replay = _trimmed()
+    replay.restore_trim()
+    replay.schedule_failure(sc.runner.failure[1], sc.runner.failure[0])
+    applied = _applied(ds.u.values[0], 12, np.array([0.9]))
+    for k in range(ds.time.size - 1):
+        replay.step(float(applied[k, 0]))
+    assert replay.short_period_state() == pytest.approx(ds.x.values[0, -1, :2], abs=1e-12)
+    for bad, key in (("input_delay_s = 0.003", "plant.input_delay_s"), ("input_gain = -1.0", "plant.input_gain"),
+                     ("input_gain = [1.0, 2.0]", "plant.input_gain")):  # fmt: skip
+        path.write_text(text.replace("input_delay_s = 0.1\ninput_gain = 0.9\n", bad + "\n"))
+        with pytest.raises(ScenarioError, match=key):
+            load_scenario(path)

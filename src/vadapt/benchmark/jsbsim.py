@@ -46,12 +46,12 @@ def _stats(seconds: list[float]) -> dict[str, float]:
 
 def flight_rows(rounds: int) -> list[dict]:
     """``jsbsim-bare`` and ``jsbsim-loop`` (metrics only, full trajectory), ``rounds`` interleaved rounds."""
-    from vadapt.scenario.jsbsim import trimmed
+    from vadapt.scenario.jsbsim import shared
     from vadapt.sim.jsbsim_loop import run_jsbsim
 
     sc = load_scenario(example("b747_severe"))
     fl = sc.runner
-    plant = trimmed(fl.aircraft, fl.mach, fl.altitude_m)
+    plant = shared(fl.aircraft, fl.mach, fl.altitude_m)
 
     def bare() -> float:
         plant.restore_trim()

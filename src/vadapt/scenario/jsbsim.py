@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import xarray as xr
 
-from vadapt.errors import FailureError, ScenarioError
+from vadapt.errors import FailureError, ModelError, ScenarioError
 from vadapt.plants.failures import ParameterChange
 from vadapt.plants.jsbsim_effectors import EffectorFailure, JSBSimEffectorPlant
 from vadapt.plants.jsbsim_plant import JSBSimPlant, TrimError
@@ -41,7 +41,7 @@ from vadapt.plants.short_period import (
 )
 from vadapt.scenario import linear
 from vadapt.scenario.base import Save, Scenario, command_table, failure_time, finish
-from vadapt.sim.jsbsim_loop import run_jsbsim
+from vadapt.sim.jsbsim_loop import delay_steps, run_jsbsim
 from vadapt.toml_table import Table
 
 _UNCERTAINTY = ("lambda_alpha", "lambda_q", "lambda_delta", "d_trm")
@@ -49,17 +49,24 @@ _ELEVATOR = ("delta", "elevator")  # the (3.1) channel's names
 EffectorEvents = tuple[tuple[float, EffectorFailure], ...]
 
 
-_TRIMMED: dict[tuple, JSBSimPlant | TrimError] = {}  # trimmed(): one aircraft per flight condition and process
-_MAX_TRIMMED = 16
-# JSBSim is not thread-safe: every use of the shared aircraft (trim, flight) holds this lock
+def trimmed(aircraft: str, mach: float, altitude_m: float, *, effectors: bool = False) -> JSBSimPlant:
+    """A fresh ``aircraft`` trimmed (and identified) at ``mach``, ``altitude_m`` (m); with
+    ``effectors``, a :class:`JSBSimEffectorPlant` (every effector driven and failable)."""
+    plant = JSBSimEffectorPlant(aircraft) if effectors else JSBSimPlant(aircraft)
+    plant.trim(mach, altitude_m)
+    return plant
+
+
+_SHARED: dict[tuple, JSBSimPlant | TrimError] = {}  # shared(): one aircraft per flight condition and process
+_MAX_SHARED = 16
+# JSBSim is not thread-safe: every use of a shared aircraft (trim, flight) holds this lock
 LOCK = threading.RLock()
 
 
-def trimmed(aircraft: str, mach: float, altitude_m: float, *, effectors: bool = False) -> JSBSimPlant:
-    """``aircraft`` trimmed (and identified) at ``mach``, ``altitude_m`` (m); with ``effectors``, a
-    :class:`JSBSimEffectorPlant` (every effector driven and failable).
+def shared(aircraft: str, mach: float, altitude_m: float, *, effectors: bool = False) -> JSBSimPlant:
+    """:func:`trimmed`, once per flight condition and process: the aircraft scenarios fly.
 
-    Trimmed once per flight condition and process, then shared: each flight starts with
+    Shared by every scenario of the condition: each flight starts with
     :meth:`~vadapt.plants.jsbsim_plant.JSBSimPlant.restore_trim` (0.7 ms instead of a new aircraft
     and a trim, 20 ms), which gives the same state whatever was flown before, so a flight's result
     does not depend on the process or the flights before it. A condition that does not trim raises
@@ -67,16 +74,15 @@ def trimmed(aircraft: str, mach: float, altitude_m: float, *, effectors: bool = 
     """
     key = (aircraft, float(mach), float(altitude_m), bool(effectors))
     with LOCK:
-        if key not in _TRIMMED:
-            plant = JSBSimEffectorPlant(aircraft) if effectors else JSBSimPlant(aircraft)
+        if key not in _SHARED:
             try:
-                plant.trim(mach, altitude_m)
+                plant: JSBSimPlant | TrimError = trimmed(aircraft, mach, altitude_m, effectors=effectors)
             except TrimError as exc:
                 plant = exc
-            if len(_TRIMMED) >= _MAX_TRIMMED:
-                _TRIMMED.pop(next(iter(_TRIMMED)))
-            _TRIMMED[key] = plant
-        found = _TRIMMED[key]
+            if len(_SHARED) >= _MAX_SHARED:
+                _SHARED.pop(next(iter(_SHARED)))
+            _SHARED[key] = plant
+        found = _SHARED[key]
     if isinstance(found, TrimError):
         raise TrimError(str(found))
     return found
@@ -84,22 +90,27 @@ def trimmed(aircraft: str, mach: float, altitude_m: float, *, effectors: bool = 
 
 @dataclass(frozen=True)
 class Flight:
-    """How a JSBSim scenario runs: the trim condition and the failure ``(time s, (3.1))`` injected."""
+    """How a JSBSim scenario runs: the trim condition, the failures injected, the input path
+    (``[plant] input_delay_s``, ``input_gain``: the aircraft receives ``input_gain * u(t - tau)``)."""
 
     aircraft: str
     mach: float
     altitude_m: float
     failure: tuple[float, ShortPeriodUncertainty] | None
     effector_failures: EffectorEvents = ()
+    input_delay_s: float = 0.0
+    input_gain: tuple[float, ...] = (1.0,)
 
     def __call__(self, sc: Scenario, *, baseline: bool = False, save: Save = "full") -> xr.Dataset:
-        """Fly ``sc``'s law (its baseline's with ``baseline``) on a freshly trimmed aircraft."""
+        """Fly ``sc``'s law (its baseline's with ``baseline``) on the aircraft restored to its trim
+        (:func:`shared`)."""
         loop = sc.baseline if baseline else sc.loop
         with LOCK:
-            plant = trimmed(self.aircraft, self.mach, self.altitude_m, effectors=bool(self.effector_failures))
+            plant = shared(self.aircraft, self.mach, self.altitude_m, effectors=bool(self.effector_failures))
             plant.restore_trim()
             return run_jsbsim(plant, loop, sc.command, sc.t_final, self.failure, self.effector_failures, save=save,
-                              save_every=sc.save_every, divergence_bound=sc.divergence_bound)  # fmt: skip
+                              save_every=sc.save_every, divergence_bound=sc.divergence_bound,
+                              input_delay_s=self.input_delay_s, input_gain=self.input_gain)  # fmt: skip
 
 
 def _needs_effectors(top: Table) -> bool:
@@ -199,12 +210,28 @@ def parse(top: Table, pt: Table, name: str, description: str) -> Scenario:
     ctl.done()
     if kind not in ("adaptive", "nominal"):
         raise ScenarioError(f"key 'controller.kind' = {kind!r}; use 'adaptive' or 'nominal'")
-    plant = trimmed(aircraft, mach, alt, effectors=_needs_effectors(top))
+    plant = shared(aircraft, mach, alt, effectors=_needs_effectors(top))
     der = plant.identified.short_period
     model = short_period_plant(der, integrator=True)
+    delay, gain = _input_path(pt, plant.dt, model.m)  # before linear.loops, which checks [plant] is read
     adaptive, nominal = linear.loops(top, pt, model, {"model": "short_period", "derivatives": der, "integrator": True})
     failure, physical, changes = _failures(top, plant)
     loop = nominal if kind == "nominal" else adaptive
     return finish(top, name, description, loop, nominal, command_table(top, loop), changes, dt=plant.dt,
-                  runner=Flight(aircraft, mach, alt, failure, physical), model="the short-period design model "
-                  f"(3.3), (3.11) identified at trim, not the nonlinear {aircraft}")  # fmt: skip
+                  runner=Flight(aircraft, mach, alt, failure, physical, delay, gain), model="the short-period "
+                  f"design model (3.3), (3.11) identified at trim, not the nonlinear {aircraft}")  # fmt: skip
+
+
+def _input_path(pt: Table, dt: float, m: int) -> tuple[float, tuple[float, ...]]:
+    """``[plant] input_delay_s`` (s, a whole number of JSBSim steps) and ``input_gain`` (> 0, one or one
+    per input), as for linear plants."""
+    delay = pt.number("input_delay_s", 0.0, minimum=0.0)
+    try:
+        delay_steps(delay, dt)
+    except ModelError as exc:
+        raise ScenarioError(f"key '{pt.key('input_delay_s')}': {exc}") from None
+    gain = np.atleast_1d(pt.array("input_gain", 1.0))
+    if gain.size not in (1, m) or gain.ndim != 1 or np.any(gain <= 0):
+        raise ScenarioError(f"key '{pt.key('input_gain')}' = {gain.tolist()} must be > 0, one number or one per "
+                            f"input ({m}); the aircraft receives input_gain x u")  # fmt: skip
+    return delay, tuple(float(g) for g in np.broadcast_to(gain, (m,)))
