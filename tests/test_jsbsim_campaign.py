@@ -174,3 +174,30 @@ def test_resume_after_sigkill_loses_and_repeats_nothing(campaign_file, serial, t
     assert not resumed.scenario.duplicated().any()
     pd.testing.assert_frame_equal(resumed, serial)
     assert np.isfinite(resumed.error_max[resumed.rejected == ""]).all()
+
+
+def test_report_lists_the_flights_not_flown(serial_store, tmp_path) -> None:
+    from vadapt.campaign.report import render_report
+
+    page = render_report(serial_store.root, tmp_path / "report.html").read_text()
+    assert "Not flown" in page and page.count("could not trim B747 at Mach 0.05") >= N_ROWS - N_FLOWN
+    assert "8 scenarios could not be flown" in page
+
+
+def test_shipped_b747_campaign_is_valid() -> None:
+    camp = load_campaign(Path(__file__).resolve().parents[1] / "examples" / "campaign_b747.toml")
+    assert camp.size == 64 and not camp.batched and camp.chunk == 4
+    assert {p["failures.0.actuator"] for p in camp.parameters} == {"e1", "a1", "r1", "t1"}
+
+
+def test_worst_case_search_flies_jsbsim_and_replays(campaign_file, tmp_path) -> None:
+    from vadapt.campaign.search import worst_case, write_worst
+    from vadapt.scenario import load_scenario
+
+    camp = load_campaign(campaign_file)
+    result = worst_case(camp, "peak", 10, seed=1)
+    worst = min((result.optimiser, result.random), key=lambda o: o.robustness)
+    assert result.optimiser.evaluations == 10 and np.isfinite(worst.robustness)
+    assert worst.params["plant.mach"] != 0.05  # a condition that does not trim is not the worst case
+    sc = load_scenario(write_worst(camp, result, tmp_path / "worst.toml"))
+    assert 0.05 - sc.run(save="metrics").error_max.item() == pytest.approx(worst.robustness, abs=1e-15)

@@ -252,7 +252,7 @@ def _spec_panel(ax, spec: Spec, campaign: Campaign, row: pd.Series, history: pd.
         _window(ax, t_fail, t_end, "after the failure")
         for u in [c[2:] for c in history.columns if c.startswith("u_")]:
             ax.plot(t, history[f"uc_{u}"] - history[f"u_{u}"], label=f"u_c - u of {u} (nonzero: saturated)")
-        ax.set_ylabel(f"u_c - u [{_unit(campaign.scenario(campaign.parameters[0]).loop.plant.input_units[0])}]",
+        ax.set_ylabel(f"u_c - u [{_unit(campaign.first_scenario.loop.plant.input_units[0])}]",
                       fontsize=8)  # fmt: skip
     elif isinstance(spec, Divergence):
         x = history[[c for c in history.columns if c.startswith("x_")]].to_numpy()
@@ -373,7 +373,7 @@ def _history(spec: Spec, campaign: Campaign, row: pd.Series, history: pd.DataFra
 
 def _rlas_table(spec: RlasModes, rows: pd.DataFrame, campaign: Campaign) -> str:
     out = []
-    ref = campaign.scenario(campaign.parameters[0]).loop.law.reference
+    ref = campaign.first_scenario.loop.law.reference
     from vadapt.sim.trajectory import per_element_unit
 
     cmd_units = _unit(per_element_unit(ref.command_names, ref.command_units))
@@ -405,8 +405,9 @@ def _worst_cases(campaign: Campaign, df: pd.DataFrame, histories: pd.DataFrame |
                       for i, (_, r) in enumerate(rows.iterrows())]  # fmt: skip
         parts.append(_table(header, table_rows, raw=True))
         if isinstance(spec, RlasModes):
-            parts.append(_rlas_table(spec, rows, campaign))
-            parts.append(_rlas_plane(spec, campaign, rows))
+            flown = rows[rows.rejected == ""] if "rejected" in rows else rows  # a rejected row has no modes
+            parts.append(_rlas_table(spec, flown, campaign))
+            parts.append(_rlas_plane(spec, campaign, flown))
             continue
         first = rows.iloc[0]
         history = None if histories is None else histories[histories.scenario == first.scenario]
@@ -458,6 +459,12 @@ def render_report(results: str | Path, out: str | Path, *, worst: int = 3) -> Pa
     overall = ("every specification holds in every scenario" if all_pass else f"{len(failing)} of "
                f"{len(campaign.specs)} specifications fail somewhere: {', '.join(failing)}")  # fmt: skip
     space = [[d.key, d.describe()] for d in campaign.dimensions]
+    rejected = df[df.rejected != ""] if "rejected" in df else df.iloc[:0]
+    not_flown = "" if rejected.empty else (
+        f"<h3>Not flown</h3><p>{len(rejected)} scenarios could not be flown (each fails every spec):</p>"
+        + _table(["scenario", *(d.key for d in campaign.dimensions), "reason"],
+                 [[int(r.scenario), *(_value(r[f"param.{d.key}"]) for d in campaign.dimensions), r.rejected]
+                  for _, r in rejected.iterrows()]))  # fmt: skip
     files = "".join(
         f"<details><summary>{name}</summary><pre>{html.escape((store.root / name).read_text())}</pre></details>"
         for name in ("campaign.toml", "scenario.toml")
@@ -495,6 +502,7 @@ scenario links to its plot.</p>
 <pre>{html.escape(reproduce)}</pre>
 <h3>Space</h3>
 {_table(["scenario key", "values"], space)}
+{not_flown}
 {files}
 <h2 id="maps">Failure maps</h2>
 {maps}

@@ -268,7 +268,7 @@ class Campaign:
         return hashlib.sha256(text.encode()).hexdigest()
 
     @cached_property
-    def _first(self) -> Scenario:
+    def first_scenario(self) -> Scenario:
         """Scenario 0, or the base scenario where scenario 0 cannot be flown (a condition that does not trim)."""
         try:
             return self.scenario(self.parameters[0])
@@ -278,12 +278,12 @@ class Campaign:
     @cached_property
     def signals(self) -> list[str]:
         """Signal names available to the specs."""
-        return signal_names(self._first)
+        return signal_names(self.first_scenario)
 
     @cached_property
     def signal_units(self) -> dict[str, str]:
         """The unit of each signal (from the base scenario's plant and reference model)."""
-        return signal_units(self._first)
+        return signal_units(self.first_scenario)
 
     def units(self, spec: Spec) -> str:
         """The unit of ``spec``'s robustness in this campaign."""
