@@ -62,7 +62,7 @@ def test_law_state_is_rk4_of_the_one_law_with_the_plant_held(severe) -> None:
 @pytest.mark.parametrize(("delay_s", "gain"), [(0.0, 1.0), (0.05, 0.9)])
 def test_replayed_inputs_reproduce_the_short_period_flight(severe, delay_s: float, gain: float) -> None:
     loop, (t_fail, unc) = severe.loop, severe.runner.failure
-    ds = run_jsbsim(_trimmed(), loop, severe.command, T_FINAL, (t_fail, unc), input_delay_s=delay_s,
+    ds = run_jsbsim(_trimmed(), loop, severe.command, T_FINAL, (t_fail, unc), input_delay=delay_s,
                     input_gain=gain)  # fmt: skip
     assert ds.attrs["input_delay_s"] == pytest.approx(delay_s)
     x, u = ds.x.values[0], ds.u.values[0]
@@ -106,7 +106,7 @@ def test_six_dof_law_drives_every_effector_and_reads_the_model_state() -> None:
     loop = _six_dof_loop(plant)
     gain = np.linspace(0.8, 1.0, 10)
     command = Schedule([0.0, 0.5, 1.5], [[0.0, 0.0], [0.02, 0.05], [0.0, 0.05]])
-    ds = run_jsbsim(plant, loop, command, 4.0, input_delay_s=1.0 / 60.0, input_gain=gain)
+    ds = run_jsbsim(plant, loop, command, 4.0, input_delay=1.0 / 60.0, input_gain=gain)
     x, u = ds.x.values[0], ds.u.values[0]
     assert ds.diverged.item() == 0
     assert np.all(np.abs(u).max(axis=0) > 1e-5)  # every effector commanded
@@ -149,7 +149,7 @@ def test_laws_the_aircraft_cannot_fly_and_bad_input_paths_are_one_line_errors(se
     plant = _trimmed()
     loop = severe.loop
     with pytest.raises(ModelError, match="whole number of JSBSim steps"):
-        run_jsbsim(plant, loop, severe.command, 1.0, input_delay_s=0.003)
+        run_jsbsim(plant, loop, severe.command, 1.0, input_delay=0.003)
     with pytest.raises(ModelError, match="input gain"):
         run_jsbsim(plant, loop, severe.command, 1.0, input_gain=[1.0, 2.0])
     renamed = va.closed_loop(va.linear_plant(loop.plant.A, loop.plant.B, E=loop.plant.E,

@@ -110,7 +110,7 @@ class Flight:
             plant.restore_trim()
             return run_jsbsim(plant, loop, sc.command, sc.t_final, self.failure, self.effector_failures, save=save,
                               save_every=sc.save_every, divergence_bound=sc.divergence_bound,
-                              input_delay_s=self.input_delay_s, input_gain=self.input_gain)  # fmt: skip
+                              input_delay=self.input_delay_s, input_gain=self.input_gain)  # fmt: skip
 
 
 def _needs_effectors(top: Table) -> bool:

@@ -258,7 +258,7 @@ def run_jsbsim(
     failure: tuple[float, ShortPeriodUncertainty] | None = None,
     effector_failures: Sequence[tuple[float, EffectorFailure]] = (),
     *,
-    input_delay_s: float = 0.0,
+    input_delay: float = 0.0,
     input_gain: ArrayLike = 1.0,
     save: Save = "full",
     save_every: int = 1,
@@ -284,7 +284,7 @@ def run_jsbsim(
         A (3.1) failure injected at ``time`` (s).
     effector_failures : sequence of (time, EffectorFailure), optional
         Physical failures, each at its time (``plant`` a :class:`JSBSimEffectorPlant`).
-    input_delay_s : float, optional
+    input_delay : float, optional
         Input delay ``tau`` (s), a whole number of JSBSim steps (module docstring).
     input_gain : float or array, optional
         Gain on the plant input, one or one per input.
@@ -324,7 +324,7 @@ def run_jsbsim(
     w = wiring(plant, model)
     dt = plant.dt
     steps = round(t_final / dt)
-    delay = delay_steps(float(input_delay_s), dt)
+    delay = delay_steps(float(input_delay), dt)
     gain = np.array(np.broadcast_to(np.asarray(input_gain, dtype=float), (lay.m,))) if np.ndim(input_gain) == 0 \
         else np.asarray(input_gain, dtype=float)  # fmt: skip
     if gain.shape != (lay.m,) or not np.all(np.isfinite(gain)):
