@@ -2,9 +2,10 @@
 
 Both executors cut the campaign into the same chunks (``run.chunk`` scenarios each) and run each
 chunk with :func:`run_chunk`: one call of the batched simulator per group of scenarios that
-share dimensions and time settings. The local executor runs the chunks in this process (the
-compiled simulator spreads each batch over all cores); the Dask executor submits them to a
-``distributed`` cluster. Every scenario's result depends on its parameters only, so both give
+share dimensions and time settings (a JSBSim campaign: one flight after the other, :func:`fly`).
+The local executor runs the chunks in this process (the compiled simulator spreads each batch
+over all cores), a JSBSim campaign's in one worker process per core; the Dask executor submits
+them to a ``distributed`` cluster. Every scenario's result depends on its parameters only, so both give
 identical rows. Rows are written to the :class:`~vadapt.campaign.store.ResultStore` as chunks
 finish, in this process only. Once every chunk is done, the time histories of the
 :data:`HISTORIES_PER_SPEC` worst scenarios of each spec are simulated again here (locally) and
