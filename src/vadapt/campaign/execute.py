@@ -75,7 +75,9 @@ def simulate_params(campaign: Campaign, params: Sequence[dict[str, Any]],
         batch = [scenarios[i] for i in idx]
         try:
             ds = simulate([s.loop for s in batch], [s.command for s in batch], [list(s.failures) for s in batch],
-                          t_final=t_final, dt=dt, save="full", save_every=every, divergence_bound=bound)  # fmt: skip
+                          t_final=t_final, dt=dt, save="full", save_every=every, divergence_bound=bound,
+                          input_delay=[s.input_path.delay_s for s in batch],
+                          input_gain=[np.broadcast_to(s.input_path.gain, s.loop.layout.m) for s in batch])  # fmt: skip
         except VadaptError as exc:
             shown = ", ".join(names[i] for i in idx[:3]) + (", ..." if len(idx) > 3 else "")
             raise CampaignError(f"{shown}: {exc}") from None

@@ -17,13 +17,14 @@ import numpy as np
 import xarray as xr
 
 from vadapt.control.commands import Command, Constant, Doublets, Schedule, SquareWave, Step
-from vadapt.errors import ScenarioError, VadaptError
+from vadapt.errors import ModelError, ScenarioError, VadaptError
 from vadapt.limits import check, current
 from vadapt.models.gains import MODIFICATION_PARAMETERS, Modification, modification
 from vadapt.models.plant import LinearPlant
 from vadapt.plants.failures import Actuated, ActuatorFailure, ParameterChange, actuator_failure
 from vadapt.sim.case import FailureCase
 from vadapt.sim.closed_loop import ClosedLoop
+from vadapt.sim.simulate import input_path as input_path_arrays
 from vadapt.sim.simulate import simulate
 from vadapt.toml_table import Table
 
@@ -44,10 +45,36 @@ class VerificationSettings:
     verify_window: float = 5.0
 
 
+@dataclass(frozen=True)
+class InputPath:
+    """``[plant] input_delay_s`` and ``input_gain``: the plant sees ``input_gain * u(t - input_delay_s)``
+    (an exact delay of a whole number of steps; before ``t = input_delay_s`` the input at rest, 0)."""
+
+    delay_s: float = 0.0
+    gain: np.ndarray | float = 1.0
+
+    def kwargs(self) -> dict:
+        """:func:`~vadapt.sim.simulate.simulate`'s ``input_delay`` and ``input_gain``."""
+        return {"input_delay": self.delay_s, "input_gain": self.gain}
+
+
+def read_input_path(pt: Table) -> InputPath:
+    """``[plant] input_delay_s`` (s, >= 0) and ``input_gain`` (a positive scalar or one per input);
+    :func:`finish` checks the delay against the step and the gain against the inputs."""
+    delay = pt.number("input_delay_s", 0.0)
+    if delay < 0:
+        raise ScenarioError(f"key '{pt.key('input_delay_s')}' = {delay:g} s is negative; give a delay >= 0 s")
+    gain = pt.array("input_gain", 1.0)
+    if np.any(gain <= 0):
+        raise ScenarioError(f"key '{pt.key('input_gain')}' = {gain.tolist()} must be > 0 (the plant sees gain x u)")
+    return InputPath(delay, gain if gain.ndim else float(gain))
+
+
 def run_linear(sc: Scenario, *, baseline: bool = False, save: Save = "full") -> xr.Dataset:
     """Run a scenario whose ``loop`` is the plant itself, in the batched simulator."""
     return simulate(sc.baseline if baseline else sc.loop, sc.command, list(sc.failures), t_final=sc.t_final,
-                    dt=sc.dt, save=save, save_every=sc.save_every, divergence_bound=sc.divergence_bound)  # fmt: skip
+                    dt=sc.dt, save=save, save_every=sc.save_every, divergence_bound=sc.divergence_bound,
+                    **sc.input_path.kwargs())  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -73,6 +100,7 @@ class Scenario:
     description: str = ""
     runner: Callable[..., xr.Dataset] = field(default=run_linear, repr=False)
     model: str = "the plant itself"
+    input_path: InputPath = field(default_factory=InputPath)
 
     @cached_property
     def case(self) -> FailureCase:
@@ -231,10 +259,12 @@ def finish(
     dt: float | None = None,
     runner: Callable[..., xr.Dataset] = run_linear,
     model: str = "the plant itself",
+    input_path: InputPath | None = None,
 ) -> Scenario:
     """Read ``[simulation]`` and ``[rlas]`` and build the :class:`Scenario`.
 
-    ``dt`` fixes the step (a JSBSim aircraft's), refusing ``simulation.dt`` then."""
+    ``dt`` fixes the step (a JSBSim aircraft's), refusing ``simulation.dt`` then; ``input_path``
+    (:func:`read_input_path`) is checked against the step and the plant's inputs."""
     st = Table(top.get("simulation", {}, kind=dict), "simulation")
     t_final = st.number("t_final", 30.0, positive=True)
     if dt is None:
@@ -260,5 +290,11 @@ def finish(
     )
     rl.done()
     top.done()
+    path = input_path or InputPath()
+    try:
+        input_path_arrays(1, plant.m, dt, path.delay_s, path.gain, 0.0)
+    except ModelError as exc:
+        key = "plant.input_delay_s" if "delay" in str(exc) else "plant.input_gain"
+        raise ScenarioError(f"key '{key}': {exc}") from None
     return Scenario(name, loop, baseline, command, failures, t_final, dt, save_every, bound, rlas, description,
-                    runner, model)  # fmt: skip
+                    runner, model, path)  # fmt: skip

@@ -36,6 +36,7 @@ from vadapt.scenario.base import (
     finish,
     read_actuator_failure,
     read_failures,
+    read_input_path,
     read_modification,
 )
 from vadapt.sim.case import FailureCase
@@ -132,10 +133,11 @@ def parse(top: _Table, pt: _Table, name: str, description: str) -> Scenario:
         plant, info = _plant(pt)
         return (plant, info, *loops(top, pt, plant, info))
 
+    path = read_input_path(pt)
     plant, info, loop, baseline = built_once(top, pt, ("reference", "nominal", "adaptive"), build)
     command = command_table(top, loop)
     failures = read_failures(top, plant, lambda t, time, earlier: _failure(t, time, earlier, loop, info))
-    return finish(top, name, description, loop, baseline, command, failures)
+    return finish(top, name, description, loop, baseline, command, failures, input_path=path)
 
 
 def loops(top: _Table, pt: _Table, plant: LinearPlant, info: dict) -> tuple[ClosedLoop, ClosedLoop]:

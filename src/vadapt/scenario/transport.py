@@ -26,6 +26,7 @@ from vadapt.scenario.base import (
     finish,
     read_actuator_failure,
     read_failures,
+    read_input_path,
     read_modification,
 )
 from vadapt.sim.closed_loop import ClosedLoop, closed_loop
@@ -102,6 +103,7 @@ def parse(top: Table, pt: Table, name: str, description: str) -> Scenario:
         loop = adaptive_loop(model, tsh=tsh, modification=mod) if kind == "adaptive" else CONTROLLERS[kind](model)
         return model, loop, nominal_loop(model)
 
+    path = read_input_path(pt)
     model, loop, nominal = built_once(top, pt, ("reference", "nominal", "adaptive", "controller"), build)
     command = command_table(top, loop)
 
@@ -111,4 +113,4 @@ def parse(top: Table, pt: Table, name: str, description: str) -> Scenario:
         return failure_event(model, time, *failures, A=A, after=earlier[-1] if earlier else None)
 
     failures = read_failures(top, model.plant, failure)
-    return finish(top, name, description, loop, nominal, command, failures)
+    return finish(top, name, description, loop, nominal, command, failures, input_path=path)

@@ -35,21 +35,30 @@ from vadapt.codegen import Packed, compile_source, dot, fingerprint, pairwise_su
 from vadapt.control.law import LawSource
 from vadapt.control.saturation import clip, ellipse_scale, rate_limit
 from vadapt.sim.result import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM
-from vadapt.sim.solver import RK4
+from vadapt.sim.solver import RK4, Solver
 
 # scenarios per generated step, from the CPU's vector unit (a compile-time constant: fixed strides vectorise)
 LANES = vector_target().lanes
 
 
-# RK4's tableau (vadapt.sim.solver) as the names of the step's h, h/2, h/3, h/6:
-# (coefficient of the state update, stage whose derivative it uses) for stages 2-4, and the weights
+# names of the step's multiples of h; RK4's h, h/2, h/3, h/6 are always defined
 _H = {1.0: "h", 0.5: "h2", 1.0 / 3.0: "h3", 1.0 / 6.0: "h6"}
-_STAGE = {s: (_H[c], s - 1) for s, c in RK4.c.items()}
-_ACC = {s: _H[b] for s, b in RK4.b.items()}
 
 
-def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, width: int | None = None
-                ) -> tuple[str, Packed]:  # fmt: skip
+def _tableau(solver: Solver) -> tuple[dict[int, tuple[str, int]], dict[int, str], list[str]]:
+    """The solver's tableau as names: (name of ``c_s h``, stage whose derivative it uses) for stages
+    2..S, the names of ``b_s h``, and the lines defining multiples of ``h`` beyond RK4's."""
+    names = dict(_H)
+    extra = []
+    for v in [*solver.c.values(), *solver.b.values()]:
+        if v not in names:
+            names[v] = f"hc{len(extra)}"
+            extra.append(f"{names[v]} = {float(v)!r} * h")
+    return {s: (names[c], s - 1) for s, c in solver.c.items()}, {s: names[b] for s, b in solver.b.items()}, extra
+
+
+def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, width: int | None = None,
+                delay: bool = False, solver: Solver = RK4) -> tuple[str, Packed]:  # fmt: skip
     """Source of ``step(buf, par, h)``: one RK4 step of size ``h`` for ``lanes`` scenarios, in place.
 
     ``buf`` is one flat array: rows ``y`` (N + ``out_rows(m)["size"]``), the state then what the step
@@ -59,8 +68,19 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     vectorises the lane loop without run-time alias checks; the gains are read into scalars
     before the loop. ``a_pattern`` (n, n) marks the entries of the lanes' ``A`` that may be
     nonzero (default all). ``width`` (bits) is the vector width LLVM is asked to use (default
-    :func:`~vadapt.codegen.vector_target`'s)."""
+    :func:`~vadapt.codegen.vector_target`'s). ``solver`` gives the tableau (:mod:`vadapt.sim.solver`).
+
+    ``delay``: the plant reads a delayed input (an exact delay of ``d`` whole steps, per lane).
+    With ``tau = d h`` the stage times of step ``k`` minus ``tau`` are those of step ``k - d``,
+    so the plant's input at stage ``s`` is the law's input ``u`` at stage ``s`` of step ``k - d``:
+    the step reads it from the rows ``ud`` of ``q`` (:func:`lane_rows`) where the lane's row
+    ``dl`` is 1 (0: no delay, the current ``u``) and reports its own stage inputs in the rows
+    ``us`` (:func:`out_rows`), which :func:`rk4_batch` keeps in a ring of ``d`` steps per lane.
+    The law (its hedge, its metrics) sees its own undelayed ``u``. Without ``delay`` none of
+    this is generated."""
     width = vector_target().width if width is None else int(width)
+    stage_of, acc_of, h_extra = _tableau(solver)
+    S = len(solver.b)
     law, plant = loop.law, loop.plant
     pk = Packed()
     src = LawSource(law, pk)
@@ -79,9 +99,10 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     blocks += [("lh", o_lh, m)] if g.adapt_lambda else []
     blocks += [("act", lay.actuator.start, m)] if act else []
     fixed = ([] if g.tsh else [("ed", o_ed, n)]) + ([] if g.adapt_lambda else [("lh", o_lh, m)])
-    rows = lane_rows(n, m, l)
+    nd = S * m if delay else 0  # delayed stage inputs per lane
+    rows = lane_rows(n, m, l, nd)
     N = loop.layout.size
-    rep = {k: N + v for k, v in out_rows(m).items()}  # rows of the reports, after the state
+    rep = {k: N + v for k, v in out_rows(m, nd).items()}  # rows of the reports, after the state
     R = rep["size"]
     body = [f"r_{j} = q[{rows['r'] + j}, b]" for j in range(l)]
     a_nz = np.ones((n, n), dtype=bool) if a_pattern is None else np.asarray(a_pattern, dtype=bool)
@@ -96,17 +117,24 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         body += [f"th1_{k} = y[{o_th + k}, b]" for k in range(m * p)]
     body += src.step_terms(lambda i, j: f"y[{o_th + i * p + j}, b]", lambda j: f"r_{j}")
     body += [f"er_{j} = {dot([(pk.ref('E', j, k), f'r_{k}') for k in range(l)])}" for j in range(n)]
-    for s in (1, 2, 3, 4):
+    body += [f"dl = q[{rows['dl']}, b]"] if delay else []
+    for s in range(1, S + 1):
 
         def at(name: str, s: int = s) -> Callable[[int], str]:
             evolving = any(b[0] == name for b in blocks)
             return lambda idx: f"{name}{s if evolving else 1}_{idx}"
 
-        corr = (_STAGE[s] if s > 1 else None) if g.adaptive and not explicit else None
+        corr = (stage_of[s] if s > 1 else None) if g.adaptive and not explicit else None
         theta = (lambda i, j, s=s: f"th{s if src.adapted(j) else 1}_{i * p + j}") if explicit else None
         body += src.stage(s, at("x"), at("xm"), at("ed"), at("lh"), at("act") if act else None, corr, theta)
+        up = "u"  # what reaches the plant: the law's u, or its value d steps earlier
+        if delay:
+            up = "up"
+            k0 = (s - 1) * m
+            body += [f"out[{rep['us'] + k0 + i}, b] = u{s}_{i}" for i in range(m)]
+            body += [f"up{s}_{i} = u{s}_{i} if dl == 0.0 else q[{rows['ud'] + k0 + i}, b]" for i in range(m)]
         for j in range(n):  # plant (5.1)
-            inputs = [(pk.ref("B_p", j, i), f"(lam_{i}*u{s}_{i} + f_{i})") for i in range(m)]
+            inputs = [(pk.ref("B_p", j, i), f"(lam_{i}*{up}{s}_{i} + f_{i})") for i in range(m)]
             states = [(f"A_{j}_{k}" if a_nz[j, k] else None, f"x{s}_{k}") for k in range(n)]
             body.append(f"dx{s}_{j} = d_{j} + {dot(states)} + {dot(inputs)} + er_{j}")
         if act:
@@ -129,25 +157,26 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
             for j in range(size):
                 k = f"{deriv}{s}_{j}"
                 if s == 1:
-                    body.append(f"acc_{name}_{j} = {name}1_{j} + h6*{k}")
+                    body.append(f"acc_{name}_{j} = {name}1_{j} + {acc_of[1]}*{k}")
                 else:
-                    body.append(f"acc_{name}_{j} = acc_{name}_{j} + {_ACC[s]}*{k}")
-                if s < 4:
-                    body.append(f"{name}{s + 1}_{j} = {name}1_{j} + {_STAGE[s + 1][0]}*{k}")
+                    body.append(f"acc_{name}_{j} = acc_{name}_{j} + {acc_of[s]}*{k}")
+                if s < S:
+                    body.append(f"{name}{s + 1}_{j} = {name}1_{j} + {stage_of[s + 1][0]}*{k}")
                 else:
                     body.append(f"out[{row + j}, b] = acc_{name}_{j}")
-        for i, j in theta_rk4:  # RK4 on the entries of Theta of a modified law
+        for i, j in theta_rk4:  # the solver on the entries of Theta of a modified law
             k, rate = i * p + j, src.theta_rate(s, i, j)
-            body.append(f"acc_th_{k} = " + (f"th1_{k} + h6*{rate}" if s == 1 else f"acc_th_{k} + {_ACC[s]}*{rate}"))
-            body.append(f"th{s + 1}_{k} = th1_{k} + {_STAGE[s + 1][0]}*{rate}" if s < 4
+            body.append(f"acc_th_{k} = " + (f"th1_{k} + {acc_of[1]}*{rate}" if s == 1
+                                            else f"acc_th_{k} + {acc_of[s]}*{rate}"))  # fmt: skip
+            body.append(f"th{s + 1}_{k} = th1_{k} + {stage_of[s + 1][0]}*{rate}" if s < S
                         else f"out[{o_th + k}, b] = acc_th_{k}")  # fmt: skip
     if explicit:  # entries that do not adapt keep Theta0
         body += [
             f"out[{o_th + i * p + j}, b] = th1_{i * p + j}" for i in range(m) for j in range(p) if not src.adapted(j)
         ]
     elif g.adaptive:  # Theta_{n+1} = Theta_n - sum_s c_s v_s w_s^T
-        body += [f"a{s}_{i} = {_ACC[s]}*v{s}_{i}" for s in (1, 2, 3, 4) for i in range(m)]
-        body += [f"asum_{i} = a1_{i} + a2_{i} + a3_{i} + a4_{i}" for i in range(m)]
+        body += [f"a{s}_{i} = {acc_of[s]}*v{s}_{i}" for s in range(1, S + 1) for i in range(m)]
+        body += [f"asum_{i} = {' + '.join(f'a{s}_{i}' for s in range(1, S + 1))}" for i in range(m)]
         for i in range(m):
             for j in range(p):
                 k = o_th + i * p + j
@@ -157,7 +186,7 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
                 if src.weight_is_held(j):  # w_j is the same at every stage
                     upd = f"asum_{i}*wr_{j}"
                 else:
-                    upd = " + ".join(f"a{s}_{i}*w{s}_{j}" for s in (1, 2, 3, 4))
+                    upd = " + ".join(f"a{s}_{i}*w{s}_{j}" for s in range(1, S + 1))
                 body += [f"th_{k} = y[{k}, b] - ({upd})", f"out[{k}, b] = th_{k}"]
     # divergence: |x_{n+1}|^2, and a sum that is NaN when a new state is not finite (a balanced
     # sum: a chain of 125 additions would be the step's longest dependency). Theta must be in it:
@@ -186,8 +215,11 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         "from vadapt.control.saturation import clip, ellipse_scale, rate_limit  # noqa: F401",
         "",
         "# rows of the reports (y) and of the lane inputs (q) that rk4_batch reads and writes",
-        *(f"ROW_{k.upper()} = {v}" for k, v in rep.items() if k != "size"),
+        *(f"ROW_{k.upper()} = {v}" for k, v in rep.items() if k not in ("size", "us")),
         f"ROW_ON = {rows['on']}",
+        *(f"ROW_{k.upper()} = {v.get(k, 0)}" for k, v in (("dl", rows), ("ud", rows), ("us", rep))),
+        f"DELAY = {delay}  # the driver keeps each lane's delayed stage inputs",
+        f"NU = {nd}  # stage inputs per lane and step (S m)",
         "",
         "",
         '@nb.njit(cache=True, fastmath={"contract"})  # fused multiply-adds',
@@ -197,6 +229,7 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         "    h2 = 0.5 * h",
         "    h3 = h / 3.0",
         "    h6 = h / 6.0",
+        *("    " + line for line in h_extra),
         f"    for b in range(np.uint64({lanes})):  # unsigned: no negative-index wraparound",
         *("        " + line for line in body),
         "",
@@ -204,38 +237,51 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     return source, pk
 
 
-def lane_rows(n: int, m: int, l: int) -> dict[str, int]:
+def lane_rows(n: int, m: int, l: int, nd: int = 0) -> dict[str, int]:
     """First rows of the per-lane inputs in ``q``: ``r`` (l), ``A`` (n n, row-major), ``lam``,
-    ``f`` (m), ``d`` (n), then ``on`` (1.0 while the lane's metrics are taken, else 0.0)."""
+    ``f`` (m), ``d`` (n), then ``on`` (1.0 while the lane's metrics are taken, else 0.0); with
+    ``nd`` delayed stage inputs (:func:`step_source`'s ``delay``), ``dl`` (1.0 for a delayed
+    lane) and ``ud`` (``nd``: stage ``s``, input ``i`` at ``(s - 1) m + i``)."""
     d = l + n * n + 2 * m
-    return {"r": 0, "A": l, "lam": l + n * n, "f": l + n * n + m, "d": d, "on": d + n, "size": d + n + 1}
+    out = {"r": 0, "A": l, "lam": l + n * n, "f": l + n * n + m, "d": d, "on": d + n, "size": d + n + 1}
+    if nd:
+        out |= {"dl": d + n + 1, "ud": d + n + 2, "size": d + n + 2 + nd}
+    return out
 
 
-def out_rows(m: int) -> dict[str, int]:
+def out_rows(m: int, nd: int = 0) -> dict[str, int]:
     """Rows the step writes after the state (offsets from N): ``uc``, ``u`` (m each) at the
     step's start; what it sums while the lane's ``on`` is 1: ``sat`` (m; steps with
     ``sat(u_c) != u_c``), ``sq`` (``|x - x_m|^2`` at the step's start), its ``max`` and ``last``
     value, ``count`` (steps); then ``x2`` (``|x|^2`` at the step's end) and ``fin`` (0 when every
-    new state is finite, NaN otherwise)."""
+    new state is finite, NaN otherwise); with ``nd`` delayed stage inputs, ``us`` (``nd``: the
+    law's ``u`` at each stage, for the delay ring)."""
     o = 3 * m
-    return {"uc": 0, "u": m, "sat": 2 * m, "sq": o, "max": o + 1, "last": o + 2, "count": o + 3, "x2": o + 4,
-            "fin": o + 5, "size": o + 6}  # fmt: skip
+    out = {"uc": 0, "u": m, "sat": 2 * m, "sq": o, "max": o + 1, "last": o + 2, "count": o + 3, "x2": o + 4,
+           "fin": o + 5, "size": o + 6}  # fmt: skip
+    if nd:
+        out |= {"us": o + 6, "size": o + 6 + nd}
+    return out
 
 
-def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None) -> tuple[Callable, np.ndarray]:
+def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, delay: bool = False,
+                  solver: Solver = RK4) -> tuple[Callable, np.ndarray]:  # fmt: skip
     """:func:`rk4_batch` compiled around the step of :func:`step_source` for ``loop``, and the
     packed parameters. Both live in one generated module, so numba caches them on disk.
+    ``delay`` and ``solver`` are :func:`step_source`'s.
 
     Generating the source takes milliseconds (a regex pass over ~2,000 lines for chapter 5), so
     it is memoised per process, keyed on a :func:`~vadapt.codegen.fingerprint` of exactly what
     :func:`step_source` is given: the law (every field, values included), the plant's ``B`` and
-    ``E``, the state size, ``lanes``, ``a_pattern`` and the vector width."""
+    ``E``, the state size, ``lanes``, ``a_pattern``, the vector width, ``delay`` and the solver."""
     width = vector_target().width
     a_nz = None if a_pattern is None else np.asarray(a_pattern, dtype=bool)
     plant = loop.plant
     key = fingerprint(loop.law, plant.B, plant.E, loop.layout.size, int(lanes), a_nz, width)
+    if delay or solver is not RK4:  # the keys of the undelayed RK4 kernels as they were
+        key = fingerprint(key, bool(delay), solver.name, dict(solver.c), dict(solver.b))
     if key not in _SOURCES:
-        source, pk = step_source(loop, lanes, a_nz, width)
+        source, pk = step_source(loop, lanes, a_nz, width, bool(delay), solver)
         imports = "from vadapt.sim.kernel import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM"
         module = f"{source}\n{imports}\n\n\n@nb.njit(parallel=True, cache=True)\n{_driver_source()}"
         fn = compile_source("batch", module, (clip, ellipse_scale, rate_limit, wide_kernel)).rk4_batch
@@ -255,7 +301,7 @@ def _driver_source() -> str:
 
 def rk4_batch(
     y0, dt, nsteps, save_every, m, l,
-    lanes, nr, nq, seg_t, seg_q, par, cmd_t, cmd_v, t_metric, div_bound,
+    lanes, nr, nq, seg_t, seg_q, par, cmd_t, cmd_v, t_metric, div_bound, delay_steps, u_hold,
     Y, U, UC, metrics, sat_steps, t_div,
 ):  # fmt: skip
     """Integrate every scenario of a batch sharing one law; write samples, metrics, divergence.
@@ -271,6 +317,12 @@ def rk4_batch(
     ``t_div (B,)`` (NaN if none). A diverged lane stops being recorded (its later samples are NaN).
     The generated module's constants ``ROW_*`` name the rows of :func:`out_rows` in ``y`` and
     ``ROW_ON`` the row ``on`` of :func:`lane_rows` in ``q``.
+
+    Input delay (a module generated with ``DELAY``): ``delay_steps (B,)`` whole steps (0: none),
+    ``u_hold (B, m)`` the plant input before ``t = tau``. Each lane keeps a ring of its last
+    ``d`` steps' ``NU`` stage inputs, slot ``k mod d``: before step ``k`` the slot (written at step
+    ``k - d``, or ``u_hold``) goes to the rows ``ud`` of ``q``, after it the step's own stage inputs
+    (rows ``us`` of ``y``) overwrite it. Without ``DELAY`` both arrays are unused.
     """
     nb_batch, N = y0.shape
     nseg = seg_t.shape[1]
@@ -294,6 +346,15 @@ def rk4_batch(
                 y[j, lane] = y0[b0 + lane, j]
             for j in range(l, ROW_ON):  # noqa: F821 (constants of the generated module)
                 q[j, lane] = seg_q[b0 + lane, 0, j]
+        d_max = 0
+        for lane in range(L):
+            d_max = max(d_max, delay_steps[b0 + lane]) if DELAY else 0  # noqa: F821
+        ring = np.empty((L, max(d_max, 1), NU))  # noqa: F821
+        if DELAY:  # noqa: F821
+            for lane in range(L):
+                q[ROW_DL, lane] = 1.0 if delay_steps[b0 + lane] > 0 else 0.0  # noqa: F821
+                for j in range(NU):  # noqa: F821
+                    ring[lane, :, j] = u_hold[b0 + lane, j % m]
         seg = np.zeros(L, dtype=np.int64)
         ck = np.full(L, -1, dtype=np.int64)
         alive = np.ones(L, dtype=np.bool_)
@@ -335,8 +396,20 @@ def rk4_batch(
                 for lane in range(L):
                     for j in range(N):
                         Y[b0 + lane, isave, j] = y[j, lane] if alive[lane] else np.nan
+            if DELAY:  # noqa: F821
+                for lane in range(L):
+                    d = delay_steps[b0 + lane]
+                    if d > 0 and alive[lane]:
+                        for j in range(NU):  # noqa: F821
+                            q[ROW_UD + j, lane] = ring[lane, k % d, j]  # noqa: F821
             # the last call only evaluates the inputs at t_final (a step of size 0)
             step(buf, par, dt if k < nsteps else 0.0)  # noqa: F821 (defined in the generated module)
+            if DELAY:  # noqa: F821
+                for lane in range(L):
+                    d = delay_steps[b0 + lane]
+                    if d > 0:
+                        for j in range(NU):  # noqa: F821
+                            ring[lane, k % d, j] = y[ROW_US + j, lane]  # noqa: F821
             if saving:
                 for lane in range(L):
                     ok = alive[lane]

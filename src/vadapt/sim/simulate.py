@@ -7,9 +7,11 @@ result (``diverged = 1``, ``t_diverged``), not an exception; the rest of the bat
 
 Where each piece lives: the plant term (5.1) and its failure segments
 (:mod:`vadapt.models.plant`, :class:`vadapt.sim.case.FailureCase`); the law
-(:mod:`vadapt.control.law`); the input path between them, magnitude and rate limits
-(:mod:`vadapt.control.saturation`); the solver (:class:`vadapt.sim.solver.RK4`, from whose
-tableau :mod:`vadapt.sim.kernel` generates the step); what is saved (``save``, ``save_every``);
+(:mod:`vadapt.control.law`); the input path between them: magnitude and rate limits
+(:mod:`vadapt.control.saturation`), then an input gain and an exact input delay on the plant
+side (``input_gain``, ``input_delay``, :func:`input_path`); the solver (``solver``, a name of
+:data:`vadapt.sim.solver.SOLVERS`, from whose tableau :mod:`vadapt.sim.kernel` generates the
+step); the initial state (``y0``); what is saved (``save``, ``save_every``);
 the Dataset (:func:`vadapt.sim.result.trajectory_dataset`, shared with the JSBSim loop). Offsets
 in the state come from :class:`vadapt.models.layout.StateLayout`.
 """
@@ -22,6 +24,7 @@ from typing import Literal
 import numba
 import numpy as np
 import xarray as xr
+from numpy.typing import ArrayLike
 
 from vadapt import limits
 from vadapt.codegen import fingerprint
@@ -33,6 +36,7 @@ from vadapt.sim import kernel
 from vadapt.sim.case import FailureCase
 from vadapt.sim.closed_loop import ClosedLoop, rlas_matrix
 from vadapt.sim.result import allocate, trajectory_dataset
+from vadapt.sim.solver import Solver, get_solver
 from vadapt.sim.stepsize import check_step
 
 Save = Literal["full", "metrics"]
@@ -62,28 +66,30 @@ def _broadcast(name: str, items: list, size: int) -> list:
 
 
 def check_loop_step(loop: ClosedLoop, r_big: Array, failures: Sequence[ParameterChange], dt: float,
-                    law_key: str | None = None) -> None:  # fmt: skip
+                    law_key: str | None = None, solver: Solver | None = None) -> None:  # fmt: skip
     """Check ``dt`` against A_m, every plant segment under its nominal loop, and the adaptive modes.
 
     The adaptive modes are the RLAS's (2.15) (the LAS's nonzero ones) at the command ``r_big``
     (the largest the loop sees, where adaptation is fastest) for every plant segment. Checks
     passed are remembered for the process, per law, command, ``dt`` and plant segment (its ``A``
     and ``B Lambda``: all the checks read of it). ``law_key``: the law's
-    :func:`~vadapt.codegen.fingerprint`, if the caller has it.
+    :func:`~vadapt.codegen.fingerprint`, if the caller has it; ``solver`` (default RK4) gives the
+    stability region.
     """
     law = loop.law
-    base = fingerprint(law_key or fingerprint(law), np.asarray(r_big, dtype=float), float(dt))
+    solver = get_solver(solver or "rk4")
+    base = fingerprint(law_key or fingerprint(law), np.asarray(r_big, dtype=float), float(dt), solver.name)
     if base not in _PASSED:
-        check_step(dt, np.linalg.eigvals(law.reference.A_m), "reference model A_m")
+        check_step(dt, np.linalg.eigvals(law.reference.A_m), "reference model A_m", solver)
         if law.saturation.rate_limited and np.isfinite(law.saturation.rate_bandwidth):
-            check_step(dt, np.array([-law.saturation.rate_bandwidth]), "actuator rate filter")
+            check_step(dt, np.array([-law.saturation.rate_bandwidth]), "actuator rate filter", solver)
         _passed(base)
     for t0, plant in FailureCase(loop, tuple(failures)).segments:
         key = (base, plant.A.tobytes(), (plant.B * plant.Lambda).tobytes())
         if key in _PASSED:
             continue
         A_cl = plant.A + (plant.B * plant.Lambda) @ law.nominal.K_x
-        check_step(dt, np.linalg.eigvals(A_cl), f"plant with its nominal loop from t = {t0:g} s")
+        check_step(dt, np.linalg.eigvals(A_cl), f"plant with its nominal loop from t = {t0:g} s", solver)
         if law.gains.adaptive:
             M = rlas_matrix(loop, r_big, plant=plant)[0]
             if not np.all(np.isfinite(M)):
@@ -92,7 +98,7 @@ def check_loop_step(loop: ClosedLoop, r_big: Array, failures: Sequence[Parameter
                     "adaptive loop's RLAS (2.15) overflows; give commands of a physical size"
                 )
             eigs = np.linalg.eigvals(M)
-            check_step(dt, eigs, f"adaptive loop (RLAS at the largest command) from t = {t0:g} s")
+            check_step(dt, eigs, f"adaptive loop (RLAS at the largest command) from t = {t0:g} s", solver)
         _passed(key)
 
 
@@ -119,6 +125,11 @@ def simulate(
     chunk: int = 4096,
     lanes: int = kernel.LANES,
     check_dt: bool = True,
+    input_delay: float | Sequence[float] = 0.0,
+    input_gain: float | ArrayLike = 1.0,
+    input_hold: float | ArrayLike = 0.0,
+    y0: ArrayLike | None = None,
+    solver: str | Solver = "rk4",
 ) -> xr.Dataset:
     """Simulate a batch of closed loops with fixed-step RK4.
 
@@ -135,7 +146,19 @@ def simulate(
     chunk : scenarios per kernel call (bounds memory).
     lanes : scenarios integrated together, SIMD-style, by one thread (see :mod:`vadapt.sim.kernel`);
         each lane count compiles its own kernel.
-    check_dt : refuse a ``dt`` outside RK4's stability region (:class:`StepSizeError`).
+    check_dt : refuse a ``dt`` outside the solver's stability region (:class:`StepSizeError`).
+    input_delay : an exact delay (s) between the law's input ``u`` and the plant: the plant
+        sees ``u(t - input_delay)``; a whole number of steps ``dt``; one value, or one per
+        scenario (a batch of delays runs in one kernel call). The law itself (its hedge, its
+        metrics, the saved ``u``) sees its own undelayed ``u``.
+    input_gain : the plant sees ``input_gain * u`` (delayed): a scalar, one value per input
+        (m,), or one row per scenario (B, m) (-).
+    input_hold : the plant input (input units) before ``t = input_delay``: scalar, (m,) or
+        (B, m); default 0, the input at rest (no perturbation from trim).
+    y0 : the closed-loop initial state in :class:`~vadapt.models.layout.StateLayout` order,
+        (N,) or one row per scenario (B, N); default ``loop.initial_state()``.
+    solver : the fixed-step method, a name of :data:`vadapt.sim.solver.SOLVERS` (``"rk4"``,
+        the only one today) or a :class:`~vadapt.sim.solver.Solver`.
 
     Returns
     -------
@@ -150,8 +173,10 @@ def simulate(
     Raises
     ------
     ModelError
-        On a bad horizon, batch or loop; :class:`~vadapt.errors.StepSizeError` when ``dt`` is
-        outside RK4's stability region for the fastest mode (unless ``check_dt=False``).
+        On a bad horizon, batch, loop, solver or input path (a negative delay, or one that is not
+        a whole number of steps: the message names the nearest); :class:`~vadapt.errors.StepSizeError`
+        when ``dt`` is outside the solver's stability region for the fastest mode (unless
+        ``check_dt=False``).
 
     Examples
     --------
@@ -174,7 +199,9 @@ def simulate(
     loops = _as_batch(loop, ClosedLoop)
     commands = _as_batch(command, (Schedule, *Command.__args__))  # type: ignore[attr-defined]
     fails = _failure_batch(failures)
-    size = max(len(loops), len(commands), len(fails))
+    per_scenario = [np.size(input_delay) if np.ndim(input_delay) == 1 else 1]
+    per_scenario += [np.shape(v)[0] if np.ndim(v) == 2 else 1 for v in (input_gain, input_hold, y0)]
+    size = max(len(loops), len(commands), len(fails), *per_scenario)
     loops = _broadcast("loop", loops, size)
     commands = _broadcast("command", commands, size)
     fails = _broadcast("failures", fails, size)
@@ -186,6 +213,14 @@ def simulate(
     if nsteps < 1:
         raise ModelError(f"t_final = {t_final:g} s is shorter than one step (dt = {dt:g} s)")
     t_final = nsteps * dt
+    method = get_solver(solver)
+    path = input_path(size, lay.m, dt, input_delay, input_gain, input_hold)
+    if y0 is not None:
+        y0 = np.asarray(y0, dtype=float)
+        if y0.shape not in ((lay.size,), (1, lay.size), (size, lay.size)) or not np.all(np.isfinite(y0)):
+            raise ModelError(f"y0 has shape {y0.shape}; give {lay.size} finite values (the closed-loop state "
+                             "[x, x_m, e_Delta, Theta, lambda_hat, actuators]) or one row per scenario")  # fmt: skip
+        path["y0"] = np.broadcast_to(y0.reshape(-1, lay.size), (size, lay.size))
     schedules = [c.to_schedule(t_final, lay.l) for c in commands]
     if check_dt:
         biggest: dict[int, Array] = {}
@@ -202,7 +237,7 @@ def simulate(
                 seen.add(key)
                 if id(lp.law) not in law_keys:
                     law_keys[id(lp.law)] = fingerprint(lp.law)
-                check_loop_step(lp, biggest[id(lp)], fl, dt, law_keys[id(lp.law)])
+                check_loop_step(lp, biggest[id(lp)], fl, dt, law_keys[id(lp.law)], method)
     if metrics_from is None:
         t_metric = np.array([min((f.time for f in fl), default=0.0) for fl in fails])
     else:
@@ -216,8 +251,49 @@ def simulate(
         _run_chunk(
             loops[start:stop], schedules[start:stop], fails[start:stop], t_metric[start:stop],
             dt, nsteps, save_every, divergence_bound, {k: v[start:stop] for k, v in out.items()}, lanes,
+            {k: v[start:stop] for k, v in path.items()}, method,
         )  # fmt: skip
-    return trajectory_dataset(loops[0], out, schedules, fails, t_metric, dt, nsteps, save_every)
+    ds = trajectory_dataset(loops[0], out, schedules, fails, t_metric, dt, nsteps, save_every)
+    if path["delay"].any() or np.any(path["gain"] != 1.0):
+        ds["input_delay"] = ("scenario", path["delay"] * dt, {"units": "s", "long_name": "plant input delay"})
+        ds["input_gain"] = (("scenario", "input"), path["gain"], {"units": "-", "long_name": "plant input gain"})
+    return ds
+
+
+def input_path(size: int, m: int, dt: float, delay, gain, hold) -> dict[str, np.ndarray]:
+    """The input path of ``size`` scenarios checked and broadcast: ``delay`` (whole steps, (B,)),
+    ``gain`` and ``hold`` ((B, m)); see :func:`simulate`'s ``input_delay``, ``input_gain``,
+    ``input_hold``.
+
+    Raises
+    ------
+    ModelError
+        A delay that is negative, not finite or not a whole number of steps (the nearest is
+        named); a gain or held input of the wrong shape or not finite.
+    """
+    tau = np.asarray(delay, dtype=float)
+    if tau.ndim > 1 or (tau.ndim == 1 and tau.size not in (1, size)):
+        raise ModelError(f"input_delay has {tau.size} values for a batch of {size}; give 1 or {size} (s)")
+    tau = np.broadcast_to(tau.reshape(-1), (size,))
+    steps = np.rint(tau / dt)
+    for t, d in zip(tau, steps, strict=True):
+        if not (np.isfinite(t) and t >= 0.0):
+            raise ModelError(f"input delay {t:g} s must be a finite time >= 0 s")
+        if abs(t - d * dt) > 1e-9 * max(dt, t):
+            lo, hi = np.floor(t / dt), np.ceil(t / dt)
+            nearest = f"{lo * dt:.10g} s ({lo:.0f} steps) and {hi * dt:.10g} s ({hi:.0f} steps)"
+            raise ModelError(f"input delay {t:g} s is not a whole number of steps of dt = {dt:g} s; the nearest "
+                             f"are {nearest}")  # fmt: skip
+    out = {"delay": steps.astype(np.int64)}
+    for name, value in (("gain", gain), ("hold", hold)):
+        v = np.asarray(value, dtype=float)
+        rows = v.ndim == 2 and v.shape[1] == m and v.shape[0] in (1, size)
+        ok = v.ndim == 0 or (v.ndim == 1 and v.size == m) or rows
+        if not ok or not np.all(np.isfinite(v)):
+            raise ModelError(f"input_{name} has shape {v.shape}; give a finite scalar, {m} values (one per input) "
+                             f"or one row of {m} per scenario")  # fmt: skip
+        out[name] = np.ascontiguousarray(np.broadcast_to(v.reshape(-1, m) if v.ndim else v, (size, m)))
+    return out
 
 
 def _bytes(event: ParameterChange, fields: tuple[str, ...] = ("A", "Lambda", "f", "d")) -> bytes:
@@ -237,7 +313,7 @@ def _law_key(loop: ClosedLoop) -> tuple:
     return (*flags, *(a.tobytes() for a in arrays))
 
 
-def _run_chunk(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes) -> None:
+def _run_chunk(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver) -> None:
     groups: dict[tuple, list[int]] = {}
     keys: dict[int, tuple] = {}
     for i, lp in enumerate(loops):
@@ -245,30 +321,33 @@ def _run_chunk(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
             keys[id(lp)] = _law_key(lp)
         groups.setdefault(keys[id(lp)], []).append(i)
     if len(groups) == 1:  # the usual case: write straight into the outputs, no copies
-        _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes)
+        _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver)
         return
     for idx in groups.values():
         part = {k: v[idx] for k, v in out.items()}
         _run_group([loops[i] for i in idx], [schedules[i] for i in idx], [fails[i] for i in idx],
-                   t_metric[idx], dt, nsteps, save_every, bound, part, lanes)  # fmt: skip
+                   t_metric[idx], dt, nsteps, save_every, bound, part, lanes,
+                   {k: v[idx] for k, v in path.items()}, solver)  # fmt: skip
         for k, v in part.items():
             out[k][idx] = v
 
 
-def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes) -> None:
+def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver) -> None:
     lay = loops[0].layout
     n, m, l = lay.n, lay.m, lay.l
     segs = [FailureCase(lp, tuple(fl)).segments for lp, fl in zip(loops, fails, strict=True)]
     S = max(len(s) for s in segs)
     B = len(loops)
-    rows = kernel.lane_rows(n, m, l)
+    delayed = bool(path["delay"].any())
+    nd = len(solver.b) * m if delayed else 0
+    rows = kernel.lane_rows(n, m, l, nd)
     seg_t = np.full((B, S), np.inf)
     seg_q = np.zeros((B, S, rows["size"]))
     for b, sg in enumerate(segs):
         for s, (t0, pl) in enumerate(sg):
             seg_t[b, s] = t0
             seg_q[b, s, rows["A"] : rows["lam"]] = pl.A.ravel()
-            seg_q[b, s, rows["lam"] : rows["f"]] = pl.Lambda
+            seg_q[b, s, rows["lam"] : rows["f"]] = pl.Lambda * path["gain"][b]  # the plant sees gain * u
             seg_q[b, s, rows["f"] : rows["d"]] = pl.f
             seg_q[b, s, rows["d"] : rows["on"]] = pl.d
     K = max(s.times.size for s in schedules)
@@ -278,16 +357,21 @@ def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
         cmd_t[b, : sch.times.size] = sch.times
         cmd_v[b, : sch.times.size] = sch.values
     a_part = seg_q[:, :, rows["A"] : rows["lam"]]
-    rk4, par = kernel.compile_batch(loops[0], lanes, np.any(a_part != 0.0, axis=(0, 1)).reshape(n, n))
-    first: dict[int, np.ndarray] = {}  # a batch usually shares one loop object
-    for lp in loops:
-        if id(lp) not in first:
-            first[id(lp)] = lp.initial_state()
+    a_nz = np.any(a_part != 0.0, axis=(0, 1)).reshape(n, n)
+    rk4, par = kernel.compile_batch(loops[0], lanes, a_nz, delayed, solver)
+    if "y0" in path:
+        y0 = np.ascontiguousarray(path["y0"], dtype=float)
+    else:
+        first: dict[int, np.ndarray] = {}  # a batch usually shares one loop object
+        for lp in loops:
+            if id(lp) not in first:
+                first[id(lp)] = lp.initial_state()
+        y0 = np.stack([first[id(lp)] for lp in loops])
     with numba.parallel_chunksize(1):  # chunks handed out one by one: cores of unequal speed stay busy
         rk4(
-            np.stack([first[id(lp)] for lp in loops]), float(dt), int(nsteps), int(save_every),
-            m, l, int(lanes), lay.size + kernel.out_rows(m)["size"], rows["size"], seg_t, seg_q, par, cmd_t,
-            cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound),
+            y0, float(dt), int(nsteps), int(save_every),
+            m, l, int(lanes), lay.size + kernel.out_rows(m, nd)["size"], rows["size"], seg_t, seg_q, par, cmd_t,
+            cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound), path["delay"], path["hold"],
             out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
         )  # fmt: skip
 
