@@ -1,8 +1,9 @@
-"""Predicted stability margins (vadapt.analysis.margins) against independent checks.
+"""Predicted stability margins (vadapt.analysis.margins) against independent checks, and the
+simulated ones against the predicted.
 
 The checks do not reuse the margin code: closed-form loops, the RLAS matrix (2.15), the
 characteristic equation with the exact delay and a high-order Pade approximant closed with
-python-control.
+python-control; the simulator's exact input delay and input gain at the predicted margins.
 """
 
 from __future__ import annotations
@@ -13,7 +14,15 @@ import pytest
 import strict_json
 
 import vadapt as va
-from vadapt.analysis.margins import loop_margins, loop_transfer, predicted_margins
+from vadapt.analysis.margins import (
+    equilibrium_state,
+    from_rest_delay_margin,
+    local_delay_margin,
+    loop_margins,
+    loop_transfer,
+    operating_input,
+    predicted_margins,
+)
 from vadapt.analysis.rlas import rlas
 from vadapt.campaign import CampaignError
 from vadapt.campaign.specs import parse_specs
@@ -115,9 +124,14 @@ def test_cli(severe, capsys):
     for key in ("crossover_rad_s", "phase_margin_deg", "gain_margin_db", "delay_margin_s", "disk_margin",
                 "nominal", "simulated"):  # fmt: skip
         assert key in out
-    assert out["simulated"] is None and out["nominal"]["stable"] is False
+    assert out["nominal"]["stable"] is False
+    sim = out["simulated"]
+    assert sim["delay_margin_local_s"] == pytest.approx(out["delay_margin_s"], rel=0.02)
+    assert 0 < sim["delay_margin_from_rest_s"] < sim["delay_margin_local_s"]
     res = CliRunner().invoke(app, ["margins", path, "--theta-xc", "-2.262,0.0829"])
     assert res.exit_code == 0 and "time-delay margin" in res.output and " s " in res.output
+    text = " ".join(res.output.split())  # the console wraps lines
+    assert "from rest" in text and "% vs predicted" in text
     res = CliRunner().invoke(app, ["margins", path, "--delta-c", "0.1,2"])
     assert res.exit_code == 2 and "--delta-c" in res.output
 
@@ -149,3 +163,52 @@ def test_gain_margin_is_where_a_gain_destabilises(severe):
 
     assert worst(1.01 * g) < 0 < worst(0.99 * g)
     assert worst(100.0) < 0  # no upper limit
+
+
+def test_simulated_local_delay_margin_agrees_with_the_prediction(severe):
+    """Section 3.4 severe case at delta_c = 0.1 rad: the bisected delay (exact delay line, batched runs)
+    at which a perturbation of the asymptote stops decaying is the predicted margin within 2 %."""
+    tau = predicted_margins(severe.case, 0.1, THETA_XC).adaptive.delay_margin_s
+    loc = local_delay_margin(severe.case, 0.1, THETA_XC, dt=severe.dt, tau_guess=tau)
+    assert loc.margin_s == pytest.approx(tau, rel=0.02)
+    assert loc.dt_s <= 0.01 * tau and loc.runs <= 6
+
+
+def test_equilibrium_is_one_of_the_delayed_loop(severe):
+    """On the asymptote with the operating input held before t = tau, the delayed loop does not move."""
+    from vadapt.sim.closed_loop import ClosedLoop
+
+    loop = ClosedLoop(severe.case.final_plant, severe.loop.law)
+    y0 = equilibrium_state(severe.case, 0.1, THETA_XC)
+    ds = va.simulate(loop, va.Constant(0.1), t_final=2.0, dt=severe.dt, y0=y0, input_delay=0.3,
+                     input_hold=operating_input(severe.case, np.array([0.1])))  # fmt: skip
+    assert np.abs(ds.x[0].values - y0[:2]).max() < 1e-12
+    assert np.abs(ds.theta[0, -1].values.ravel() - y0[6:10]).max() < 1e-12
+
+
+def test_input_gain_at_the_predicted_gain_margin(severe):
+    """The loop gain scaled by the input gain: 2 % inside the predicted gain margin a perturbation of the
+    asymptote decays, 2 % outside it grows."""
+    from vadapt.sim.closed_loop import ClosedLoop
+
+    g = 10 ** (predicted_margins(severe.case, 0.1, THETA_XC).adaptive.gain_margin_db / 20)  # < 1
+    loop = ClosedLoop(severe.case.final_plant, severe.loop.law)
+    y0 = equilibrium_state(severe.case, 0.1, THETA_XC)
+    y0[:2] += 1e-5
+    ds = va.simulate(loop, va.Constant(0.1), t_final=60.0, dt=severe.dt, y0=y0,
+                     input_gain=[[1.02 * g], [0.98 * g]], save_every=4)  # fmt: skip
+    e = np.linalg.norm((ds.x - ds.x_m).values, axis=2)
+    t = ds.time.values
+    mid, late = e[:, (t >= 20) & (t < 40)].max(axis=1), e[:, t >= 40].max(axis=1)
+    assert late[0] < mid[0] and late[1] > mid[1]
+
+
+def test_from_rest_margin_search_is_consistent(severe):
+    """From rest the severe case loses its margin by diverging within the horizon: at the margin found the
+    run stays bounded, one step (of the search) more diverges; far below the local margin."""
+    tau = predicted_margins(severe.case, 0.1, THETA_XC).adaptive.delay_margin_s
+    fr = from_rest_delay_margin(severe, tau_guess=tau)
+    assert 0.0 < fr.margin_s < tau
+    ds = va.simulate(severe.loop, severe.command, list(severe.failures), t_final=severe.t_final, dt=fr.dt_s,
+                     input_delay=[fr.margin_s, fr.margin_s + fr.dt_s], save="metrics")  # fmt: skip
+    assert ds.diverged.values.tolist() == [0, 1]

@@ -361,9 +361,13 @@ def margins(
     json_out: JsonFlag = False,
     theta_xc: ThetaXcOption = None,
     delta_c: DeltaCOption = None,
+    simulated: Annotated[
+        bool, typer.Option("--simulated/--no-simulated", help="Also simulate the time-delay margins (bisection).")
+    ] = True,
 ) -> None:
-    """Predicted stability margins at the plant input (gain, phase, time delay, disk), adaptive and nominal."""
-    from vadapt.analysis.margins import SIMULATED_NOTE, predicted_margins
+    """Stability margins at the plant input (gain, phase, time delay, disk), adaptive and nominal, predicted
+    from the linearised loop; time-delay margins also simulated (about the asymptote, and from rest)."""
+    from vadapt.analysis.margins import SIMULATED_NOTE, predicted_margins, simulated_margins
     from vadapt.scenario import load_scenario
 
     try:
@@ -371,9 +375,13 @@ def margins(
         dc, th, info = _operating_point(sc, theta_xc, delta_c)
         if "theta_xc_unusable" in info:
             raise VerdictError(f"{sc.name}: {info['theta_xc_unusable']}; give rlas.theta_xc or --theta-xc for margins")
-        res = {"scenario": sc.name, **predicted_margins(sc.case, dc, th).as_dict(),
-               "theta_xc_source": info["theta_xc_source"], "model": sc.model,
-               "simulated": None, "simulated_note": SIMULATED_NOTE}  # fmt: skip
+        pred = predicted_margins(sc.case, dc, th)
+        res = {"scenario": sc.name, **pred.as_dict(), "theta_xc_source": info["theta_xc_source"], "model": sc.model}
+        if sc.batched and simulated:
+            res["simulated"] = simulated_margins(sc, dc, th, pred)
+        else:
+            res["simulated"] = None
+            res["simulated_note"] = SIMULATED_NOTE if simulated else "not asked for (--no-simulated)"
     except VadaptError as exc:
         _fail(exc)
     if json_out:
@@ -388,7 +396,10 @@ def margins(
     f = lambda v, unit: "-" if v is None else f"{v:.4g} {unit}"  # noqa: E731
     loops = (res, res["nominal"])
     table.add_row("undelayed closed loop", *("stable" if d["stable"] else "UNSTABLE (no margins)" for d in loops))
-    for key, label, unit in (("delay_margin_s", "time-delay margin", "s"),
+    several = res["disk_margin"] is not None  # several inputs
+    for key, label, unit in (("delay_margin_s", "time-delay margin" + (" (loop at a time)" if several else ""), "s"),
+                             *((("delay_margin_all_inputs_s", "time-delay margin, same delay at every input", "s"),)
+                               if several else ()),
                              ("phase_margin_deg", "phase margin", "deg"),
                              ("crossover_rad_s", "gain crossover (of that phase margin)", "rad/s"),
                              ("gain_margin_db", "gain margin nearest 0 dB", "dB"),
@@ -402,7 +413,17 @@ def margins(
     console.print(table)
     if res["model"] != "the plant itself":
         console.print(f"analysed on {res['model']}")
-    console.print(f"simulated margins: not computed ({res['simulated_note']})")
+    sim = res["simulated"]
+    if sim is None:
+        console.print(f"simulated margins: not computed ({res['simulated_note']})")
+        return
+    f_s = lambda v: "none found (every delay searched passed)" if v is None else f"{v:.4g} s"  # noqa: E731
+    gap = "" if sim["local_vs_predicted"] is None else f" ({100 * sim['local_vs_predicted']:+.2f} % vs predicted)"
+    console.print(f"simulated time-delay margin about the asymptote (local): {f_s(sim['delay_margin_local_s'])}{gap}, "
+                  f"resolution {sim['local']['dt_s']:.3g} s")  # fmt: skip
+    console.print(f"simulated time-delay margin from rest (the scenario as written): "
+                  f"{f_s(sim['delay_margin_from_rest_s'])}, resolution {sim['from_rest']['dt_s']:.3g} s "
+                  "(docs/margins.md: why they differ)")  # fmt: skip
 
 
 @app.command()

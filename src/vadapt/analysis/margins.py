@@ -56,13 +56,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vadapt.control.commands import Constant
 from vadapt.errors import ModelError
 from vadapt.models.validation import Array
 from vadapt.sim.case import FailureCase
+from vadapt.sim.closed_loop import ClosedLoop
+from vadapt.sim.simulate import simulate
 
-#: What ``vadapt margins`` says in place of simulated margins.
-SIMULATED_NOTE = ("simulated margins (an input delay line in the simulator) are not implemented yet; every "
-                  "margin here is predicted from the linearised loop (docs/margins.md)")  # fmt: skip
+#: What ``vadapt margins`` says in place of simulated margins for a scenario the batched simulator does not run.
+SIMULATED_NOTE = ("simulated margins run in the batched simulator (linear and transport plants); this scenario "
+                  "runs elsewhere, so its margins here are predicted only (docs/margins.md)")  # fmt: skip
 #: Relative tolerance on the real part of a closed-loop pole called "on the imaginary axis".
 STABILITY_TOL = 1e-9
 
@@ -113,6 +116,10 @@ class LoopMargins:
     disk : dict or None
         For several inputs, ``control.disk_margins`` at all inputs at once: ``alpha`` (-),
         ``gain_margin_db``, ``phase_margin_deg``, ``frequency_rad_s`` of the worst frequency.
+    delay_margin_all_inputs_s : float or None
+        The same delay at every input at once (s; :func:`uniform_delay_margin`): what the
+        simulator's input delay tests. Equal to ``delay_margin_s`` for one input; at most it
+        for several (the loop-at-a-time margin keeps the other channels undelayed).
     """
 
     name: str
@@ -126,6 +133,7 @@ class LoopMargins:
     delay_margin_s: float | None = None
     crossovers: tuple[Crossover, ...] = ()
     disk: dict | None = None
+    delay_margin_all_inputs_s: float | None = None
 
     def as_dict(self) -> dict:
         """JSON-ready (``inf`` as ``None``; ``delay_margin_s`` ``None`` also means: no crossover)."""
@@ -145,6 +153,7 @@ class LoopMargins:
             "delay_margin_s": num(self.delay_margin_s),
             "crossovers": [c.as_dict() for c in self.crossovers],
             "disk_margin": self.disk,
+            "delay_margin_all_inputs_s": num(self.delay_margin_all_inputs_s),
         }  # fmt: skip
 
 
@@ -336,6 +345,7 @@ def loop_margins(L, name: str) -> LoopMargins:
         out |= {"gain_margin_db": db, "phase_crossover_rad_s": wpc, "gain_margin_range_db": (lower, upper)}
     else:
         out |= {"gain_margin_db": np.inf, "gain_margin_range_db": (None, None)}
+    out["delay_margin_all_inputs_s"] = out["delay_margin_s"] if m == 1 else uniform_delay_margin(Lmin, _grid(poles))
     if m > 1:
         omega = _grid(poles)
         dm, dgm, dpm = ct.disk_margins(Lmin, omega, skew=0.0, returnall=True)
@@ -343,6 +353,41 @@ def loop_margins(L, name: str) -> LoopMargins:
         out["disk"] = {"alpha": float(dm[k]), "gain_margin_db": float(dgm[k]), "phase_margin_deg": float(dpm[k]),
                        "frequency_rad_s": float(omega[k]), "skew": 0.0}  # fmt: skip
     return LoopMargins(name, True, poles, **out)
+
+
+def uniform_delay_margin(L, omega: Array) -> float:
+    """The smallest delay ``tau`` (s) that, applied to every input of the m x m loop ``L`` at once, puts a
+    pole of ``det(I + L(s) e^{-s tau}) = 0`` on the imaginary axis (``inf``: none).
+
+    At ``s = j w`` that needs an eigenvalue ``l`` of ``L(jw)`` on the unit circle, and then
+    ``l e^{-j w tau} = -1``: ``tau = (angle(l) + pi mod 2 pi) / w``, the phase margin of that
+    eigenvalue over ``w`` (the SISO formula, per characteristic locus). The frequencies where an
+    eigenvalue crosses the unit circle are where the count of eigenvalues outside it changes on the
+    grid ``omega`` (rad/s), refined by bisection (no eigenvalue tracking needed).
+    """
+
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (L.A, L.B, L.C, L.D))
+    eye = np.eye(A.shape[0])
+
+    def eig(w: float) -> Array:
+        return np.linalg.eigvals(C @ np.linalg.solve(1j * w * eye - A, B) + D)
+
+    def outside(w: float) -> int:
+        return int(np.sum(np.abs(eig(w)) > 1.0))
+
+    counts = [outside(w) for w in omega]
+    best = np.inf
+    for k in np.flatnonzero(np.diff(counts)):
+        lo, hi = float(omega[k]), float(omega[k + 1])
+        c_lo = counts[k]
+        for _ in range(60):
+            mid = np.sqrt(lo * hi)
+            lo, hi = (mid, hi) if outside(mid) == c_lo else (lo, mid)
+        w = np.sqrt(lo * hi)
+        lam = eig(w)
+        l = lam[np.argmin(np.abs(np.abs(lam) - 1.0))]
+        best = min(best, float(np.remainder(np.angle(l) + np.pi, 2 * np.pi) / w))
+    return best
 
 
 def predicted_margins(case: FailureCase, r_c: float | Sequence[float], theta_xc: Array | None = None) -> Margins:
@@ -406,3 +451,210 @@ def predicted_margins(case: FailureCase, r_c: float | Sequence[float], theta_xc:
     w = case.omega_mc(r)
     gamma = float(w @ law.gains.Gamma_omega @ w)
     return Margins(loop_margins(L, "adaptive"), loop_margins(L_nom, "nominal"), r, th, gamma, L, L_nom)
+
+
+# --- simulated time-delay margins: the delay line of the simulator, bisected in batches ---
+
+#: Delays tried per bisection round: one batched run (2 chunks of 8 lanes).
+DELAYS_PER_ROUND = 16
+
+
+@dataclass(frozen=True)
+class SimulatedDelayMargin:
+    """A time-delay margin found by simulation (:func:`local_delay_margin`, :func:`from_rest_delay_margin`).
+
+    Attributes
+    ----------
+    margin_s : float
+        The largest delay tried (s) that passed the test; the smallest that failed is
+        ``margin_s + dt_s`` (the search ends at one step), ``inf`` when every delay up to
+        ``searched_to_s`` passed, 0 when the undelayed loop fails already.
+    dt_s : float
+        The simulation step (s): the delays are whole steps, so this is the resolution.
+    searched_to_s : float
+        The largest delay tried (s).
+    runs : int
+        Batched runs (bisection rounds), each over up to :data:`DELAYS_PER_ROUND` delays.
+    test : str
+        What "passed" means.
+    """
+
+    margin_s: float
+    dt_s: float
+    searched_to_s: float
+    runs: int
+    test: str
+
+    def as_dict(self) -> dict:
+        """JSON-ready (``inf`` as ``None``)."""
+        return {"margin_s": float(self.margin_s) if np.isfinite(self.margin_s) else None, "dt_s": self.dt_s,
+                "searched_to_s": self.searched_to_s, "runs": self.runs, "test": self.test}  # fmt: skip
+
+
+def margin_step(dt: float, tau_guess: float | None, resolution: float = 0.005) -> float:
+    """The step for a delay search: ``dt`` divided by the smallest whole number that makes it at most
+    ``resolution`` times the expected margin ``tau_guess`` (s), so the delays resolve it to that fraction."""
+    if tau_guess is None or not np.isfinite(tau_guess) or tau_guess <= 0:
+        return float(dt)
+    return float(dt) / max(1, int(np.ceil(dt / (resolution * tau_guess))))
+
+
+def _bisect(passes, dt: float, hi_steps: int, max_steps: int, test: str) -> SimulatedDelayMargin:
+    """Largest whole number of steps that ``passes`` (a batched test of delays in s -> bools), assuming
+    the passing delays are an interval from 0: rounds of up to :data:`DELAYS_PER_ROUND` delays,
+    each round's grid inside the last bracket; the first round doubles its reach until a delay fails."""
+    lo, runs = 0, 0
+    while True:  # bracket: lo passes (0 is tested in the first round), hi fails
+        grid = np.unique(np.linspace(lo, hi_steps, DELAYS_PER_ROUND).round().astype(int))
+        ok = np.asarray(passes(grid * dt), dtype=bool)
+        runs += 1
+        if runs == 1 and not ok[0]:
+            return SimulatedDelayMargin(0.0, dt, float(hi_steps * dt), runs, test)
+        bad = np.flatnonzero(~ok)
+        if bad.size:
+            first = int(bad[0])
+            lo, hi_steps = int(grid[first - 1]), int(grid[first])
+            break
+        lo = int(grid[-1])
+        if hi_steps >= max_steps:
+            return SimulatedDelayMargin(np.inf, dt, float(hi_steps * dt), runs, test)
+        hi_steps = min(2 * hi_steps, max_steps)
+    while hi_steps - lo > 1:  # the delays strictly inside the bracket
+        grid = np.unique(np.linspace(lo, hi_steps, DELAYS_PER_ROUND).round().astype(int))[1:-1]
+        ok = np.asarray(passes(grid * dt), dtype=bool)
+        runs += 1
+        bad = np.flatnonzero(~ok)
+        if bad.size == 0:
+            lo = int(grid[-1])
+            continue
+        hi_steps = int(grid[bad[0]])
+        lo = int(grid[bad[0] - 1]) if bad[0] > 0 else lo
+    return SimulatedDelayMargin(float(lo * dt), dt, float(hi_steps * dt), runs, test)
+
+
+def equilibrium_state(case: FailureCase, r_c: float | Sequence[float], theta_xc: Array | None = None) -> Array:
+    """The closed-loop state on the undelayed asymptote of the constant command ``r_c``: ``x = x_m = x_mc``,
+    ``e_Delta = 0``, ``Theta = Theta* + Theta_c`` with ``Theta_c = [theta_xc, 0, -theta_xc x_mc]``
+    (so ``Theta_c omega_mc = 0``), ``lambda_hat`` at its initial value (module docstring)."""
+    loop = case.loop
+    law, lay = loop.law, loop.layout
+    n, m = law.n, law.m
+    r = np.atleast_1d(np.asarray(r_c, dtype=float))
+    w = case.omega_mc(r)
+    th = np.zeros((m, n)) if theta_xc is None else np.asarray(theta_xc, dtype=float).reshape(m, n)
+    theta_c = np.zeros((m, law.p))
+    theta_c[:, :n] = th
+    theta_c[:, -1] = -th @ w[:n]
+    y = loop.initial_state()
+    y[lay.x] = w[:n]
+    y[lay.x_m] = w[:n]
+    y[lay.e_delta] = 0.0
+    y[lay.theta] = (case.theta_star + theta_c).ravel()
+    return y
+
+
+def local_delay_margin(case: FailureCase, r_c: float | Sequence[float], theta_xc: Array | None = None, *,
+                       dt: float, tau_guess: float | None = None, horizon: float = 60.0,
+                       perturbation: float = 1e-4) -> SimulatedDelayMargin:  # fmt: skip
+    """The simulated time-delay margin about the asymptote (issue: does the linearisation hold?).
+
+    Each run starts on the undelayed asymptote (:func:`equilibrium_state`; the delayed input before
+    ``t = tau`` is the operating input, so the start is an equilibrium of the delayed loop too) with
+    the plant state moved by ``perturbation`` (relative to ``|x_mc|``, at least 1e-6 absolute) along
+    every state, at the constant command ``r_c``. A delay passes when the perturbation decays: the
+    largest ``||x - x_m||`` over the last third of ``horizon`` (s) is below that over the middle third.
+
+    Parameters
+    ----------
+    case, r_c, theta_xc : as :func:`predicted_margins` (the same operating point).
+    dt : float
+        The scenario's step (s); the search step is :func:`margin_step` of it and ``tau_guess``.
+    tau_guess : float, optional
+        An expected margin (s), for example the predicted one: sets the resolution (0.5 % of it)
+        and the first round's reach (2x).
+    """
+    r = np.atleast_1d(np.asarray(r_c, dtype=float))
+    _check_unsaturated(case, r)
+    loop = ClosedLoop(case.final_plant, case.loop.law)  # every failure in force from t = 0
+    lay = loop.layout
+    y0 = equilibrium_state(case, r, theta_xc)
+    x_mc = y0[lay.x]
+    y0[lay.x] = x_mc + max(perturbation * float(np.linalg.norm(x_mc)), 1e-6)
+    u_eq = operating_input(case, r)
+    h = margin_step(dt, tau_guess)
+    every = max(1, round(0.02 / h))  # 50 samples per s are enough for a window's peak
+    third = horizon / 3.0
+
+    def passes(delays: Array) -> Array:
+        ds = simulate(loop, Constant(r.tolist()), [], t_final=horizon, dt=h, save_every=every,
+                      input_delay=delays, input_hold=u_eq, y0=y0)  # fmt: skip
+        return _decays(ds, third)
+
+    hi = round(2 * tau_guess / h) if tau_guess and np.isfinite(tau_guess) else round(1.0 / h)
+    test = (f"perturbation {perturbation:g} x |x_mc| about the asymptote decays: peak ||x - x_m|| over "
+            f"{2 * third:g}-{horizon:g} s below that over {third:g}-{2 * third:g} s")  # fmt: skip
+    return _bisect(passes, h, max(hi, 2), round(20.0 / h), test)
+
+
+def _decays(ds, third: float) -> Array:
+    e = np.linalg.norm((ds.x - ds.x_m).values, axis=2)
+    t = ds.time.values
+    late = np.nanmax(np.where(t >= 2 * third, e, -np.inf), axis=1)
+    mid = np.nanmax(np.where((t >= third) & (t < 2 * third), e, -np.inf), axis=1)
+    return (ds.diverged.values == 0) & np.isfinite(late) & (late < mid)
+
+
+def from_rest_delay_margin(sc, *, tau_guess: float | None = None, tail: float = 0.2) -> SimulatedDelayMargin:
+    """The simulated time-delay margin of the scenario as written: from rest, its command, its failures.
+
+    A delay passes when the run stays bounded (no divergence within ``t_final``) and converges: the
+    peak ``||x - x_m||`` over the last ``tail`` of the horizon is at most that over the ``tail``
+    before it (a residual that grows, an oscillation building up, fails).
+
+    Parameters
+    ----------
+    sc : Scenario
+        A linear scenario (the batched simulator runs it).
+    tau_guess : float, optional
+        As :func:`local_delay_margin`'s.
+    """
+    if not sc.batched:
+        raise ModelError(f"{sc.name}: simulated margins run in the batched simulator; this scenario runs on "
+                         f"{sc.model}")  # fmt: skip
+    h = margin_step(sc.dt, tau_guess)
+    every = max(1, round(0.02 / h))
+    T = round(sc.t_final / h) * h
+    base = sc.input_path.delay_s
+
+    def passes(delays: Array) -> Array:
+        ds = simulate(sc.loop, sc.command, list(sc.failures), t_final=T, dt=h, save_every=every,
+                      divergence_bound=sc.divergence_bound, input_delay=np.asarray(delays) + base,
+                      input_gain=sc.input_path.gain)  # fmt: skip
+        e = np.linalg.norm((ds.x - ds.x_m).values, axis=2)
+        t = ds.time.values
+        last = np.nanmax(np.where(t >= (1 - tail) * T, e, -np.inf), axis=1)
+        before = np.nanmax(np.where((t >= (1 - 2 * tail) * T) & (t < (1 - tail) * T), e, -np.inf), axis=1)
+        return (ds.diverged.values == 0) & np.isfinite(last) & (last <= before)
+
+    hi = round(2 * tau_guess / h) if tau_guess and np.isfinite(tau_guess) else round(1.0 / h)
+    test = (f"from rest, bounded over {T:g} s (divergence bound {sc.divergence_bound:g}) and converging: peak "
+            f"||x - x_m|| over the last {tail:.0%} of the run at most that over the {tail:.0%} before")  # fmt: skip
+    return _bisect(passes, h, max(hi, 2), round(min(20.0, T / 2) / h), test)
+
+
+def simulated_margins(sc, r_c: float | Sequence[float], theta_xc: Array | None, predicted: Margins) -> dict:
+    """Both simulated time-delay margins of a scenario, JSON-ready: ``delay_margin_local_s`` (about the
+    operating point of ``predicted``, :func:`local_delay_margin`) and ``delay_margin_from_rest_s``
+    (:func:`from_rest_delay_margin`), each with its search (``local``, ``from_rest``), and the
+    relative gap of the local margin to the predicted one for the same delay at every input
+    (``local_vs_predicted``, -; ``delay_margin_all_inputs_s``)."""
+    tau = predicted.adaptive.delay_margin_all_inputs_s if predicted.adaptive.stable else None
+    loc = local_delay_margin(sc.case, r_c, theta_xc, dt=sc.dt, tau_guess=tau)
+    rest = from_rest_delay_margin(sc, tau_guess=tau)
+
+    def num(v: float) -> float | None:
+        return float(v) if np.isfinite(v) else None
+
+    gap = (loc.margin_s - tau) / tau if tau and np.isfinite(tau) and np.isfinite(loc.margin_s) else None
+    return {"delay_margin_local_s": num(loc.margin_s), "delay_margin_from_rest_s": num(rest.margin_s),
+            "local_vs_predicted": gap, "local": loc.as_dict(), "from_rest": rest.as_dict()}  # fmt: skip
