@@ -555,14 +555,15 @@ def equilibrium_state(case: FailureCase, r_c: float | Sequence[float], theta_xc:
 
 def local_delay_margin(case: FailureCase, r_c: float | Sequence[float], theta_xc: Array | None = None, *,
                        dt: float, tau_guess: float | None = None, horizon: float = 60.0,
-                       perturbation: float = 1e-4) -> SimulatedDelayMargin:  # fmt: skip
+                       perturbation: float = 1e-4, resolution: float = 0.005) -> SimulatedDelayMargin:  # fmt: skip
     """The simulated time-delay margin about the asymptote (issue: does the linearisation hold?).
 
     Each run starts on the undelayed asymptote (:func:`equilibrium_state`; the delayed input before
     ``t = tau`` is the operating input, so the start is an equilibrium of the delayed loop too) with
     the plant state moved by ``perturbation`` (relative to ``|x_mc|``, at least 1e-6 absolute) along
     every state, at the constant command ``r_c``. A delay passes when the perturbation decays: the
-    largest ``||x - x_m||`` over the last third of ``horizon`` (s) is below that over the middle third.
+    largest ``||x - x_m||`` over the last third of ``horizon`` (s) is below that over the middle third,
+    or below 1e-6 of the initial perturbation (decayed to rounding, where the two are noise).
 
     Parameters
     ----------
@@ -570,25 +571,31 @@ def local_delay_margin(case: FailureCase, r_c: float | Sequence[float], theta_xc
     dt : float
         The scenario's step (s); the search step is :func:`margin_step` of it and ``tau_guess``.
     tau_guess : float, optional
-        An expected margin (s), for example the predicted one: sets the resolution (0.5 % of it)
-        and the first round's reach (2x).
+        An expected margin (s), for example the predicted one: sets the step (``resolution`` times
+        it, :func:`margin_step`) and the first round's reach (2x).
     """
     r = np.atleast_1d(np.asarray(r_c, dtype=float))
     _check_unsaturated(case, r)
     loop = ClosedLoop(case.final_plant, case.loop.law)  # every failure in force from t = 0
     lay = loop.layout
     y0 = equilibrium_state(case, r, theta_xc)
-    x_mc = y0[lay.x]
+    x_mc = y0[lay.x].copy()
     y0[lay.x] = x_mc + max(perturbation * float(np.linalg.norm(x_mc)), 1e-6)
     u_eq = operating_input(case, r)
-    h = margin_step(dt, tau_guess)
+    h = margin_step(dt, tau_guess, resolution)
     every = max(1, round(0.02 / h))  # 50 samples per s are enough for a window's peak
     third = horizon / 3.0
+
+    e0 = float(np.linalg.norm(y0[lay.x] - x_mc))
 
     def passes(delays: Array) -> Array:
         ds = simulate(loop, Constant(r.tolist()), [], t_final=horizon, dt=h, save_every=every,
                       input_delay=delays, input_hold=u_eq, y0=y0)  # fmt: skip
-        return _decays(ds, third)
+        e = np.linalg.norm((ds.x - ds.x_m).values, axis=2)
+        t = ds.time.values
+        late = np.nanmax(np.where(t >= 2 * third, e, -np.inf), axis=1)
+        mid = np.nanmax(np.where((t >= third) & (t < 2 * third), e, -np.inf), axis=1)
+        return (ds.diverged.values == 0) & np.isfinite(late) & ((late < mid) | (late < 1e-6 * e0))
 
     hi = round(2 * tau_guess / h) if tau_guess and np.isfinite(tau_guess) else round(1.0 / h)
     test = (f"perturbation {perturbation:g} x |x_mc| about the asymptote decays: peak ||x - x_m|| over "
@@ -596,15 +603,8 @@ def local_delay_margin(case: FailureCase, r_c: float | Sequence[float], theta_xc
     return _bisect(passes, h, max(hi, 2), round(20.0 / h), test)
 
 
-def _decays(ds, third: float) -> Array:
-    e = np.linalg.norm((ds.x - ds.x_m).values, axis=2)
-    t = ds.time.values
-    late = np.nanmax(np.where(t >= 2 * third, e, -np.inf), axis=1)
-    mid = np.nanmax(np.where((t >= third) & (t < 2 * third), e, -np.inf), axis=1)
-    return (ds.diverged.values == 0) & np.isfinite(late) & (late < mid)
-
-
-def from_rest_delay_margin(sc, *, tau_guess: float | None = None, tail: float = 0.2) -> SimulatedDelayMargin:
+def from_rest_delay_margin(sc, *, tau_guess: float | None = None, tail: float = 0.2,
+                           resolution: float = 0.005) -> SimulatedDelayMargin:  # fmt: skip
     """The simulated time-delay margin of the scenario as written: from rest, its command, its failures.
 
     A delay passes when the run stays bounded (no divergence within ``t_final``) and converges: the
@@ -615,13 +615,13 @@ def from_rest_delay_margin(sc, *, tau_guess: float | None = None, tail: float = 
     ----------
     sc : Scenario
         A linear scenario (the batched simulator runs it).
-    tau_guess : float, optional
+    tau_guess, resolution : float, optional
         As :func:`local_delay_margin`'s.
     """
     if not sc.batched:
         raise ModelError(f"{sc.name}: simulated margins run in the batched simulator; this scenario runs on "
                          f"{sc.model}")  # fmt: skip
-    h = margin_step(sc.dt, tau_guess)
+    h = margin_step(sc.dt, tau_guess, resolution)
     every = max(1, round(0.02 / h))
     T = round(sc.t_final / h) * h
     base = sc.input_path.delay_s

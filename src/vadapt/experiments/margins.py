@@ -1,9 +1,10 @@
-"""Predicted stability margins at the plant input: the thesis's section 3.4 severe case and the transport.
+"""Stability margins at the plant input: the thesis's section 3.4 severe case and the transport.
 
 Not in the thesis: the time-delay margin of the adaptive loop linearised about its RLAS operating
 point (:mod:`vadapt.analysis.margins`, docs/margins.md), against a scale factor on the adaptation
-gain Gamma (0.01x to 100x) and against the severity of the failure, beside the nominal LQ loop's.
-The simulated margins (an input delay line in the simulator) are not part of this yet.
+gain Gamma (0.01x to 100x) and against the severity of the failure, beside the nominal LQ loop's;
+and the simulated margins (the simulator's exact input delay, bisected over batches of delays):
+about the asymptote (local, which tests the linearisation) and from rest (the scenario as written).
 """
 
 from __future__ import annotations
@@ -15,7 +16,13 @@ from pathlib import Path
 import control as ct
 import numpy as np
 
-from vadapt.analysis.margins import loop_margins, loop_transfer, predicted_margins
+from vadapt.analysis.margins import (
+    from_rest_delay_margin,
+    local_delay_margin,
+    loop_margins,
+    loop_transfer,
+    predicted_margins,
+)
 from vadapt.analysis.rlas import estimate_theta_xc, rlas
 from vadapt.control.law import adaptive_law
 from vadapt.experiments.chapter3 import example_path, load_example
@@ -30,6 +37,10 @@ SECTION5 = "Chapter 5: predicted stability margins at the plant input (transport
 GAMMA_SCALES = np.logspace(-2, 2, 41)
 #: Scales at which theta_xc is re-iterated by simulation (fig 2-1) for the trade-off figure.
 ITERATED_SCALES = (0.1, 1.0, 10.0, 100.0)
+#: Scales at which the delay margins are also simulated (local and from rest).
+SIMULATED_SCALES = (0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0)
+#: Resolution of the simulated margins in the trade-off figure (a fraction of the predicted margin).
+SIMULATED_RESOLUTION = 0.01
 SEVERITIES = np.linspace(0.0, 1.0, 21)
 ITERATED_SEVERITIES = (0.25, 0.5, 0.75, 1.0)
 
@@ -93,6 +104,16 @@ def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
         SECTION3, "adaptive loop with theta_xc = 0: time-delay margin [s]", "not in the thesis",
         f"{zero.delay_margin_s:.4f} s ({zero.phase_margin_deg:.2f} deg at {zero.crossover_rad_s:.4f} rad/s)",
         "the operating point matters: theta_xc moves the margin as it moves the RLAS modes"))  # fmt: skip
+    loc = local_delay_margin(sc.case, dc, est.theta_xc, dt=sc.dt, tau_guess=tau)
+    rest = from_rest_delay_margin(sc, tau_guess=tau)
+    rows.append(SummaryRow(
+        SECTION3, "adaptive loop: simulated time-delay margin [s], local (about the asymptote) and from rest",
+        "not in the thesis",
+        f"local {loc.margin_s:.4f} s ({100 * (loc.margin_s / tau - 1):+.2f} % vs predicted {tau:.4f} s); from rest "
+        f"{rest.margin_s:.4f} s",
+        f"exact input delay of whole steps of {loc.dt_s * 1e3:.3g} ms, bisected in {loc.runs} + {rest.runs} batched "
+        "runs of 16 delays; local: a perturbation of the asymptote decays; from rest: the scenario (square wave, "
+        "100 s) stays bounded and its error stops growing; the RLAS margin is local (docs/margins.md)"))  # fmt: skip
     before = loop_margins(loop_transfer(FailureCase(sc.loop), dc, adaptive=False), "nominal")
     pole = float(mg.nominal.poles.real.max())
     rows.append(SummaryRow(
@@ -109,15 +130,26 @@ def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
         scaled = scaled_gamma(sc.case, s)
         th = estimate_theta_xc(scaled, dc, dt=sc.dt, max_iter=4)
         iterated.append((s, _delay(scaled, dc, th.theta_xc), th.converged))
+    sim_local, sim_rest = [], []
+    for s in SIMULATED_SCALES:  # the same theta_xc as the predicted curve
+        scaled = scaled_gamma(sc.case, s)
+        guess = _delay(scaled, dc, est.theta_xc) or None
+        res = SIMULATED_RESOLUTION
+        sim_local.append(local_delay_margin(scaled, dc, est.theta_xc, dt=sc.dt, tau_guess=guess, resolution=res))
+        sim_rest.append(from_rest_delay_margin(replace(sc, loop=scaled.loop), tau_guess=guess, resolution=res))
     fig, ax = figure(1, 2, width=11, height=4)
     ax0 = ax[0, 0]
-    ax0.loglog(GAMMA_SCALES, fixed, "-", label="adaptive, theta_xc of the 1x design")
+    ax0.loglog(GAMMA_SCALES, fixed, "-", label="predicted, theta_xc of the 1x design")
     pts = [(s, d) for s, d, _ in iterated if d > 0]
-    ax0.loglog([p[0] for p in pts], [p[1] for p in pts], "o", label="adaptive, theta_xc re-iterated (fig 2-1)")
+    ax0.loglog([p[0] for p in pts], [p[1] for p in pts], "o", label="predicted, theta_xc re-iterated (fig 2-1)")
+    for found, style, label in ((sim_local, "s", "simulated, local (about the asymptote)"),
+                                (sim_rest, "^", "simulated, from rest (the scenario as written)")):  # fmt: skip
+        pts = [(s, f.margin_s) for s, f in zip(SIMULATED_SCALES, found, strict=True) if 0 < f.margin_s < np.inf]
+        ax0.loglog([p[0] for p in pts], [p[1] for p in pts], style, mfc="none", label=label)
     ax0.axhline(before.delay_margin_s, color="k", ls="--", lw=1,
                 label=f"nominal LQ before the failure ({before.delay_margin_s:.3f} s)")  # fmt: skip
     ax0.set_xlabel("scale factor on Gamma [-]")
-    ax0.set_ylabel("predicted time-delay margin [s]")
+    ax0.set_ylabel("time-delay margin [s]")
     ax0.set_title("nominal LQ under the failure: unstable, no margin", fontsize=8)
     ax0.grid(True, which="both", alpha=0.3)
     ax0.legend(fontsize=7)
@@ -141,14 +173,31 @@ def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
     ax1.grid(True, alpha=0.3)
     ax1.legend(fontsize=7)
     figs.append(save(fig, out_dir, "margins_tradeoff",
-                     f"Predicted time-delay margin at the plant input, delta_c = {dc} rad: vs Gamma scale "
-                     "(severe failure) and vs failure severity"))  # fmt: skip
+                     f"Time-delay margin at the plant input, delta_c = {dc} rad: predicted and simulated vs Gamma "
+                     "scale (severe failure); predicted vs failure severity"))  # fmt: skip
     lo, one, hi = (float(np.interp(np.log10(s), np.log10(GAMMA_SCALES), fixed)) for s in (0.01, 1.0, 100.0))
     rows.append(SummaryRow(
         SECTION3, "time-delay margin [s] vs scale on Gamma (0.01x, 1x, 100x)", "not in the thesis",
         f"theta_xc fixed: {lo:.4f}, {one:.4f}, {hi:.4f} s; theta_xc re-iterated: "
         + ", ".join(f"{s:g}x {d:.4f} s" + ("" if ok else " (not converged)") for s, d, ok in iterated),
         "figure margins_tradeoff.png; faster adaptation, smaller delay margin"))  # fmt: skip
+
+    def ms(f) -> str:
+        if f.margin_s == 0.0:
+            return "none (the undelayed run fails the test)"
+        return "none up to 20 s" if not np.isfinite(f.margin_s) else f"{f.margin_s:.4f} s"
+
+    gaps = [abs(f.margin_s / p - 1) for f, p in zip(sim_local, (_delay(scaled_gamma(sc.case, s), dc, est.theta_xc)
+                                                               for s in SIMULATED_SCALES), strict=True)
+            if p > 0 and np.isfinite(f.margin_s)]  # fmt: skip
+    rows.append(SummaryRow(
+        SECTION3, "simulated time-delay margin [s] vs scale on Gamma (0.01x, 1x, 100x): local; from rest",
+        "not in the thesis",
+        f"local: {', '.join(ms(sim_local[SIMULATED_SCALES.index(s)]) for s in (0.01, 1.0, 100.0))}; from rest: "
+        f"{', '.join(ms(sim_rest[SIMULATED_SCALES.index(s)]) for s in (0.01, 1.0, 100.0))}",
+        f"{len(SIMULATED_SCALES)} scales, theta_xc of the 1x design, resolution {SIMULATED_RESOLUTION:.0%} of the "
+        f"predicted margin; local vs predicted: largest gap {100 * max(gaps, default=np.nan):.2f} %; from rest "
+        "at 0.01x-0.03x the undelayed loop's error still grows at the end of the 100 s run"))  # fmt: skip
     nom_loss = next((float(s) for s, d in zip(SEVERITIES, sev_nom, strict=True) if d == 0.0), None)
     rows.append(SummaryRow(
         SECTION3, "time-delay margin [s] vs failure severity (0 = none, 1 = severe)", "not in the thesis",
@@ -165,9 +214,11 @@ def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
     worst = min(a5.crossovers, key=lambda c: c.delay_margin_s)
     nom5 = m5.nominal
     rows.append(SummaryRow(
-        SECTION5, "adaptive loop (TSH inert inside the limits): time-delay margin [s], loop at a time; disk "
+        SECTION5, "adaptive loop (TSH inert inside the limits): time-delay margin [s], loop at a time and the same "
+        "delay at every input; disk "
         "margin at all 10 inputs", "not in the thesis",
-        f"{a5.delay_margin_s:.4f} s (channel {worst.channel}, {worst.frequency_rad_s:.3f} rad/s); disk alpha "
+        f"{a5.delay_margin_s:.4f} s (channel {worst.channel}, {worst.frequency_rad_s:.3f} rad/s), the same delay "
+        f"at every input {a5.delay_margin_all_inputs_s:.4f} s; disk alpha "
         f"{disk['alpha']:.3f}, {disk['gain_margin_db']:.2f} dB, {disk['phase_margin_deg']:.2f} deg at "
         f"{disk['frequency_rad_s']:.3f} rad/s; nominal: "
         + ("unstable" if not nom5.stable else f"{nom5.delay_margin_s:.4f} s, disk alpha {nom5.disk['alpha']:.3f}"),
