@@ -64,7 +64,7 @@ class RK4:
 
 
 #: The solvers ``simulate(..., solver=NAME)`` knows, by name.
-SOLVERS: dict[str, Solver] = {"rk4": RK4()}
+SOLVERS: dict[str, Solver] = {"rk4": RK4}
 
 
 def get_solver(solver: str | Solver) -> Solver:
