@@ -212,3 +212,16 @@ def test_from_rest_margin_search_is_consistent(severe):
     ds = va.simulate(severe.loop, severe.command, list(severe.failures), t_final=severe.t_final, dt=fr.dt_s,
                      input_delay=[fr.margin_s, fr.margin_s + fr.dt_s], save="metrics")  # fmt: skip
     assert ds.diverged.values.tolist() == [0, 1]
+
+
+def test_simulated_local_margin_about_the_sigma_leak_equilibrium(tmp_path):
+    """With sigma-modification the asymptote is the leak's own (e != 0); the simulated local margin about
+    it agrees with the prediction about it."""
+    text = va.example("short_period_severe").read_text()
+    path = tmp_path / "sigma.toml"
+    gamma = "Gamma = [100.0, 100.0, 100.0, 1.0]"
+    path.write_text(text.replace(gamma, f'{gamma}\nmodification = "sigma"\nsigma = 0.002'))
+    sc = va.load_scenario(path)
+    tau = predicted_margins(sc.case, 0.1).adaptive.delay_margin_s
+    loc = local_delay_margin(sc.case, 0.1, dt=sc.dt, tau_guess=tau)
+    assert loc.margin_s == pytest.approx(tau, rel=0.02)

@@ -535,20 +535,28 @@ def _bisect(passes, dt: float, hi_steps: int, max_steps: int, test: str) -> Simu
 def equilibrium_state(case: FailureCase, r_c: float | Sequence[float], theta_xc: Array | None = None) -> Array:
     """The closed-loop state on the undelayed asymptote of the constant command ``r_c``: ``x = x_m = x_mc``,
     ``e_Delta = 0``, ``Theta = Theta* + Theta_c`` with ``Theta_c = [theta_xc, 0, -theta_xc x_mc]``
-    (so ``Theta_c omega_mc = 0``), ``lambda_hat`` at its initial value (module docstring)."""
+    (so ``Theta_c omega_mc = 0``), ``lambda_hat`` at its initial value (module docstring). With
+    sigma-modification the leak's own equilibrium (:func:`~vadapt.analysis.rlas.leakage_las`:
+    ``x = x_eq``, ``Theta = Theta_eq``; ``theta_xc`` unused)."""
     loop = case.loop
     law, lay = loop.law, loop.layout
     n, m = law.n, law.m
     r = np.atleast_1d(np.asarray(r_c, dtype=float))
     w = case.omega_mc(r)
+    y = loop.initial_state()
+    y[lay.x_m] = w[:n]
+    y[lay.e_delta] = 0.0
+    if law.gains.modification.kind == "sigma":
+        from vadapt.analysis.rlas import leakage_las
+
+        las = leakage_las(case, r)
+        y[lay.x], y[lay.theta] = las.x_eq, las.theta_eq.ravel()
+        return y
     th = np.zeros((m, n)) if theta_xc is None else np.asarray(theta_xc, dtype=float).reshape(m, n)
     theta_c = np.zeros((m, law.p))
     theta_c[:, :n] = th
     theta_c[:, -1] = -th @ w[:n]
-    y = loop.initial_state()
     y[lay.x] = w[:n]
-    y[lay.x_m] = w[:n]
-    y[lay.e_delta] = 0.0
     y[lay.theta] = (case.theta_star + theta_c).ravel()
     return y
 
@@ -556,14 +564,15 @@ def equilibrium_state(case: FailureCase, r_c: float | Sequence[float], theta_xc:
 def local_delay_margin(case: FailureCase, r_c: float | Sequence[float], theta_xc: Array | None = None, *,
                        dt: float, tau_guess: float | None = None, horizon: float = 60.0,
                        perturbation: float = 1e-4, resolution: float = 0.005) -> SimulatedDelayMargin:  # fmt: skip
-    """The simulated time-delay margin about the asymptote (issue: does the linearisation hold?).
+    """The simulated time-delay margin about the asymptote: does the linearisation hold?
 
-    Each run starts on the undelayed asymptote (:func:`equilibrium_state`; the delayed input before
-    ``t = tau`` is the operating input, so the start is an equilibrium of the delayed loop too) with
-    the plant state moved by ``perturbation`` (relative to ``|x_mc|``, at least 1e-6 absolute) along
-    every state, at the constant command ``r_c``. A delay passes when the perturbation decays: the
-    largest ``||x - x_m||`` over the last third of ``horizon`` (s) is below that over the middle third,
-    or below 1e-6 of the initial perturbation (decayed to rounding, where the two are noise).
+    Each run starts on the undelayed asymptote (:func:`equilibrium_state`, plant state ``x_eq``,
+    ``x_mc`` without a leak; the delayed input before ``t = tau`` is the operating input, so the
+    start is an equilibrium of the delayed loop too) with the plant state moved by ``perturbation``
+    (relative to ``|x_eq|``, at least 1e-6 absolute) along every state, at the constant command
+    ``r_c``. A delay passes when the perturbation decays: the largest ``||x - x_eq||`` over the
+    last third of ``horizon`` (s) is below that over the middle third, or below 1e-6 of the
+    initial perturbation (decayed to rounding, where the two are noise).
 
     Parameters
     ----------
@@ -576,29 +585,32 @@ def local_delay_margin(case: FailureCase, r_c: float | Sequence[float], theta_xc
     """
     r = np.atleast_1d(np.asarray(r_c, dtype=float))
     _check_unsaturated(case, r)
+    th = None if theta_xc is None else np.asarray(theta_xc, dtype=float).reshape(case.loop.law.m, -1)
+    _check_modification(case, r, np.zeros((case.loop.law.m, case.loop.law.n)) if th is None else th)
     loop = ClosedLoop(case.final_plant, case.loop.law)  # every failure in force from t = 0
-    lay = loop.layout
+    law, lay = loop.law, loop.layout
     y0 = equilibrium_state(case, r, theta_xc)
-    x_mc = y0[lay.x].copy()
-    y0[lay.x] = x_mc + max(perturbation * float(np.linalg.norm(x_mc)), 1e-6)
-    u_eq = operating_input(case, r)
+    x_eq = y0[lay.x].copy()
+    omega = np.r_[x_eq, r, 1.0]
+    u_eq = law.nominal.K_x @ x_eq + law.nominal.K_r @ r + y0[lay.theta].reshape(law.m, law.p) @ omega
+    y0[lay.x] = x_eq + max(perturbation * float(np.linalg.norm(x_eq)), 1e-6)
     h = margin_step(dt, tau_guess, resolution)
     every = max(1, round(0.02 / h))  # 50 samples per s are enough for a window's peak
     third = horizon / 3.0
 
-    e0 = float(np.linalg.norm(y0[lay.x] - x_mc))
+    e0 = float(np.linalg.norm(y0[lay.x] - x_eq))
 
     def passes(delays: Array) -> Array:
         ds = simulate(loop, Constant(r.tolist()), [], t_final=horizon, dt=h, save_every=every,
                       input_delay=delays, input_hold=u_eq, y0=y0)  # fmt: skip
-        e = np.linalg.norm((ds.x - ds.x_m).values, axis=2)
+        e = np.linalg.norm(ds.x.values - x_eq, axis=2)  # the perturbation (x_eq = x_m without a leak)
         t = ds.time.values
         late = np.nanmax(np.where(t >= 2 * third, e, -np.inf), axis=1)
         mid = np.nanmax(np.where((t >= third) & (t < 2 * third), e, -np.inf), axis=1)
         return (ds.diverged.values == 0) & np.isfinite(late) & ((late < mid) | (late < 1e-6 * e0))
 
     hi = round(2 * tau_guess / h) if tau_guess and np.isfinite(tau_guess) else round(1.0 / h)
-    test = (f"perturbation {perturbation:g} x |x_mc| about the asymptote decays: peak ||x - x_m|| over "
+    test = (f"perturbation {perturbation:g} x |x_eq| about the asymptote decays: peak ||x - x_eq|| over "
             f"{2 * third:g}-{horizon:g} s below that over {third:g}-{2 * third:g} s")  # fmt: skip
     return _bisect(passes, h, max(hi, 2), round(20.0 / h), test)
 
