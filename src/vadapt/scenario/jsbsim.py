@@ -40,7 +40,7 @@ from vadapt.plants.short_period import (
     short_period_plant,
 )
 from vadapt.scenario import linear
-from vadapt.scenario.base import Save, Scenario, command_table, failure_time, finish
+from vadapt.scenario.base import Save, Scenario, command_table, failure_time, finish, read_input_path
 from vadapt.sim.jsbsim_loop import delay_steps, run_jsbsim
 from vadapt.toml_table import Table
 
@@ -224,14 +224,15 @@ def parse(top: Table, pt: Table, name: str, description: str) -> Scenario:
 
 def _input_path(pt: Table, dt: float, m: int) -> tuple[float, tuple[float, ...]]:
     """``[plant] input_delay_s`` (s, a whole number of JSBSim steps) and ``input_gain`` (> 0, one or one
-    per input), as for linear plants."""
-    delay = pt.number("input_delay_s", 0.0, minimum=0.0)
+    per input), read as for linear plants (:func:`~vadapt.scenario.base.read_input_path`)."""
+    path = read_input_path(pt)
+    delay = path.delay_s
     try:
         delay_steps(delay, dt)
     except ModelError as exc:
         raise ScenarioError(f"key '{pt.key('input_delay_s')}': {exc}") from None
-    gain = np.atleast_1d(pt.array("input_gain", 1.0))
-    if gain.size not in (1, m) or gain.ndim != 1 or np.any(gain <= 0):
+    gain = np.atleast_1d(path.gain)
+    if gain.size not in (1, m) or gain.ndim != 1:
         raise ScenarioError(f"key '{pt.key('input_gain')}' = {gain.tolist()} must be > 0, one number or one per "
                             f"input ({m}); the aircraft receives input_gain x u")  # fmt: skip
     return delay, tuple(float(g) for g in np.broadcast_to(gain, (m,)))
