@@ -303,7 +303,8 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
     results.append({"method": "numba-plain", "batch": 1, "threads": 1,
                     "seconds_per_scenario": _stats(times["numba-plain"]),
                     "max_deviation": deviation(trajs["numba-plain"]),
-                    "settings": f"RK4, dt = {DT * 1e3:g} ms, one scenario per call, explicit loops"})  # fmt: skip
+                    "settings": f"RK4, dt = {DT * 1e3:g} ms, one scenario per call, explicit loops, "
+                                "sizes and design matrices compile-time constants"})  # fmt: skip
     for name, _ in solvers:
         tol = tols[name]
         results.append({"method": name, "batch": len(acc), "threads": 1,

@@ -4,10 +4,14 @@ The campaign is ``examples/campaign_short_period.toml`` (its base scenario, spac
 ``samples = 200`` (3 x 2 x 200 = 1,200 scenarios of 40 s), the specs ``envelope`` and
 ``divergence`` and ``run.chunk = 256``. Three figures, in scenarios per second:
 
-- ``kernel``: the batched simulator alone on the campaign's chunks, the scenarios built beforehand;
+- ``kernel``: the batched simulator alone on the campaign's chunks (its step-size check, compiled
+  kernel and Dataset), the scenarios built beforehand;
 - ``local``: ``run_campaign`` end to end into a results folder (scenarios, simulation, specs,
   Parquet, the worst scenarios' histories), in this process;
 - ``dask``: the same on a 2-worker ``distributed.LocalCluster`` (1 thread each).
+
+Each starts without the step-size checks of earlier rounds (:func:`fresh`), as a new run does; the
+loops the space does not change are built once per process, as in a run.
 """
 
 from __future__ import annotations
@@ -51,10 +55,19 @@ def campaign(samples: int = 200) -> Campaign:
     return parse_campaign(copy.deepcopy(DOCUMENT) | {"samples": samples}, base)
 
 
+def fresh() -> None:
+    """Forget the step-size checks passed in this process, as a new ``vadapt campaign run`` starts."""
+    from vadapt.sim import simulate
+
+    simulate._PASSED.clear()
+
+
 def kernel_seconds(camp: Campaign) -> float:
-    """Wall time of the batched simulator on every chunk, the scenarios built beforehand."""
+    """Wall time of the batched simulator (:func:`~vadapt.sim.simulate.simulate`: step-size check,
+    compiled kernel, Dataset) on every chunk, the scenarios built beforehand."""
     from vadapt.sim.simulate import simulate
 
+    fresh()
     total = 0.0
     for c in range(chunk_count(camp)):
         params = camp.parameters[c * camp.chunk : (c + 1) * camp.chunk]
@@ -72,6 +85,7 @@ def end_to_end_seconds(camp: Campaign, scheduler: str | None = None) -> float:
     """Wall time of ``run_campaign`` into a fresh results folder (locally, or on ``scheduler``)."""
     with tempfile.TemporaryDirectory() as tmp:
         store = ResultStore.create(Path(tmp) / "results", camp, ["vadapt", "bench"])
+        fresh()
         t0 = time.perf_counter()
         run_campaign(camp, store, scheduler=scheduler)
         return time.perf_counter() - t0

@@ -185,10 +185,13 @@ def run_campaign(campaign: Campaign, store: ResultStore, *, scheduler: str | Non
         progress(done)
         chunks = _local(campaign, todo, workers or local_workers()) if address is None else \
             _dask(campaign, todo, address)  # fmt: skip
-        for chunk, table in chunks:
-            store.write(chunk, table)
-            done += table.num_rows
-            progress(done)
+        try:
+            for chunk, table in chunks:
+                store.write(chunk, table)
+                done += table.num_rows
+                progress(done)
+        finally:
+            store.flush()  # the last chunk files to disk, also when the run stops on an error
         if not store.histories_path.is_file():
             store.write_histories(worst_histories(campaign, store.read()))
     return RunSummary(campaign.size, resumed, done - resumed)

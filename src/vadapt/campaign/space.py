@@ -252,7 +252,8 @@ class Campaign:
     def scenario(self, params: dict[str, Any], name: str = "scenario") -> Scenario:
         """The validated :class:`Scenario` for ``params``."""
         try:
-            return parse_scenario(self.scenario_data(params), name=name, limits=self.limits)
+            # parse_campaign checked the base document's nesting; the space sets scalars only
+            return parse_scenario(self.scenario_data(params), name=name, limits=self.limits, nesting_checked=True)
         except RejectedFlightError:
             raise  # a result of the campaign (a row with its reason), not an error of the file
         except VadaptError as exc:

@@ -91,36 +91,59 @@ def signal_units(scenario: Scenario) -> dict[str, str]:
 
 
 def traces(ds: xr.Dataset, scenarios: Sequence[Scenario]) -> list[Trace]:
-    """Split a ``save="full"`` simulation of ``scenarios`` into one :class:`Trace` each."""
+    """Split a ``save="full"`` simulation of ``scenarios`` into one :class:`Trace` each.
+
+    The signals are computed for the whole batch at once (NaN samples after a divergence held at
+    each scenario's divergence bound); each trace's signals are views of those arrays."""
     time = ds.time.values
     # the arrays once (each ``ds.x`` builds a DataArray: 0.25 ms, eleven times per scenario)
     X, XM, U, UC, R = (ds[k].values for k in ("x", "x_m", "u", "u_c", "r"))
     col = {k: ds[k].values for k in ("t_diverged", "metrics_from", "error_max", "error_rms", "error_final",
                                      "saturated_fraction")}  # fmt: skip
     t_final = float(ds.attrs["t_final_s"])
+    bound = np.array([sc.divergence_bound for sc in scenarios], dtype=float)
+    t_div, error_max = col["t_diverged"], col["error_max"]
+    # x and x_m are strided views of the whole saved state: read them twice, not once per use
+    E = X - XM
+    e_norm = np.sqrt(np.einsum("bts,bts->bt", E, E))  # einsum: 5x np.linalg.norm's speed over 2 states
+    with np.errstate(invalid="ignore"):
+        peak = np.sqrt(np.nanmax(np.einsum("bts,bts->bt", X, X), axis=1, initial=0.0))
+    held = {"e": E, "x": X, "xm": XM, "u": U, "uc": UC, "r": R, "e_norm": e_norm}
+    # the scenarios with NaN samples (after a divergence): a NaN in x or x_m is one in e_norm
+    nan_rows = np.isnan(e_norm).any(axis=1)
+    for a in (U, UC, R):
+        nan_rows |= np.isnan(a).any(axis=(1, 2))
+    gone = np.flatnonzero(nan_rows)
+    if gone.size:
+        for p, a in held.items():
+            a = held[p] = np.array(a)
+            part = a[gone]
+            a[gone] = np.where(np.isnan(part), bound[gone].reshape((-1,) + (1,) * (a.ndim - 1)), part)
+    e_norm = held["e_norm"]
+    error_max = np.where(np.isfinite(t_div), np.maximum(error_max, bound), error_max)
+    saturated = col["saturated_fraction"].max(axis=1, initial=0.0)
+    families = _families(scenarios[0]) if scenarios else {}
     out = []
     for b, sc in enumerate(scenarios):
-        bound = sc.divergence_bound
-        x, x_m = X[b], XM[b]
-        e = x - x_m
-        columns = {"e": e, "x": x, "xm": x_m, "u": U[b], "uc": UC[b], "r": R[b]}
-        signals = {f"{p}_{name}": columns[p][:, j] for p, names in _families(sc).items()
-                   for j, name in enumerate(names)}  # fmt: skip
-        signals["e_norm"] = np.linalg.norm(e, axis=1)
-        signals = {k: np.where(np.isnan(v), bound, v) for k, v in signals.items()}
-        t_div = float(col["t_diverged"][b])
-        peak = float(np.nanmax(np.linalg.norm(x, axis=1), initial=0.0))
-        error_max = float(col["error_max"][b])
+        fam = families if b == 0 or sc.loop is scenarios[0].loop else _families(sc)
+        signals = {f"{p}_{name}": held[p][b, :, j] for p, names in fam.items() for j, name in enumerate(names)}
+        signals["e_norm"] = e_norm[b]
         out.append(Trace(
             scenario=sc, time=time, signals=signals, t_fail=float(col["metrics_from"][b]),
-            t_final=t_final, t_diverged=t_div,
-            error_rms=float(col["error_rms"][b]),
-            error_max=max(error_max, bound) if np.isfinite(t_div) else error_max,
-            error_final=float(col["error_final"][b]),
-            saturated_fraction=float(col["saturated_fraction"][b].max(initial=0.0)),
-            peak_state=peak, divergence_bound=bound,
+            t_final=t_final, t_diverged=float(t_div[b]),
+            error_rms=float(col["error_rms"][b]), error_max=float(error_max[b]),
+            error_final=float(col["error_final"][b]), saturated_fraction=float(saturated[b]),
+            peak_state=float(peak[b]), divergence_bound=float(bound[b]),
         ))  # fmt: skip
     return out
+
+
+def _stacked(traces: Sequence[Trace], signal: str) -> np.ndarray | None:
+    """``(traces, samples)`` of ``signal``, or None if the traces' times differ."""
+    time = traces[0].time
+    if any(t.time is not time and not np.array_equal(t.time, time) for t in traces):
+        return None
+    return np.stack([t.signals[signal] for t in traces])
 
 
 @dataclass(frozen=True)
@@ -208,6 +231,21 @@ class Envelope(Spec):
         k = int(np.argmax(s))
         return Evaluation(self.bound - float(s[k]),
                           f"max |{self.signal}| = {s[k]:.4g} at t = {trace.time[window][k]:.2f} s")  # fmt: skip
+
+    def evaluate_many(self, traces: Sequence[Trace]) -> list[Evaluation]:
+        """:meth:`evaluate` of every trace at once (one masked maximum over the stacked signals)."""
+        sig = _stacked(traces, self.signal) if traces else None
+        if sig is None:
+            return [self.evaluate(t) for t in traces]
+        time = traces[0].time
+        t = time[None, :] - np.array([tr.t_fail for tr in traces])[:, None]
+        window = (t >= self.delay - 1e-9) & (t <= self.until + 1e-9)
+        s = np.where(window, np.abs(sig), -np.inf)
+        k = np.argmax(s, axis=1)
+        peak = s[np.arange(len(traces)), k]
+        return [Evaluation(self.bound - float(v), f"max |{self.signal}| = {v:.4g} at t = {time[i]:.2f} s")
+                if w.any() else Evaluation(math.nan, f"window starts after the horizon {tr.t_final:g} s")
+                for v, i, w, tr in zip(peak, k, window, traces, strict=True)]  # fmt: skip
 
     def describe(self) -> str:
         """One line."""

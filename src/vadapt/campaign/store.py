@@ -16,12 +16,17 @@ The store writes only these names and temporary files named ``.vadapt-tmp-*``; i
 non-empty folder that is not a store, and never touches a file it does not own.
 
 Chunk ``k`` holds exactly the scenarios ``k * chunk .. (k + 1) * chunk - 1``. It is written to a
-temporary file in ``chunks/``, flushed to disk and renamed into place (``os.replace``, atomic on
-POSIX), so a chunk file either exists complete or not at all; its row count and checksum then go
-into ``manifest.json`` (rewritten the same way). A run restarted on the same folder checks every
-chunk (checksum, or for a chunk killed before its checksum was recorded the Parquet footer and the
-row count), recomputes a damaged one and says so, skips the rest and removes leftover temporary
-files: nothing finished is recomputed, nothing is lost, no row appears twice.
+temporary file in ``chunks/`` and renamed into place (``os.replace``, atomic on POSIX), so a chunk
+file either exists complete or not at all; its row count and checksum then go into
+``manifest.json``, flushed to disk (``fsync``) before its rename every time. Chunk files are
+flushed at most every :data:`SYNC_INTERVAL_S` s and at the end of a run (a flush costs 3-6 ms,
+as much as the rest of the work on 20 short-period scenarios). A run restarted on the same
+folder checks every chunk (checksum, or for a chunk killed before its checksum was recorded the
+Parquet footer and the row count), recomputes a damaged one and says so, skips the rest and
+removes leftover temporary files. After a killed process (SIGKILL included: its written files
+outlive it) nothing finished is recomputed, nothing is lost, no row appears twice; after a power
+loss the same holds except for the chunks written in its last :data:`SYNC_INTERVAL_S` s, which
+the checksums find damaged or missing and the rerun recomputes.
 ``histories.parquet`` is written (atomically) by the run that finds every chunk done and the file
 missing, so a run killed before it writes it on restart without recomputing any chunk.
 
@@ -40,6 +45,7 @@ import json
 import os
 import shlex
 import socket
+import time
 from collections.abc import Callable, Iterator
 from datetime import UTC, datetime
 from pathlib import Path
@@ -69,14 +75,27 @@ def worst_rows(df: pd.DataFrame, spec: str, k: int) -> list:
     return list(df[f"robustness.{spec}"].fillna(np.inf).sort_values(kind="stable").index[:k])
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
+SYNC_INTERVAL_S = 2.0  # longest time a written chunk file waits for its flush to disk
+
+
+def _write_atomic(path: Path, data: bytes, *, sync: bool = True) -> None:
     tmp = path.with_name(f"{_TMP}{path.name}.{os.getpid()}")
     with open(tmp, "wb") as fh:
         fh.write(data)
         fh.flush()
-        os.fsync(fh.fileno())
+        if sync:
+            os.fsync(fh.fileno())
     os.replace(tmp, path)
-    _sync_dir(path.parent)
+    if sync:
+        _sync_dir(path.parent)
+
+
+def _sync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _sync_dir(folder: Path) -> None:
@@ -103,6 +122,8 @@ class ResultStore:
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)
         self.chunks = self.root / "chunks"
+        self._unsynced: list[Path] = []  # chunk files written since the last flush
+        self._synced_at = time.monotonic()
 
     @property
     def manifest(self) -> dict:
@@ -262,14 +283,31 @@ class ResultStore:
                 p.unlink(missing_ok=True)
 
     def write(self, chunk: int, table: pa.Table) -> None:
-        """Write one chunk atomically, then record its row count and checksum in the manifest."""
+        """Write one chunk atomically, then record its row count and checksum in the manifest.
+
+        The chunk file is flushed to disk with the others written since the last flush once
+        :data:`SYNC_INTERVAL_S` s have passed (:meth:`flush` at the end of a run); the manifest
+        every time."""
         path = self.chunk_path(chunk)
         data = _parquet(table)
-        _write_atomic(path, data)
+        _write_atomic(path, data, sync=False)
+        self._unsynced.append(path)
+        if time.monotonic() - self._synced_at >= SYNC_INTERVAL_S:
+            self.flush()
         manifest = self.manifest
         chunks = manifest.get("chunks", {}) | {str(chunk): {"rows": table.num_rows,
                                                             "sha256": hashlib.sha256(data).hexdigest()}}  # fmt: skip
         self._save_manifest(manifest | {"chunks": chunks})
+
+    def flush(self) -> None:
+        """Flush the chunk files written since the last flush (and their folder) to disk."""
+        for path in self._unsynced:
+            if path.is_file():
+                _sync_file(path)
+        if self._unsynced:
+            _sync_dir(self.chunks)
+        self._unsynced.clear()
+        self._synced_at = time.monotonic()
 
     @property
     def histories_path(self) -> Path:

@@ -8,6 +8,7 @@ grid are integrated exactly.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -77,7 +78,7 @@ class Schedule:
         """Command value(s) at time(s) ``t`` (shape ``(..., l)``)."""
         t = np.asarray(t, dtype=float)
         idx = np.searchsorted(self.times, t, side="right") - 1
-        out = self.values[np.clip(idx, 0, None)]
+        out = self.values[np.maximum(idx, 0)]  # np.clip's dispatch costs more than the lookup
         return np.where((idx >= 0)[..., None], out, 0.0)
 
 
@@ -273,7 +274,15 @@ class SquareWave:
     first_sign: float = field(default=1.0)
 
     def to_schedule(self, t_final: float, n_commands: int) -> Schedule:
-        """Compile to a :class:`Schedule` covering ``[0, t_final]``."""
+        """Compile to a :class:`Schedule` covering ``[0, t_final]`` (memoised: a scenario compiles
+        its command more than once, and drawing from a new generator costs more than the rest)."""
+        try:
+            hash(self)
+        except TypeError:  # an array given for a number: not memoised
+            return self._compile(t_final, n_commands)
+        return _square_schedule(self, float(t_final), int(n_commands))
+
+    def _compile(self, t_final: float, n_commands: int) -> Schedule:
         _check_channel(self.channel, n_commands)
         if self.period <= 0:
             raise ModelError(f"square-wave period must be > 0 s (got {self.period})")
@@ -286,6 +295,11 @@ class SquareWave:
         signs = self.first_sign * (-1.0) ** np.arange(k)
         times = half * np.arange(k)
         return Schedule(times, (mags * signs)[:, None] * _unit(self.channel, n_commands))
+
+
+@functools.lru_cache(maxsize=1024)
+def _square_schedule(wave: SquareWave, t_final: float, n_commands: int) -> Schedule:
+    return wave._compile(t_final, n_commands)
 
 
 Command = Constant | Step | Doublets | Schedule | SquareWave

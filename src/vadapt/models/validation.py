@@ -69,7 +69,7 @@ def as_gain(name: str, value: ArrayLike, size: int) -> Array:
 
 def check_finite(name: str, arr: Array) -> None:
     """Raise :class:`NonFiniteError` if ``arr`` holds NaN or inf."""
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise NonFiniteError(f"{name} contains NaN or inf; give finite numbers")
 
 

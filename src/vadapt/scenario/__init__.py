@@ -26,12 +26,16 @@ __all__ = ["Scenario", "VerificationSettings", "example", "load_scenario", "pars
 KINDS = ("linear", "transport", "jsbsim")
 
 
-def parse_scenario(data: dict, *, name: str = "scenario", limits: _limits.Limits | None = None) -> Scenario:
+def parse_scenario(data: dict, *, name: str = "scenario", limits: _limits.Limits | None = None,
+                   nesting_checked: bool = False) -> Scenario:  # fmt: skip
     """Build a :class:`Scenario` from a parsed TOML document.
 
     ``limits`` (default: :func:`vadapt.limits.current`) bound the steps and plant states asked for.
+    ``nesting_checked``: the caller has checked the document's nesting depth (a campaign checks its
+    base document once; the values its space sets are numbers, strings or booleans).
     """
-    check_depth(data, name)
+    if not nesting_checked:
+        check_depth(data, name)
     try:
         with _limits.using(limits or _limits.current()):
             return _parse(data, name)

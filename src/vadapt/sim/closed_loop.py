@@ -6,6 +6,7 @@ validated against each other once, here.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,13 +125,23 @@ def rlas_matrix(
     (ERRATA 2; derivation in docs/rlas.md). Its nonzero eigenvalues are those of
     :func:`las_matrix`.
     """
-    plant = plant or loop.plant
+    matrices, gamma, w_mc = rlas_matrices(loop, r_c, [plant or loop.plant], theta_xc=theta_xc)
+    return matrices[0], gamma, w_mc
+
+
+def rlas_matrices(
+    loop: ClosedLoop, r_c: Array, plants: Sequence[LinearPlant], *, theta_xc: Array | None = None
+) -> tuple[Array, float, Array]:
+    """:func:`rlas_matrix` of each of ``plants`` (failure segments) at once: ``(matrices, gamma,
+    omega_mc)``, ``matrices`` stacked ``(len(plants), n + m, n + m)``; only ``B Lambda`` differs."""
     law = loop.law
     n, m = law.n, law.m
     w_mc = omega_mc(loop, r_c)
     gamma = float(w_mc @ law.gains.Gamma_omega @ w_mc)
     th = np.zeros((m, n)) if theta_xc is None else np.asarray(theta_xc, dtype=float).reshape(m, n)
-    BL = plant.B * plant.Lambda
-    top = np.hstack([law.reference.A_m + BL @ th, BL])
-    bottom = np.hstack([-gamma * law.gains.Gamma_u @ law.BsTP, np.zeros((m, m))])
-    return np.vstack([top, bottom]), gamma, w_mc
+    BL = np.stack([plant.B * plant.Lambda for plant in plants])
+    out = np.zeros((len(plants), n + m, n + m))
+    out[:, :n, :n] = [law.reference.A_m + bl @ th for bl in BL]  # 2-D products, as for one plant
+    out[:, :n, n:] = BL
+    out[:, n:, :n] = -gamma * law.gains.Gamma_u @ law.BsTP
+    return out, gamma, w_mc

@@ -265,7 +265,7 @@ def out_rows(m: int, nd: int = 0) -> dict[str, int]:
 
 
 def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, delay: bool = False,
-                  solver: Solver = RK4) -> tuple[Callable, np.ndarray]:  # fmt: skip
+                  solver: Solver = RK4, law_key: str | None = None) -> tuple[Callable, np.ndarray]:  # fmt: skip
     """:func:`rk4_batch` compiled around the step of :func:`step_source` for ``loop``, and the
     packed parameters. Both live in one generated module, so numba caches them on disk.
     ``delay`` and ``solver`` are :func:`step_source`'s.
@@ -273,11 +273,13 @@ def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None,
     Generating the source takes milliseconds (a regex pass over ~2,000 lines for chapter 5), so
     it is memoised per process, keyed on a :func:`~vadapt.codegen.fingerprint` of exactly what
     :func:`step_source` is given: the law (every field, values included), the plant's ``B`` and
-    ``E``, the state size, ``lanes``, ``a_pattern``, the vector width, ``delay`` and the solver."""
+    ``E``, the state size, ``lanes``, ``a_pattern``, the vector width, ``delay`` and the solver.
+    ``law_key``: the law's :func:`~vadapt.codegen.fingerprint`, if the caller has it (computed
+    otherwise)."""
     width = vector_target().width
     a_nz = None if a_pattern is None else np.asarray(a_pattern, dtype=bool)
     plant = loop.plant
-    key = fingerprint(loop.law, plant.B, plant.E, loop.layout.size, int(lanes), a_nz, width)
+    key = fingerprint(law_key or fingerprint(loop.law), plant.B, plant.E, loop.layout.size, int(lanes), a_nz, width)
     if delay or solver is not RK4:  # the keys of the undelayed RK4 kernels as they were
         key = fingerprint(key, bool(delay), solver.name, dict(solver.c), dict(solver.b))
     if key not in _SOURCES:

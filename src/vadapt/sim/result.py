@@ -6,10 +6,12 @@ metrics, saturated steps, divergence times); :func:`trajectory_dataset` names th
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Sequence
 
 import numpy as np
+import pandas as pd
 import xarray as xr
 
 from vadapt.control.commands import Schedule
@@ -17,7 +19,7 @@ from vadapt.models.layout import StateLayout
 from vadapt.models.validation import Array
 from vadapt.plants.failures import ParameterChange
 from vadapt.sim.closed_loop import ClosedLoop
-from vadapt.sim.trajectory import label_units
+from vadapt.sim.trajectory import unit_labels
 
 # Columns of the per-scenario metrics array.
 ERR_SQ_SUM, ERR_MAX, ERR_FINAL, ERR_COUNT = 0, 1, 2, 3
@@ -62,13 +64,15 @@ def trajectory_dataset(
     counted = met[:, ERR_COUNT] > 0  # no step at or after metrics_from: metrics undefined
     count = np.where(counted, met[:, ERR_COUNT], np.nan)
     size = met.shape[0]
+    unit_coords, attrs = unit_labels(plant.state_names, plant.input_names, cmd_names, plant.state_units,
+                                     plant.input_units, loop0.law.reference.command_units)  # fmt: skip
     coords = {
         "scenario": np.arange(size),
-        "state": list(plant.state_names),
-        "input": list(plant.input_names),
-        "command": cmd_names,
-        "regressor": [*plant.state_names, *cmd_names, "1"],
-    }
+        "state": _index(tuple(plant.state_names), "state"),
+        "input": _index(tuple(plant.input_names), "input"),
+        "command": _index(tuple(cmd_names), "command"),
+        "regressor": _index((*plant.state_names, *cmd_names, "1"), "regressor"),
+    } | {k: v for k, v in unit_coords.items() if n_save or k != "theta_units"}
     data = {
         "diverged": ("scenario", np.isfinite(out["t_div"]).astype(np.int8)),
         "t_diverged": ("scenario", out["t_div"]),
@@ -80,7 +84,7 @@ def trajectory_dataset(
     }
     if n_save:
         time = np.arange(n_save) * dt * save_every
-        coords["time"] = time
+        coords["time"] = ("time", time, attrs["time"])
         Y = out["Y"]
         data |= {
             "x": (("scenario", "time", "state"), Y[..., lay.x]),
@@ -90,15 +94,26 @@ def trajectory_dataset(
             "lambda_hat": (("scenario", "time", "input"), Y[..., lay.lambda_hat]),
             "u": (("scenario", "time", "input"), out["U"]),
             "u_c": (("scenario", "time", "input"), out["UC"]),
-            "r": (
-                ("scenario", "time", "command"),
-                np.stack([s(np.minimum(time + 0.5 * dt, nsteps * dt)) for s in schedules]),
-            ),
+            "r": (("scenario", "time", "command"), command_samples(schedules, time + 0.5 * dt, nsteps * dt)),
         }
+    # one constructor call, attributes included (setting them afterwards merges the Dataset again)
+    data = {k: (*v, attrs[k]) for k, v in data.items()}
     ds = xr.Dataset(data, coords=coords)
     ds.attrs |= {
         "dt_s": dt,
         "t_final_s": nsteps * dt,
         "failures": json.dumps([[{"time_s": f.time, "label": f.label} for f in fl] for fl in fails]),
     }
-    return label_units(ds, plant.state_units, plant.input_units, loop0.law.reference.command_units)
+    return ds
+
+
+@functools.lru_cache(maxsize=256)
+def _index(names: tuple[str, ...], dim: str) -> pd.Index:
+    """The index of a name coordinate, built once per names (an immutable pandas Index: shared)."""
+    return pd.Index(list(names), name=dim)
+
+
+def command_samples(schedules: Sequence[Schedule], t: Array, t_end: float) -> Array:
+    """Each schedule's command at the times ``t`` (s; clipped to ``t_end``): ``(scenarios, times, l)``."""
+    t = np.minimum(np.asarray(t, dtype=float), t_end)
+    return np.stack([s(t) for s in schedules])

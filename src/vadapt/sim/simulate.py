@@ -30,11 +30,12 @@ from vadapt import limits
 from vadapt.codegen import fingerprint
 from vadapt.control.commands import Command, Schedule
 from vadapt.errors import ModelError, StepSizeError
+from vadapt.models.plant import LinearPlant
 from vadapt.models.validation import Array
 from vadapt.plants.failures import ParameterChange
 from vadapt.sim import kernel
 from vadapt.sim.case import FailureCase
-from vadapt.sim.closed_loop import ClosedLoop, rlas_matrix
+from vadapt.sim.closed_loop import ClosedLoop, rlas_matrices
 from vadapt.sim.result import allocate, trajectory_dataset
 from vadapt.sim.solver import Solver, get_solver
 from vadapt.sim.stepsize import check_step
@@ -76,6 +77,17 @@ def check_loop_step(loop: ClosedLoop, r_big: Array, failures: Sequence[Parameter
     :func:`~vadapt.codegen.fingerprint`, if the caller has it; ``solver`` (default RK4) gives the
     stability region.
     """
+    check_segments_step(loop, r_big, FailureCase(loop, tuple(failures)).segments, dt, law_key, solver)
+
+
+def check_segments_step(loop: ClosedLoop, r_big: Array, segments: Sequence[tuple[float, LinearPlant]], dt: float,
+                        law_key: str | None = None, solver: Solver | None = None) -> None:  # fmt: skip
+    """:func:`check_loop_step` for the plant ``segments`` (``(t_start, plant)``) of a batch's scenarios.
+
+    The eigenvalues of every segment not checked before are computed in stacked calls and
+    tested together; where one fails, the segments are tested in order, so the error names the
+    first, as one by one.
+    """
     law = loop.law
     solver = get_solver(solver or "rk4")
     base = fingerprint(law_key or fingerprint(law), np.asarray(r_big, dtype=float), float(dt), solver.name)
@@ -84,21 +96,33 @@ def check_loop_step(loop: ClosedLoop, r_big: Array, failures: Sequence[Parameter
         if law.saturation.rate_limited and np.isfinite(law.saturation.rate_bandwidth):
             check_step(dt, np.array([-law.saturation.rate_bandwidth]), "actuator rate filter", solver)
         _passed(base)
-    for t0, plant in FailureCase(loop, tuple(failures)).segments:
+    new: dict[tuple, tuple[float, LinearPlant]] = {}  # segments not checked before, by key
+    for t0, plant in segments:
         key = (base, plant.A.tobytes(), (plant.B * plant.Lambda).tobytes())
-        if key in _PASSED:
-            continue
-        A_cl = plant.A + (plant.B * plant.Lambda) @ law.nominal.K_x
-        check_step(dt, np.linalg.eigvals(A_cl), f"plant with its nominal loop from t = {t0:g} s", solver)
-        if law.gains.adaptive:
-            M = rlas_matrix(loop, r_big, plant=plant)[0]
-            if not np.all(np.isfinite(M)):
-                raise ModelError(
-                    f"the command reaches {np.linalg.norm(r_big):.3g} (command units), so large that the "
-                    "adaptive loop's RLAS (2.15) overflows; give commands of a physical size"
-                )
-            eigs = np.linalg.eigvals(M)
-            check_step(dt, eigs, f"adaptive loop (RLAS at the largest command) from t = {t0:g} s", solver)
+        if key not in _PASSED and key not in new:
+            new[key] = (t0, plant)
+    if not new:
+        return
+    times, plants = [t for t, _ in new.values()], [p for _, p in new.values()]
+    A_cl = np.stack([p.A + (p.B * p.Lambda) @ law.nominal.K_x for p in plants])
+    checks = [(A_cl, "plant with its nominal loop from t = {:g} s")]
+    if law.gains.adaptive:
+        M = rlas_matrices(loop, r_big, plants)[0]
+        if not np.all(np.isfinite(M)):
+            raise ModelError(
+                f"the command reaches {np.linalg.norm(r_big):.3g} (command units), so large that the "
+                "adaptive loop's RLAS (2.15) overflows; give commands of a physical size"
+            )
+        checks.append((M, "adaptive loop (RLAS at the largest command) from t = {:g} s"))
+    eigs = [np.linalg.eigvals(stack) for stack, _ in checks]
+    try:
+        check_step(dt, np.concatenate([e.ravel() for e in eigs]), "loop", solver)  # the criterion is per eigenvalue
+    except StepSizeError:
+        for k, t0 in enumerate(times):  # the first failing segment, in order, as one by one
+            for e, (_, what) in zip(eigs, checks, strict=True):
+                check_step(dt, e[k], what.format(t0), solver)
+        raise
+    for key in new:
         _passed(key)
 
 
@@ -123,7 +147,7 @@ def simulate(
     divergence_bound: float = 1e3,
     metrics_from: float | Sequence[float] | None = None,
     chunk: int = 4096,
-    lanes: int = kernel.LANES,
+    lanes: int | None = None,
     check_dt: bool = True,
     input_delay: float | Sequence[float] = 0.0,
     input_gain: float | ArrayLike = 1.0,
@@ -145,7 +169,8 @@ def simulate(
         none).
     chunk : scenarios per kernel call (bounds memory).
     lanes : scenarios integrated together, SIMD-style, by one thread (see :mod:`vadapt.sim.kernel`);
-        each lane count compiles its own kernel.
+        each lane count compiles its own kernel. Default: the CPU's (:data:`vadapt.sim.kernel.LANES`),
+        1 for a single scenario (which would otherwise pay for a whole chunk of lanes).
     check_dt : refuse a ``dt`` outside the solver's stability region (:class:`StepSizeError`).
     input_delay : an exact delay (s) between the law's input ``u`` and the plant: the plant
         sees ``u(t - input_delay)``; a whole number of steps ``dt``; one value, or one per
@@ -194,7 +219,7 @@ def simulate(
         raise StepSizeError(f"dt = {dt} s is not a positive step; give dt > 0 in seconds")
     if save_every < 1:
         raise ModelError("save_every must be >= 1 (save every k-th step)")
-    if int(lanes) != lanes or lanes < 1 or chunk < 1:
+    if (lanes is not None and (int(lanes) != lanes or lanes < 1)) or chunk < 1:
         raise ModelError(f"lanes = {lanes} and chunk = {chunk} must be whole numbers >= 1 (scenarios)")
     loops = _as_batch(loop, ClosedLoop)
     commands = _as_batch(command, (Schedule, *Command.__args__))  # type: ignore[attr-defined]
@@ -205,6 +230,8 @@ def simulate(
     loops = _broadcast("loop", loops, size)
     commands = _broadcast("command", commands, size)
     fails = _broadcast("failures", fails, size)
+    if lanes is None:
+        lanes = 1 if size == 1 else kernel.LANES
     lay = loops[0].layout
     for lp in loops:
         if lp.layout != lay:
@@ -222,22 +249,23 @@ def simulate(
                              "[x, x_m, e_Delta, Theta, lambda_hat, actuators]) or one row per scenario")  # fmt: skip
         path["y0"] = np.broadcast_to(y0.reshape(-1, lay.size), (size, lay.size))
     schedules = [c.to_schedule(t_final, lay.l) for c in commands]
+    segments = _segments(loops, fails)
+    law_keys: dict[int, str] = {}  # each law fingerprinted once per call (step check and kernel memo)
+    for lp in loops:
+        if id(lp.law) not in law_keys:
+            law_keys[id(lp.law)] = fingerprint(lp.law)
     if check_dt:
-        biggest: dict[int, Array] = {}
+        biggest: dict[int, tuple[float, Array]] = {}  # per loop: the largest command and its norm
         for lp, sch in zip(loops, schedules, strict=True):
             r = sch.largest()
-            if id(lp) not in biggest or np.linalg.norm(r) > np.linalg.norm(biggest[id(lp)]):
-                biggest[id(lp)] = r
-        seen: set[tuple] = set()
-        law_keys: dict[int, str] = {}
-        for lp, fl in zip(loops, fails, strict=True):
-            # the check depends on the segments' A and B Lambda only, not on times, f or d
-            key = (id(lp), tuple(_bytes(f, ("A", "Lambda")) for f in sorted(fl, key=lambda e: e.time)))
-            if key not in seen:
-                seen.add(key)
-                if id(lp.law) not in law_keys:
-                    law_keys[id(lp.law)] = fingerprint(lp.law)
-                check_loop_step(lp, biggest[id(lp)], fl, dt, law_keys[id(lp.law)], method)
+            size_r = float(np.sqrt(r @ r))
+            if id(lp) not in biggest or size_r > biggest[id(lp)][0]:
+                biggest[id(lp)] = (size_r, r)
+        todo: dict[int, list] = {}  # per loop, the plant segments of its scenarios
+        for lp, sg in zip(loops, segments, strict=True):
+            todo.setdefault(id(lp), [lp]).extend(sg)
+        for lp, *sg in todo.values():
+            check_segments_step(lp, biggest[id(lp)][1], sg, dt, law_keys[id(lp.law)], method)
     if metrics_from is None:
         t_metric = np.array([min((f.time for f in fl), default=0.0) for fl in fails])
     else:
@@ -249,9 +277,9 @@ def simulate(
     for start in range(0, size, chunk):
         stop = min(size, start + chunk)
         _run_chunk(
-            loops[start:stop], schedules[start:stop], fails[start:stop], t_metric[start:stop],
+            loops[start:stop], schedules[start:stop], segments[start:stop], t_metric[start:stop],
             dt, nsteps, save_every, divergence_bound, {k: v[start:stop] for k, v in out.items()}, lanes,
-            {k: v[start:stop] for k, v in path.items()}, method,
+            {k: v[start:stop] for k, v in path.items()}, method, law_keys,
         )  # fmt: skip
     ds = trajectory_dataset(loops[0], out, schedules, fails, t_metric, dt, nsteps, save_every)
     if path["delay"].any() or np.any(path["gain"] != 1.0):
@@ -296,9 +324,16 @@ def input_path(size: int, m: int, dt: float, delay, gain, hold) -> dict[str, np.
     return out
 
 
-def _bytes(event: ParameterChange, fields: tuple[str, ...] = ("A", "Lambda", "f", "d")) -> bytes:
-    values = (getattr(event, k) for k in fields)
-    return b"|".join(b"-" if v is None else np.asarray(v).tobytes() for v in values)
+def _segments(loops: list[ClosedLoop], fails: list[list[ParameterChange]]) -> list[list[tuple[float, LinearPlant]]]:
+    """Each scenario's plant segments (:attr:`FailureCase.segments`), once per distinct loop and failures."""
+    memo: dict[tuple, list] = {}
+    out = []
+    for lp, fl in zip(loops, fails, strict=True):
+        key = (id(lp), *map(id, fl))
+        if key not in memo:
+            memo[key] = FailureCase(lp, tuple(fl)).segments
+        out.append(memo[key])
+    return out
 
 
 def _law_key(loop: ClosedLoop) -> tuple:
@@ -313,7 +348,8 @@ def _law_key(loop: ClosedLoop) -> tuple:
     return (*flags, *(a.tobytes() for a in arrays))
 
 
-def _run_chunk(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver) -> None:
+def _run_chunk(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver,
+               law_keys) -> None:  # fmt: skip
     groups: dict[tuple, list[int]] = {}
     keys: dict[int, tuple] = {}
     for i, lp in enumerate(loops):
@@ -321,21 +357,22 @@ def _run_chunk(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
             keys[id(lp)] = _law_key(lp)
         groups.setdefault(keys[id(lp)], []).append(i)
     if len(groups) == 1:  # the usual case: write straight into the outputs, no copies
-        _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver)
+        _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver,
+                   law_keys)  # fmt: skip
         return
     for idx in groups.values():
         part = {k: v[idx] for k, v in out.items()}
-        _run_group([loops[i] for i in idx], [schedules[i] for i in idx], [fails[i] for i in idx],
+        _run_group([loops[i] for i in idx], [schedules[i] for i in idx], [segs[i] for i in idx],
                    t_metric[idx], dt, nsteps, save_every, bound, part, lanes,
-                   {k: v[idx] for k, v in path.items()}, solver)  # fmt: skip
+                   {k: v[idx] for k, v in path.items()}, solver, law_keys)  # fmt: skip
         for k, v in part.items():
             out[k][idx] = v
 
 
-def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver) -> None:
+def _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver,
+               law_keys) -> None:  # fmt: skip
     lay = loops[0].layout
     n, m, l = lay.n, lay.m, lay.l
-    segs = [FailureCase(lp, tuple(fl)).segments for lp, fl in zip(loops, fails, strict=True)]
     S = max(len(s) for s in segs)
     B = len(loops)
     delayed = bool(path["delay"].any())
@@ -358,7 +395,7 @@ def _run_group(loops, schedules, fails, t_metric, dt, nsteps, save_every, bound,
         cmd_v[b, : sch.times.size] = sch.values
     a_part = seg_q[:, :, rows["A"] : rows["lam"]]
     a_nz = np.any(a_part != 0.0, axis=(0, 1)).reshape(n, n)
-    rk4, par = kernel.compile_batch(loops[0], lanes, a_nz, delayed, solver)
+    rk4, par = kernel.compile_batch(loops[0], lanes, a_nz, delayed, solver, law_keys[id(loops[0].law)])
     if "y0" in path:
         y0 = np.ascontiguousarray(path["y0"], dtype=float)
     else:

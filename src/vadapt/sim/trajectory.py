@@ -42,38 +42,42 @@ def gain_unit(num: str, den: str) -> str:
     return f"{num}/({den})" if any(c in den for c in "/ *") else f"{num}/{den}"
 
 
-def label_units(
-    ds: xr.Dataset, state_units: Sequence[str], input_units: Sequence[str], command_units: Sequence[str]
-) -> xr.Dataset:
-    """Set the units of ``ds``'s time, signals and gains in place (and return it).
+def unit_labels(
+    state_names: Sequence[str],
+    input_names: Sequence[str],
+    command_names: Sequence[str],
+    state_units: Sequence[str],
+    input_units: Sequence[str],
+    command_units: Sequence[str],
+) -> tuple[dict, dict[str, dict[str, str]]]:
+    """The units of a trajectory's time, signals and gains, to build its Dataset with.
 
     Parameters
     ----------
-    ds : xarray.Dataset
-        A trajectory with dims ``time``, ``state``, ``input``, ``command`` (and ``regressor``).
+    state_names, input_names, command_names : sequence of str
+        The ``state``, ``input`` and ``command`` coordinates.
     state_units, input_units, command_units : sequence of str
         One unit per state, input and command (``""``: not given).
 
     Returns
     -------
-    xarray.Dataset
-        ``ds``.
+    coords : dict
+        ``state_units``, ``input_units``, ``command_units`` and ``theta_units`` (``(input,
+        regressor)``: input unit per regressor unit) as ``(dims, values)``.
+    attrs : dict
+        Per variable (``time`` and the signals), its ``units`` and ``long_name`` attributes.
     """
     su, iu, cu = list(state_units), list(input_units), list(command_units)
-    ds.coords["state_units"] = ("state", su)
-    ds.coords["input_units"] = ("input", iu)
-    ds.coords["command_units"] = ("command", cu)
-    if "time" in ds.coords:
-        ds["time"].attrs |= {"units": "s", "long_name": "time"}
-    states, inputs, commands = list(ds.state.values), list(ds.input.values), list(ds.command.values)
-    per_state = per_element_unit(states, su)
+    per_state = per_element_unit(state_names, su)
+    per_input = per_element_unit(input_names, iu)
     signals = {
+        "time": ("s", "time"),
         "x": (per_state, "plant state x"),
         "x_m": (per_state, "reference model state x_m"),
         "e_delta": (per_state, "hedge error e_Delta (4.18)"),
-        "u": (per_element_unit(inputs, iu), "actuator input u = sat(u_c)"),
-        "u_c": (per_element_unit(inputs, iu), "commanded input u_c"),
-        "r": (per_element_unit(commands, cu), "command r"),
+        "u": (per_input, "actuator input u = sat(u_c)"),
+        "u_c": (per_input, "commanded input u_c"),
+        "r": (per_element_unit(command_names, cu), "command r"),
         "lambda_hat": ("1", "effectiveness estimate lambda_hat (dimensionless)"),
         "error_rms": (per_state, "RMS of ||x - x_m||_2 from metrics_from on"),
         "error_max": (per_state, "peak of ||x - x_m||_2 from metrics_from on"),
@@ -82,16 +86,17 @@ def label_units(
         "metrics_from": ("s", "metrics counted from this time"),
         "diverged": ("1", "1 if the run diverged"),
         "saturated_fraction": ("1", "fraction of steps with sat(u_c) != u_c (magnitude limit active)"),
+        "theta": ("see theta_units", "adaptive gains Theta = [K_x K_r k_f]"),
     }
-    for name, (units, long_name) in signals.items():
-        if name in ds:
-            ds[name].attrs |= {"units": units, "long_name": long_name}
-    if "theta" in ds:
-        reg_units = [*su, *cu, "1"]
-        gain = [[gain_unit(i, w) for w in reg_units] for i in iu]
-        ds.coords["theta_units"] = (("input", "regressor"), np.array(gain, dtype=object).astype(str))
-        ds["theta"].attrs |= {"units": "see theta_units", "long_name": "adaptive gains Theta = [K_x K_r k_f]"}
-    return ds
+    reg_units = [*su, *cu, "1"]
+    gain = [[gain_unit(i, w) for w in reg_units] for i in iu]
+    coords = {
+        "state_units": ("state", su),
+        "input_units": ("input", iu),
+        "command_units": ("command", cu),
+        "theta_units": (("input", "regressor"), np.array(gain, dtype=object).astype(str)),
+    }
+    return coords, {name: {"units": u, "long_name": long} for name, (u, long) in signals.items()}
 
 
 def unit_label(var: xr.DataArray, element: str | None = None) -> str:
