@@ -165,8 +165,10 @@ def run_campaign(campaign: Campaign, store: ResultStore, *, scheduler: str | Non
 
     Locally, a JSBSim campaign flies its chunks in ``workers`` processes (default
     :func:`local_workers`, all the cores this process may use; JSBSim is not thread-safe, so
-    one process per core, each keeping one trimmed aircraft per flight condition); a linear
-    campaign runs in this process, the batched simulator spreading each batch over the cores.
+    one process per core, each keeping one trimmed aircraft per flight condition; started by
+    multiprocessing's ``spawn``, so a script calling this must guard it with ``if __name__ ==
+    "__main__":``); a linear campaign runs in this process, the batched simulator spreading each
+    batch over the cores.
 
     Holds the store's lock throughout; first checks the chunks already there (a damaged one is
     deleted and recomputed, ``notify`` says so). ``progress(n)`` is called with the number of
@@ -246,6 +248,7 @@ def _processes(campaign: Campaign, todo: Sequence[int], workers: int):
     """Chunks computed in ``workers`` new processes, as they finish (each result written here)."""
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     context = multiprocessing.get_context("spawn")  # no inherited threads or JSBSim objects
     pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_watch_parent, initargs=(os.getpid(),))
@@ -256,6 +259,11 @@ def _processes(campaign: Campaign, todo: Sequence[int], workers: int):
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in sorted(done, key=futures.get):
                 yield futures[future], future.result()
+    except BrokenProcessPool:
+        raise CampaignError("a worker process of the JSBSim campaign died (killed, out of memory, or it could not "
+                            "start: a script that calls run_campaign must do so under `if __name__ == "
+                            "'__main__':`, as multiprocessing's spawn requires); the chunks finished before it are "
+                            "stored: rerun to finish the rest, or use --workers 1") from None  # fmt: skip
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
