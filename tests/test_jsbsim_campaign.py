@@ -201,3 +201,19 @@ def test_worst_case_search_flies_jsbsim_and_replays(campaign_file, tmp_path) -> 
     assert worst.params["plant.mach"] != 0.05  # a condition that does not trim is not the worst case
     sc = load_scenario(write_worst(camp, result, tmp_path / "worst.toml"))
     assert 0.05 - sc.run(save="metrics").error_max.item() == pytest.approx(worst.robustness, abs=1e-15)
+
+
+def test_a_worker_that_cannot_start_is_one_campaign_error(campaign_file, tmp_path) -> None:
+    """Under spawn a script without a __main__ guard starts workers that fail: one CampaignError, no hang."""
+    script = tmp_path / "unguarded.py"
+    script.write_text(f"""
+from vadapt.campaign.execute import run_campaign
+from vadapt.campaign.space import load_campaign
+from vadapt.campaign.store import ResultStore
+camp = load_campaign({str(campaign_file)!r})
+run_campaign(camp, ResultStore.create({str(tmp_path / "results")!r}, camp, ["test"]), workers=2)
+""")
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert res.returncode != 0
+    assert "CampaignError: a worker process of the JSBSim campaign died" in res.stderr
+    assert "__main__" in res.stderr.splitlines()[-1]
