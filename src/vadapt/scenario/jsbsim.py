@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import xarray as xr
 
-from vadapt.errors import FailureError, ModelError, ScenarioError
+from vadapt.errors import FailureError, ScenarioError
 from vadapt.plants.failures import ParameterChange
 from vadapt.plants.jsbsim_effectors import EffectorFailure, JSBSimEffectorPlant
 from vadapt.plants.jsbsim_plant import JSBSimPlant, TrimError
@@ -41,7 +41,7 @@ from vadapt.plants.short_period import (
 )
 from vadapt.scenario import linear
 from vadapt.scenario.base import Save, Scenario, command_table, failure_time, finish, read_input_path
-from vadapt.sim.jsbsim_loop import delay_steps, run_jsbsim
+from vadapt.sim.jsbsim_loop import run_jsbsim
 from vadapt.toml_table import Table
 
 _UNCERTAINTY = ("lambda_alpha", "lambda_q", "lambda_delta", "d_trm")
@@ -90,16 +90,14 @@ def shared(aircraft: str, mach: float, altitude_m: float, *, effectors: bool = F
 
 @dataclass(frozen=True)
 class Flight:
-    """How a JSBSim scenario runs: the trim condition, the failures injected, the input path
-    (``[plant] input_delay_s``, ``input_gain``: the aircraft receives ``input_gain * u(t - tau)``)."""
+    """How a JSBSim scenario runs: the trim condition and the failures injected (the input path is
+    the scenario's, ``[plant] input_delay_s``, ``input_gain``: the aircraft receives ``input_gain * u(t - tau)``)."""
 
     aircraft: str
     mach: float
     altitude_m: float
     failure: tuple[float, ShortPeriodUncertainty] | None
     effector_failures: EffectorEvents = ()
-    input_delay_s: float = 0.0
-    input_gain: tuple[float, ...] = (1.0,)
 
     def __call__(self, sc: Scenario, *, baseline: bool = False, save: Save = "full") -> xr.Dataset:
         """Fly ``sc``'s law (its baseline's with ``baseline``) on the aircraft restored to its trim
@@ -110,7 +108,7 @@ class Flight:
             plant.restore_trim()
             return run_jsbsim(plant, loop, sc.command, sc.t_final, self.failure, self.effector_failures, save=save,
                               save_every=sc.save_every, divergence_bound=sc.divergence_bound,
-                              input_delay=self.input_delay_s, input_gain=self.input_gain)  # fmt: skip
+                              input_delay=sc.input_path.delay_s, input_gain=sc.input_path.gain)  # fmt: skip
 
 
 def _needs_effectors(top: Table) -> bool:
@@ -213,26 +211,10 @@ def parse(top: Table, pt: Table, name: str, description: str) -> Scenario:
     plant = shared(aircraft, mach, alt, effectors=_needs_effectors(top))
     der = plant.identified.short_period
     model = short_period_plant(der, integrator=True)
-    delay, gain = _input_path(pt, plant.dt, model.m)  # before linear.loops, which checks [plant] is read
+    path = read_input_path(pt)  # before linear.loops, which checks that [plant] is read; finish checks it
     adaptive, nominal = linear.loops(top, pt, model, {"model": "short_period", "derivatives": der, "integrator": True})
     failure, physical, changes = _failures(top, plant)
     loop = nominal if kind == "nominal" else adaptive
     return finish(top, name, description, loop, nominal, command_table(top, loop), changes, dt=plant.dt,
-                  runner=Flight(aircraft, mach, alt, failure, physical, delay, gain), model="the short-period "
-                  f"design model (3.3), (3.11) identified at trim, not the nonlinear {aircraft}")  # fmt: skip
-
-
-def _input_path(pt: Table, dt: float, m: int) -> tuple[float, tuple[float, ...]]:
-    """``[plant] input_delay_s`` (s, a whole number of JSBSim steps) and ``input_gain`` (> 0, one or one
-    per input), read as for linear plants (:func:`~vadapt.scenario.base.read_input_path`)."""
-    path = read_input_path(pt)
-    delay = path.delay_s
-    try:
-        delay_steps(delay, dt)
-    except ModelError as exc:
-        raise ScenarioError(f"key '{pt.key('input_delay_s')}': {exc}") from None
-    gain = np.atleast_1d(path.gain)
-    if gain.size not in (1, m) or gain.ndim != 1:
-        raise ScenarioError(f"key '{pt.key('input_gain')}' = {gain.tolist()} must be > 0, one number or one per "
-                            f"input ({m}); the aircraft receives input_gain x u")  # fmt: skip
-    return delay, tuple(float(g) for g in np.broadcast_to(gain, (m,)))
+                  runner=Flight(aircraft, mach, alt, failure, physical), model="the short-period design model "
+                  f"(3.3), (3.11) identified at trim, not the nonlinear {aircraft}", input_path=path)  # fmt: skip
