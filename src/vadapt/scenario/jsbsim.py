@@ -28,10 +28,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 import xarray as xr
 
-from vadapt.errors import FailureError, ScenarioError
-from vadapt.plants.failures import ParameterChange
+from vadapt.errors import FailureError, ModelError, ScenarioError
+from vadapt.plants.failures import ParameterChange, failure_event
 from vadapt.plants.jsbsim_effectors import EffectorFailure, JSBSimEffectorPlant
 from vadapt.plants.jsbsim_plant import JSBSimPlant, TrimError
+from vadapt.plants.jsbsim_transport import identified_transport, linear_failure
 from vadapt.plants.short_period import (
     ShortPeriodDerivatives,
     ShortPeriodUncertainty,
@@ -39,8 +40,8 @@ from vadapt.plants.short_period import (
     short_period_matrices,
     short_period_plant,
 )
-from vadapt.scenario import linear
-from vadapt.scenario.base import Save, Scenario, command_table, failure_time, finish, read_input_path
+from vadapt.scenario import linear, transport
+from vadapt.scenario.base import Save, Scenario, command_table, failure_time, finish, read_failures, read_input_path
 from vadapt.sim.jsbsim_loop import run_jsbsim
 from vadapt.toml_table import Table
 
@@ -199,10 +200,65 @@ def design_change(
     return ParameterChange(time=time, A=A, Lambda=np.array([lam]), f=np.array([f]), label=label)
 
 
+def _transport(top: Table, pt: Table, name: str, description: str, aircraft: str, mach: float,
+               alt: float) -> Scenario:  # fmt: skip
+    """``[plant] design = "transport"``: chapter 5's loops on the aircraft's identified 6-DoF model
+    (:func:`vadapt.plants.jsbsim_transport.identified_transport`), flown with its ten effectors."""
+    for key in ("reference", "nominal", "adaptive"):
+        if key in top.data:
+            raise ScenarioError(f"section [{key}] does not apply to plant.design = 'transport' (its loops are "
+                                "chapter 5's, built from the identified model); use [controller]")  # fmt: skip
+    ctl = Table(top.get("controller", {}, kind=dict), "controller")
+    kind = ctl.get("kind", "adaptive", kind=str)
+    tsh = ctl.get("tsh", True, kind=bool)
+    ctl.done()
+    if kind not in transport.CONTROLLERS:
+        raise ScenarioError(f"key 'controller.kind' = {kind!r}; use one of {', '.join(transport.CONTROLLERS)}")
+    with LOCK:
+        plant = shared(aircraft, mach, alt, effectors=True)
+        model = identified_transport(plant)
+    path = read_input_path(pt)  # finish checks it against JSBSim's step
+    pt.done()
+    loop = transport.adaptive_loop(model, tsh=tsh) if kind == "adaptive" else transport.CONTROLLERS[kind](model)
+    physical: list[tuple[float, EffectorFailure]] = []
+
+    def failure(t: Table, time: float, earlier: tuple[ParameterChange, ...]) -> ParameterChange:
+        actuator = t.require("actuator", kind=str)
+        if actuator in _ELEVATOR:
+            raise ScenarioError(f"key '{t.key('actuator')}' = {actuator!r}: plant.design = 'transport' has no (3.1) "
+                                "elevator channel; fail the "
+                                "effectors t1..t4, e1, e2, a1, a2, r1, r2")  # fmt: skip
+        values = {k: t.number(k) for k in ("position", "fraction", "effectiveness") if k in t.data}
+        eff = EffectorFailure(actuator, t.get("kind", "lock", kind=str), **values)  # type: ignore[arg-type]
+        try:
+            with LOCK:
+                linear = linear_failure(model, plant, eff)
+        except (FailureError, ModelError) as exc:
+            known = actuator in plant.input_names
+            key = ("actuator" if not known else "kind" if eff.kind not in plant.effector(actuator).kinds
+                   else next(iter(values), "kind"))  # fmt: skip
+            raise ScenarioError(f"key '{t.key(key)}': {exc}") from exc
+        physical.append((time, eff))
+        return failure_event(model, time, linear, after=earlier[-1] if earlier else None, label=str(eff))
+
+    failures = read_failures(top, model.plant, failure)
+    physical.sort(key=lambda item: item[0])
+    return finish(top, name, description, loop, transport.nominal_loop(model), command_table(top, loop), failures,
+                  dt=plant.dt, runner=Flight(aircraft, mach, alt, None, tuple(physical)), input_path=path,
+                  model=f"chapter 5's 5-state model of the {aircraft} identified at trim (alpha, q, beta, p, r; "
+                  "10 effectors), not the nonlinear aircraft")  # fmt: skip
+
+
 def parse(top: Table, pt: Table, name: str, description: str) -> Scenario:
     """A JSBSim scenario (``[plant]`` read from ``pt``): trims the aircraft to identify the design model."""
     aircraft = pt.get("aircraft", "B747", kind=str)
     mach, alt = pt.number("mach", 0.3, positive=True), pt.number("altitude_m", 1000.0)
+    design = pt.get("design", "short_period", kind=str)
+    if design == "transport":
+        return _transport(top, pt, name, description, aircraft, mach, alt)
+    if design != "short_period":
+        raise ScenarioError(f"key 'plant.design' = {design!r}; use 'short_period' (the chapter-3 alpha loop) or "
+                            "'transport' (chapter 5's 6-DoF loops on the ten effectors)")  # fmt: skip
     ctl = Table(top.get("controller", {}, kind=dict), "controller")
     kind = ctl.get("kind", "adaptive", kind=str)
     ctl.done()
