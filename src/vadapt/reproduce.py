@@ -22,6 +22,7 @@ CHAPTERS = {
     "chapter3_nonlinear": "vadapt.experiments.chapter3_nonlinear",
     "chapter4": "vadapt.experiments.chapter4",
     "chapter5": "vadapt.experiments.chapter5",
+    "chapter5_jsbsim": "vadapt.experiments.chapter5_jsbsim",
     "chapter6": "vadapt.experiments.rate_limits",
     "beyond": "vadapt.experiments.beyond",
     "margins": "vadapt.experiments.margins",
@@ -39,6 +40,8 @@ def chapters_for(target: str) -> list[str]:
         chapter, _, number = target[3:].partition("-")
         if chapter == "3" and number.split("_")[0].isdigit() and int(number.split("_")[0]) >= 8:
             return ["chapter3_nonlinear"]  # figs 3-8 to 3-17: the JSBSim aircraft
+        if chapter == "5" and number.startswith("jsbsim"):
+            return ["chapter5_jsbsim"]  # fig5-jsbsim-N: chapter 5's controller on the JSBSim aircraft
         if f"chapter{chapter}" in CHAPTERS:
             return [f"chapter{chapter}"]
     raise ScenarioError(

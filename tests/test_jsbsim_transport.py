@@ -1,0 +1,112 @@
+"""Chapter 5's reconfigurable controller built from, and flown on, JSBSim's B747 (the real aircraft, no mocks)."""
+
+from __future__ import annotations
+
+from importlib import resources
+
+import numpy as np
+import pytest
+import strict_json
+from typer.testing import CliRunner
+
+from vadapt.cli import app
+from vadapt.plants.jsbsim_effectors import EffectorFailure, JSBSimEffectorPlant
+from vadapt.plants.jsbsim_transport import engine_out_position, identified_transport, linear_failure
+from vadapt.plants.transport_aircraft import load_transport
+from vadapt.scenario.transport import nominal_gains
+
+EXAMPLE = resources.files("vadapt") / "examples" / "b747_transport_engine_out.toml"
+
+
+@pytest.fixture(scope="module")
+def plant() -> JSBSimEffectorPlant:
+    p = JSBSimEffectorPlant("B747")
+    p.trim(0.3, 1000.0)
+    return p
+
+
+def test_reference_model_is_matched_exactly_by_k_nom(plant: JSBSimEffectorPlant) -> None:
+    """Built as Appendix A's (the p and r rows decoupled, B_m from the columns of B_p B_a), the
+    reference model lies in the range of B_p B_a, so the pseudo-inverse K_nom matches it exactly:
+    A_p + B_p K_nom_x = A_m and B_p K_nom_r = B_m (the transport's printed data leave a residual)."""
+    model = identified_transport(plant)
+    A, B = plant.effector_model.five_state
+    np.testing.assert_array_equal(model.plant.A, A)
+    K = nominal_gains(model)
+    A_m, B_m = model.reference.A_m, model.reference.B_m
+    assert np.abs(A + B @ K.K_x - A_m).max() < 1e-9 * np.abs(A_m).max()
+    assert np.abs(B @ K.K_r - B_m).max() < 1e-9 * np.abs(B_m).max()
+    np.testing.assert_array_equal(A_m[:3], A[:3])  # longitudinal and sideslip rows: the aircraft's
+    np.testing.assert_array_equal(A_m[3:], -np.eye(5)[3:])  # roll and yaw rate: -p, -r (Appendix A)
+    assert np.all(np.linalg.eigvals(A_m).real < 0)
+    # limits: each effector's travel from trim (e1: -0.35 .. 0.175 rad absolute)
+    trim = plant.trim_positions
+    assert model.limits.u_min[4] == pytest.approx(-0.35 - trim[4]) and model.limits.u_max[4] == pytest.approx(
+        0.175 - trim[4]
+    )
+    assert model.limits.u_min[0] == pytest.approx(-trim[0]) and model.limits.u_max[0] == pytest.approx(1.0 - trim[0])
+    np.testing.assert_array_equal(model.Gamma_i, load_transport("corrected").Gamma_i)
+
+
+def test_linear_engine_out_gives_the_aircrafts_yaw_acceleration(plant: JSBSimEffectorPlant) -> None:
+    """The linear model's engine out (a lock at engine_out_position) yaws the aircraft as JSBSim's seized
+    engine does, one step after the failure at trim; a lock at -throttle_trim (Appendix A's engine out)
+    would overstate it (thrust goes as throttle squared)."""
+    model = identified_transport(plant)
+    failure = linear_failure(model, plant, EffectorFailure("t1", "engine_out"))
+    assert failure.position == pytest.approx(engine_out_position(plant, "t1"))
+    predicted = plant.effector_model.B[4, 0] * failure.position
+    fresh = JSBSimEffectorPlant("B747")
+    fresh.trim(0.3, 1000.0)
+    fresh.schedule_effector_failure(EffectorFailure("t1", "engine_out"), 0.0)
+    fresh.step()
+    measured = fresh.fdm["accelerations/rdot-rad_sec2"]
+    assert predicted == pytest.approx(measured, rel=0.05)
+    assert abs(plant.effector_model.B[4, 0] * model.limits.u_min[0]) > 1.5 * abs(measured)
+
+
+def test_engine_out_adaptive_allocation_regulates_sideslip_where_the_fixed_gain_loop_does_not() -> None:
+    """Acceptance: after the left outboard engine out the adaptive allocation brings |beta - beta_m|
+    below 2 mrad within 30 s on JSBSim; the fixed K_nom keeps tens of mrad (bounded, not regulated)."""
+    from vadapt.experiments.chapter5_jsbsim import sideslip_after_engine_out
+
+    check = sideslip_after_engine_out()
+    assert not any(check[f"{n} diverged"][0] for n in ("nominal", "adaptive", "adaptive + TSH"))
+    assert max(check["adaptive"][1:]) < 2e-3 and max(check["adaptive + TSH"][1:]) < 2e-3  # rad, 36-120 s
+    assert min(check["nominal"]) > 0.02 and max(check["nominal"]) < 0.2  # rad: bounded, not regulated
+
+
+def _scenario(tmp_path, failure: str, t_final: float = 8.0) -> str:
+    text = EXAMPLE.read_text().split("[[failures]]")[0] + f"[[failures]]\ntime = 6.0\n{failure}\n"
+    path = tmp_path / "s.toml"
+    path.write_text(text + f"[simulation]\nt_final = {t_final}\n")
+    return str(path)
+
+
+def test_cli_simulates_the_transport_design_with_linear_keys(tmp_path) -> None:
+    runner = CliRunner()
+    path = _scenario(tmp_path, 'actuator = "t1"\nkind = "engine_out"\n[[failures]]\ntime = 6.5\nactuator = "e1"\n'
+                     'kind = "lock"\nfraction = -0.2')  # fmt: skip
+    res = runner.invoke(app, ["simulate", path, "--json"])
+    assert res.exit_code == 0, res.output
+    data = strict_json.loads(res.stdout)
+    linear = resources.files("vadapt") / "examples" / "transport_failure3.toml"
+    ref = strict_json.loads(runner.invoke(app, ["simulate", str(linear), "--json"]).stdout)
+    assert set(data) == set(ref)
+    assert set(data["saturated_fraction"]) == set(ref["saturated_fraction"])
+    assert data["diverged"] is False and data["metrics_from"] == 6.0 and data["t_final"] == pytest.approx(8.0)
+
+
+@pytest.mark.parametrize(
+    ("failure", "key", "match"),
+    [('actuator = "e3"\nkind = "lock"\nposition = 0.0', "failures[0].actuator", "no actuator 'e3'"),
+     ('actuator = "e1"\nkind = "lock"\nposition = 0.5', "failures[0].position", "travel is"),
+     ('actuator = "e1"\nkind = "engine_out"', "failures[0].kind", "cannot take kind 'engine_out'"),
+     ('actuator = "t2"\nkind = "float"', "failures[0].kind", "cannot take kind 'float'"),
+     ('actuator = "elevator"\nkind = "effectiveness"\neffectiveness = 0.5', "failures[0].actuator", "(3.1)")],
+)  # fmt: skip
+def test_cli_bad_failures_are_one_line_naming_the_key(tmp_path, failure: str, key: str, match: str) -> None:
+    res = CliRunner().invoke(app, ["simulate", _scenario(tmp_path, failure), "--json"])
+    assert res.exit_code == 2
+    line = res.output.strip()
+    assert "\n" not in line and f"key '{key}'" in line and match in line and "Traceback" not in line
