@@ -110,3 +110,14 @@ def test_cli_bad_failures_are_one_line_naming_the_key(tmp_path, failure: str, ke
     assert res.exit_code == 2
     line = res.output.strip()
     assert "\n" not in line and f"key '{key}'" in line and match in line and "Traceback" not in line
+
+
+def test_rlas_after_an_engine_out_predicts_the_linear_model_and_adds_information_on_jsbsim() -> None:
+    """Theorem 2.2 on the linear prediction of failure 3: once the reference model has settled (24 s)
+    the error follows the RLAS (skill above 0.99 on every state); on JSBSim the same RLAS, started
+    from the flight, is worse (unmodelled bank angle, phugoid, nonlinearity)."""
+    from vadapt.experiments.chapter5_jsbsim import CASES, fly, rlas_skill
+
+    skill = rlas_skill(fly(CASES[2]))
+    assert np.all(skill["linear"][-1] > 0.99)
+    assert np.all(skill["JSBSim"][-1] < skill["linear"][-1])

@@ -27,16 +27,20 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from vadapt.analysis.rlas import predict_window, rlas, theta_xc_readout
 from vadapt.control.commands import Command, Doublets, Schedule
+from vadapt.errors import MatchingError
 from vadapt.experiments.chapter5 import ALLOC_CYCLE, ALLOC_T_FINAL, RECOVERY_LIMIT, allocation_command
 from vadapt.experiments.summary import SummaryRow
-from vadapt.plants.failures import failure_event
+from vadapt.models.validation import Array
+from vadapt.plants.failures import ParameterChange, failure_event
 from vadapt.plants.jsbsim_effectors import EffectorFailure, JSBSimEffectorPlant
 from vadapt.plants.jsbsim_transport import identified_transport, linear_failure
 from vadapt.plants.transport_aircraft import TransportModel
 from vadapt.plotting import figure, save
 from vadapt.scenario.jsbsim import trimmed
 from vadapt.scenario.transport import adaptive_loop, fixed_allocation_loop, nominal_loop
+from vadapt.sim.case import FailureCase
 from vadapt.sim.closed_loop import ClosedLoop
 from vadapt.sim.jsbsim_loop import run_jsbsim
 from vadapt.sim.simulate import simulate
@@ -96,11 +100,13 @@ def command(model: TransportModel, case: Case) -> tuple[Command | Schedule, floa
 
 @dataclass(frozen=True)
 class Flown:
-    """One case flown by every loop: JSBSim and the linear prediction (one Dataset per loop)."""
+    """One case flown by every loop: JSBSim and the linear prediction (one Dataset per loop), and the
+    failure of the identified model (5.1)."""
 
     case: Case
     jsbsim: dict[str, xr.Dataset]
     linear: dict[str, xr.Dataset]
+    event: ParameterChange
 
 
 def fly(case: Case) -> Flown:
@@ -114,7 +120,7 @@ def fly(case: Case) -> Flown:
         aircraft = trimmed(AIRCRAFT, MACH, ALTITUDE_M, effectors=True)
         on_jsbsim[name] = run_jsbsim(aircraft, loop, cmd, t_final, None, physical)
         on_model[name] = simulate(loop, cmd, [event], t_final=t_final, dt=DT_LINEAR)
-    return Flown(case, on_jsbsim, on_model)
+    return Flown(case, on_jsbsim, on_model, event)
 
 
 def tracking(ds: xr.Dataset, case: Case) -> dict[str, float | bool]:
@@ -159,6 +165,54 @@ def rows(flown: Flown) -> list[SummaryRow]:
                               f"RMS ||e|| / RMS ||x_m|| over {window}, tracks below {RECOVERY_LIMIT}; e over alpha, "
                               f"q, beta, p, r (rad, rad/s); failure at {T_FAIL:g} s"))  # fmt: skip
     return out
+
+
+#: RLAS windows after each failure (s): after the second doublet (the command back at 0), and the end
+#: of the last allocation cycle's quiet part for the rudder jam; window lengths (s).
+RLAS_T1, RLAS_WINDOW = (20.0, 24.0), 5.0
+JAM_RLAS_T1, JAM_RLAS_WINDOW = (ALLOC_T_FINAL - 3.0,), 3.0
+
+
+def rlas_skill(flown: Flown) -> dict[str, Array]:
+    """The RLAS (2.15) of the adaptive allocation (no TSH) after the case's failure, started from each
+    flight at each window (2.6): per window (rows) and state (columns), its skill over the reference
+    model alone, ``1 - ||x - x_rlas|| / ||x - x_m||``, on JSBSim and on the linear prediction.
+
+    The RLAS is the identified model's under the failure (5.1), at the command level of the window's
+    start, with ``theta_xc = Theta_x(t1) - Theta_x*`` read from the linear prediction's run (fig 2-1's
+    read-out). Raises :class:`~vadapt.errors.MatchingError` where the failed model has no ideal gains.
+    """
+    loop = loops(design()[1])["adaptive"]
+    case = FailureCase(loop, (flown.event,))
+    starts, window = (JAM_RLAS_T1, JAM_RLAS_WINDOW) if flown.case.channel is None else (RLAS_T1, RLAS_WINDOW)
+    lin = flown.linear["adaptive"]
+    out = {}
+    for where, ds in (("JSBSim", flown.jsbsim["adaptive"]), ("linear", lin)):
+        skill = []
+        for t1 in starts:
+            r_c = ds.r.sel(time=t1, method="nearest")[0].values
+            model = rlas(case, r_c, theta_xc=theta_xc_readout(case, lin, t1)[:, : loop.law.n])
+            skill.append(predict_window(model, ds, case.theta_star, t1, window).skill)
+        out[where] = np.array(skill)
+    return out
+
+
+def rlas_row(flown: Flown) -> SummaryRow:
+    """The RLAS skill after the case's failure, JSBSim beside the linear prediction."""
+    starts, window = (JAM_RLAS_T1, JAM_RLAS_WINDOW) if flown.case.channel is None else (RLAS_T1, RLAS_WINDOW)
+    names = ", ".join(str(s) for s in flown.linear["adaptive"].state.values)
+    try:
+        skill = rlas_skill(flown)
+    except MatchingError as exc:
+        cells = f"no RLAS: {exc}"
+    else:
+        cells = "; ".join(f"{where}: " + "; ".join(f"{t1:g} s: " + ", ".join(f"{v:+.2f}" for v in row)
+                                                   for t1, row in zip(starts, sk, strict=True))
+                          for where, sk in skill.items())  # fmt: skip
+    return SummaryRow(SECTION, f"{flown.case.label}: RLAS skill over the reference model alone, adaptive allocation "
+                      f"(per window start: {names})", "not shown", cells,
+                      f"1 - ||x - x_rlas|| / ||x - x_m|| over {window:g} s (1 exact, 0 no better than x = x_m); "
+                      "RLAS of the identified model under the failure, theta_xc read from the linear run")  # fmt: skip
 
 
 T_SIDESLIP = 120.0  # s, the engine-out sideslip check's horizon
@@ -236,7 +290,7 @@ def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
     figs = []
     for k, case in enumerate(CASES):
         flown = fly(case)
-        summary += rows(flown)
+        summary += [*rows(flown), rlas_row(flown)]
         figs.append(_figure(flown, out_dir, f"fig5-jsbsim-{k + 1}"))
     summary.append(sideslip_row(sideslip_after_engine_out()))
     return summary, figs
