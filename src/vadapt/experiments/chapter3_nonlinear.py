@@ -32,6 +32,7 @@ from vadapt.analysis.modes import Mode, modal_table
 from vadapt.analysis.rlas import estimate_theta_xc, predict_window, rlas, theta_xc_readout
 from vadapt.control.commands import Constant, Doublets, SquareWave
 from vadapt.control.law import adaptive_law
+from vadapt.errors import ModelError
 from vadapt.experiments.summary import SummaryRow
 from vadapt.models.gains import NominalGains, adaptive_gains
 from vadapt.models.plant import ReferenceModel, linear_plant
@@ -342,6 +343,8 @@ def linearised_case(design: FlightDesign, which: str, unc: ShortPeriodUncertaint
     ref = ReferenceModel(pad(law.reference.A_m, extra, extra, -1.0), pad(law.reference.B_m, extra, 0),
                          law.reference.command_names, law.reference.command_units)  # fmt: skip
     g = law.gains
+    if g.modification.kind != "none":  # its norms of e and Theta would see the added states
+        raise ModelError(f"linearised_case embeds the thesis's law only, not a {g.modification.kind} modification")
     at = np.r_[np.arange(3), np.arange(3, g.p) + extra]  # the design's regressor entries in the longer one
     p = g.p + extra
     Gw = np.zeros((p, p))
