@@ -121,3 +121,13 @@ def test_rlas_after_an_engine_out_predicts_the_linear_model_and_adds_information
     skill = rlas_skill(fly(CASES[2]))
     assert np.all(skill["linear"][-1] > 0.99)
     assert np.all(skill["JSBSim"][-1] < skill["linear"][-1])
+
+
+def test_cli_transport_design_after_the_shared_aircraft_flew_an_engine_out(tmp_path) -> None:
+    """Scenarios share one aircraft per flight condition: one that flew an engine out must not leave
+    the next scenario's linear engine out undefined (it is read at trim)."""
+    runner = CliRunner()
+    path = _scenario(tmp_path, 'actuator = "t1"\nkind = "engine_out"')
+    for _ in range(2):
+        res = runner.invoke(app, ["simulate", path, "--json"])
+        assert res.exit_code == 0, res.output

@@ -94,7 +94,7 @@ def engine_out_position(plant: JSBSimEffectorPlant, engine: str, h: float = 0.01
 
     The B747's thrust goes as throttle squared, so a lock at ``-throttle_trim`` (what an engine out
     is on Appendix A's linear model) overstates the lost thrust of the linear model by about 1.7x.
-    The aircraft is put back at trim.
+    The aircraft must be at trim (``restore_trim`` after a flight); it is left there.
     """
     i = plant.input_names.index(engine)
     thrust0 = plant.thrust_n()[i]
@@ -107,7 +107,11 @@ def engine_out_position(plant: JSBSimEffectorPlant, engine: str, h: float = 0.01
         slope.append(plant.thrust_n()[i])
     plant.set_inputs(np.zeros(len(plant.input_names)))
     plant.fdm.run_ic()
-    return float(-thrust0 / ((slope[0] - slope[1]) / (2 * h)))
+    slope = (slope[0] - slope[1]) / (2 * h)
+    if not (np.isfinite(slope) and slope > 0 and thrust0 > 0):
+        raise ModelError(f"{engine} gives no thrust or no thrust slope now ({thrust0:g} N, {slope:g} N per unit "
+                         "throttle): the aircraft must be at trim with the engine running")  # fmt: skip
+    return float(-thrust0 / slope)
 
 
 def linear_failure(model: TransportModel, plant: JSBSimEffectorPlant, failure: EffectorFailure) -> ActuatorFailure:

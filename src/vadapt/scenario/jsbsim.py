@@ -216,6 +216,7 @@ def _transport(top: Table, pt: Table, name: str, description: str, aircraft: str
         raise ScenarioError(f"key 'controller.kind' = {kind!r}; use one of {', '.join(transport.CONTROLLERS)}")
     with LOCK:
         plant = shared(aircraft, mach, alt, effectors=True)
+        plant.restore_trim()  # a shared aircraft may have flown (engine_out_position reads it at trim)
         model = identified_transport(plant)
     path = read_input_path(pt)  # finish checks it against JSBSim's step
     pt.done()
@@ -232,6 +233,7 @@ def _transport(top: Table, pt: Table, name: str, description: str, aircraft: str
         eff = EffectorFailure(actuator, t.get("kind", "lock", kind=str), **values)  # type: ignore[arg-type]
         try:
             with LOCK:
+                plant.restore_trim()
                 linear = linear_failure(model, plant, eff)
         except (FailureError, ModelError) as exc:
             known = actuator in plant.input_names
