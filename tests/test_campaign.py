@@ -6,7 +6,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -268,41 +267,12 @@ def test_search_beats_random_on_a_constructed_region(tmp_path):
     assert 0.29 - float(ds.error_max[0]) == pytest.approx(opt.robustness, abs=1e-12)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def test_dask_cluster_matches_local(campaign_file, local, tmp_path):
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    dask = [sys.executable, "-m", "dask"]
-    logs = [open(tmp_path / f"{name}.log", "w") for name in ("scheduler", "worker")]
-    procs = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              stdout=logs[0], stderr=subprocess.STDOUT)]  # fmt: skip
-    try:
-        worker = [*dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard"]
-        procs.append(subprocess.Popen(worker, stdout=logs[1], stderr=subprocess.STDOUT))
-        from distributed import Client
-
-        with Client(address, timeout="60s") as client:
-            client.wait_for_workers(1, timeout=60)
-        out = tmp_path / "results"
-        res = CliRunner().invoke(campaign_app, ["run", str(campaign_file), "--out", str(out), "--scheduler", address])
-        assert res.exit_code == 0, res.output
-        pd.testing.assert_frame_equal(ResultStore(out).read(), local[1])
-    finally:
-        for proc in reversed(procs):
-            proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        for log in logs:
-            log.close()
+def test_dask_cluster_matches_local(campaign_file, local, tmp_path, dask_scheduler):
+    out = tmp_path / "results"
+    args = ["run", str(campaign_file), "--out", str(out), "--scheduler", dask_scheduler]
+    res = CliRunner().invoke(campaign_app, args)
+    assert res.exit_code == 0, res.output
+    pd.testing.assert_frame_equal(ResultStore(out).read(), local[1])
 
 
 class _Page(HTMLParser):

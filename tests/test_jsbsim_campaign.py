@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -108,41 +107,11 @@ def test_worker_processes_give_the_serial_rows(campaign_file, serial_store, seri
     pd.testing.assert_frame_equal(store.read_histories(), hist)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def test_dask_scheduler_gives_the_serial_rows(campaign_file, serial, tmp_path) -> None:
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    dask = [sys.executable, "-m", "dask"]
-    logs = [open(tmp_path / f"{name}.log", "w") for name in ("scheduler", "worker")]
-    procs = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              stdout=logs[0], stderr=subprocess.STDOUT)]  # fmt: skip
-    try:
-        worker = [*dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard"]
-        procs.append(subprocess.Popen(worker, stdout=logs[1], stderr=subprocess.STDOUT))
-        from distributed import Client
-
-        with Client(address, timeout="60s") as client:
-            client.wait_for_workers(1, timeout=60)
-        camp = load_campaign(campaign_file)
-        store = ResultStore.create(tmp_path / "results", camp, ["test"])
-        run_campaign(camp, store, scheduler=address)
-        pd.testing.assert_frame_equal(store.read(), serial)
-    finally:
-        for proc in reversed(procs):
-            proc.terminate()
-        for proc in procs:
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        for log in logs:
-            log.close()
+def test_dask_scheduler_gives_the_serial_rows(campaign_file, serial, tmp_path, dask_scheduler) -> None:
+    camp = load_campaign(campaign_file)
+    store = ResultStore.create(tmp_path / "results", camp, ["test"])
+    run_campaign(camp, store, scheduler=dask_scheduler)
+    pd.testing.assert_frame_equal(store.read(), serial)
 
 
 def test_resume_after_sigkill_loses_and_repeats_nothing(campaign_file, serial, tmp_path) -> None:

@@ -176,19 +176,23 @@ def test_second_run_refused_while_first_lives_allowed_after_sigkill(tmp_path):
     assert (out / LOCK).read_text() == ""  # released: no owner recorded
 
 
-def test_rlas_spec_never_passes_on_an_unconverged_theta_xc(tmp_path):
-    """A diverging scenario (x0 = 1e300): the fig 2-1 iteration cannot converge, so the spec fails."""
+def _unconverged_theta_xc_columns(tmp_path, spec: str) -> dict:
+    """``spec`` evaluated on a diverging scenario (x0 = 1e300): the fig 2-1 iteration cannot converge."""
     from vadapt.campaign.execute import evaluate
 
-    text = campaign_text(1).replace("[specs.peak]\nkind = \"peak_error\"\nbound = 0.15",
-                                    "[specs.fq]\nkind = \"rlas\"\ntheta_xc = \"auto\"")  # fmt: skip
+    text = campaign_text(1).replace('[specs.peak]\nkind = "peak_error"\nbound = 0.15', spec)
     base = Path(example_path()).read_text()
     base = base.replace('model = "short_period"', 'model = "short_period"\nx0 = [1e300, 0.0]')
     (tmp_path / "base.toml").write_text(base)
     path = tmp_path / "c.toml"
     path.write_text(text.replace(f'scenario = "{example_path()}"', 'scenario = "base.toml"'))
     campaign = load_campaign(path)
-    cols = evaluate(campaign, campaign.parameters[:1])
+    return evaluate(campaign, campaign.parameters[:1])
+
+
+def test_rlas_spec_never_passes_on_an_unconverged_theta_xc(tmp_path):
+    """A diverging scenario: the rlas spec fails."""
+    cols = _unconverged_theta_xc_columns(tmp_path, '[specs.fq]\nkind = "rlas"\ntheta_xc = "auto"')
     assert bool(cols["diverged"][0]) and cols["robustness.fq"][0] <= -1.0 and not cols["pass.fq"][0]
     detail = strict_json.loads(cols["detail.fq"][0])
     assert detail["theta_xc_converged"] is False and detail["diverged"] is True
@@ -196,16 +200,6 @@ def test_rlas_spec_never_passes_on_an_unconverged_theta_xc(tmp_path):
 
 def test_margin_spec_never_passes_on_an_unconverged_theta_xc(tmp_path):
     """The same diverging scenario: no predicted margin (NaN, a failing verdict) and the reason."""
-    from vadapt.campaign.execute import evaluate
-
-    text = campaign_text(1).replace("[specs.peak]\nkind = \"peak_error\"\nbound = 0.15",
-                                    "[specs.dm]\nkind = \"margin\"\nrequired_s = 0.0")  # fmt: skip
-    base = Path(example_path()).read_text()
-    base = base.replace('model = "short_period"', 'model = "short_period"\nx0 = [1e300, 0.0]')
-    (tmp_path / "base.toml").write_text(base)
-    path = tmp_path / "c.toml"
-    path.write_text(text.replace(f'scenario = "{example_path()}"', 'scenario = "base.toml"'))
-    campaign = load_campaign(path)
-    cols = evaluate(campaign, campaign.parameters[:1])
+    cols = _unconverged_theta_xc_columns(tmp_path, '[specs.dm]\nkind = "margin"\nrequired_s = 0.0')
     assert bool(cols["diverged"][0]) and not cols["pass.dm"][0]
     assert "did not converge" in cols["detail.dm"][0]
