@@ -108,6 +108,20 @@ def test_step_error_suggestion_is_stable(sp):
     assert not bool(ds.diverged[0])
 
 
+def test_step_check_memo_keys_on_what_each_check_reads(sp):
+    """The step-size checks passed are remembered, but a check passed at a small command does not
+    excuse a larger one: the RLAS's (2.15) adaptive modes speed up with the command (gamma =
+    omega_mc^T Gamma_omega omega_mc), while A_m and the nominal loop do not read it."""
+    from vadapt.control.commands import Step
+
+    failures = list(sp.failures)
+    simulate(sp.loop, Step(1.0, 1.0), failures, t_final=0.5, dt=0.05, save="metrics")  # passes, remembered
+    with pytest.raises(StepSizeError, match=r"adaptive loop \(RLAS at the largest command\) from t = 0 s"):
+        simulate(sp.loop, Step(1.0, 10.0), failures, t_final=0.5, dt=0.05, save="metrics")
+    ds = simulate(sp.loop, Step(1.0, 1.0), failures, t_final=0.5, dt=0.05, save="metrics")
+    assert not bool(ds.diverged[0])
+
+
 def test_unmatched_failure_raises_matching_error():
     # Two states, one input acting on state 2 only: A_m - A has a first-row term B cannot reach.
     plant = linear_plant([[-1.0, 0.0], [0.0, -1.0]], [0.0, 1.0])

@@ -187,3 +187,27 @@ def test_units_given_to_a_plant_reach_the_trajectory():
     assert list(ds.theta_units.values[0]) == ["N/(m/s)", "N/(m/s)", "N"]
     with pytest.raises(ModelError, match="state units"):
         va.linear_plant([[-1.0]], [[1.0]], state_units=["m", "s"])
+
+
+def test_trajectories_of_one_structure_share_nothing_a_user_can_change():
+    """Datasets of one loop structure are copies of one template (coordinates built once): each
+    has its own data and attributes, the shared coordinates are read-only, and other units give
+    other labels."""
+    sc = va.load_scenario(va.example("short_period_severe"))
+    a, b = (va.simulate(sc.loop, va.Step(0.0, amp), sc.failures, t_final=1.0, dt=sc.dt) for amp in (0.1, 0.2))
+    assert not np.array_equal(a.x.values, b.x.values)
+    np.testing.assert_allclose(b.r.values[0, -1], [0.2])  # each its own command samples
+    a.attrs["note"] = "mine"
+    a.x.attrs["units"] = "changed"
+    a.x.values[0, 0, 0] = 123.0
+    assert "note" not in b.attrs and b.x.attrs["units"] == "alpha: rad, q: rad/s" and b.x.values[0, 0, 0] != 123.0
+    with pytest.raises(ValueError, match="read-only"):
+        a.state_units.values[0] = "deg"
+    a["state_units"] = ("state", ["deg", "deg/s"])  # replacing a coordinate is the way, and stays local
+    assert list(b.state_units.values) == ["rad", "rad/s"]
+    for units in (["m/s"], ["ft/s"]):
+        plant = va.linear_plant([[-1.0]], [[1.0]], state_names=["v"], state_units=units, input_units=["N"])
+        ref = va.ReferenceModel([[-2.0]], [[2.0]], command_units=tuple(units))
+        loop = va.closed_loop(plant, va.adaptive_law(ref, va.adaptive_gains(B_s=[[1.0]], n_commands=1, Q=1.0)))
+        ds = va.simulate(loop, va.Step(0.0, 1.0), t_final=1.0, dt=0.01)
+        assert ds.x.attrs["units"] == units[0] and list(ds.state_units.values) == units

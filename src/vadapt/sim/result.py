@@ -58,47 +58,35 @@ def trajectory_dataset(
     """
     lay = loop0.layout
     n_save = out["Y"].shape[1]
-    plant = loop0.plant
-    cmd_names = list(loop0.command_names)
     met = out["metrics"]
     counted = met[:, ERR_COUNT] > 0  # no step at or after metrics_from: metrics undefined
     count = np.where(counted, met[:, ERR_COUNT], np.nan)
-    size = met.shape[0]
-    unit_coords, attrs = unit_labels(plant.state_names, plant.input_names, cmd_names, plant.state_units,
-                                     plant.input_units, loop0.law.reference.command_units)  # fmt: skip
-    coords = {
-        "scenario": np.arange(size),
-        "state": _index(tuple(plant.state_names), "state"),
-        "input": _index(tuple(plant.input_names), "input"),
-        "command": _index(tuple(cmd_names), "command"),
-        "regressor": _index((*plant.state_names, *cmd_names, "1"), "regressor"),
-    } | {k: v for k, v in unit_coords.items() if n_save or k != "theta_units"}
     data = {
-        "diverged": ("scenario", np.isfinite(out["t_div"]).astype(np.int8)),
-        "t_diverged": ("scenario", out["t_div"]),
-        "error_rms": ("scenario", np.sqrt(met[:, ERR_SQ_SUM] / count)),
-        "error_max": ("scenario", np.where(counted, met[:, ERR_MAX], np.nan)),
-        "error_final": ("scenario", np.where(counted, met[:, ERR_FINAL], np.nan)),
-        "metrics_from": ("scenario", np.asarray(t_metric, dtype=float)),
-        "saturated_fraction": (("scenario", "input"), out["sat_steps"] / count[:, None]),
+        "diverged": np.isfinite(out["t_div"]).astype(np.int8),
+        "t_diverged": out["t_div"],
+        "error_rms": np.sqrt(met[:, ERR_SQ_SUM] / count),
+        "error_max": np.where(counted, met[:, ERR_MAX], np.nan),
+        "error_final": np.where(counted, met[:, ERR_FINAL], np.nan),
+        "metrics_from": np.asarray(t_metric, dtype=float),
+        "saturated_fraction": out["sat_steps"] / count[:, None],
     }
     if n_save:
         time = np.arange(n_save) * dt * save_every
-        coords["time"] = ("time", time, attrs["time"])
         Y = out["Y"]
         data |= {
-            "x": (("scenario", "time", "state"), Y[..., lay.x]),
-            "x_m": (("scenario", "time", "state"), Y[..., lay.x_m]),
-            "e_delta": (("scenario", "time", "state"), Y[..., lay.e_delta]),
-            "theta": (("scenario", "time", "input", "regressor"), lay.theta_of(Y)),
-            "lambda_hat": (("scenario", "time", "input"), Y[..., lay.lambda_hat]),
-            "u": (("scenario", "time", "input"), out["U"]),
-            "u_c": (("scenario", "time", "input"), out["UC"]),
-            "r": (("scenario", "time", "command"), command_samples(schedules, time + 0.5 * dt, nsteps * dt)),
+            "x": Y[..., lay.x],
+            "x_m": Y[..., lay.x_m],
+            "e_delta": Y[..., lay.e_delta],
+            "theta": lay.theta_of(Y),
+            "lambda_hat": Y[..., lay.lambda_hat],
+            "u": out["U"],
+            "u_c": out["UC"],
+            "r": command_samples(schedules, time + 0.5 * dt, nsteps * dt),
         }
-    # one constructor call, attributes included (setting them afterwards merges the Dataset again)
-    data = {k: (*v, attrs[k]) for k, v in data.items()}
-    ds = xr.Dataset(data, coords=coords)
+    plant = loop0.plant
+    labels = (tuple(plant.state_names), tuple(plant.input_names), tuple(loop0.command_names),
+              tuple(plant.state_units), tuple(plant.input_units), tuple(loop0.law.reference.command_units))  # fmt: skip
+    ds = _template(labels, met.shape[0], n_save, float(dt), int(save_every)).copy(deep=False, data=data)
     ds.attrs |= {
         "dt_s": dt,
         "t_final_s": nsteps * dt,
@@ -107,10 +95,51 @@ def trajectory_dataset(
     return ds
 
 
-@functools.lru_cache(maxsize=256)
-def _index(names: tuple[str, ...], dim: str) -> pd.Index:
-    """The index of a name coordinate, built once per names (an immutable pandas Index: shared)."""
-    return pd.Index(list(names), name=dim)
+# (dims, dtype) of each variable; trajectories (the second group) only when samples are saved
+_METRICS = {"diverged": (("scenario",), np.int8), "t_diverged": (("scenario",), float),
+            "error_rms": (("scenario",), float), "error_max": (("scenario",), float),
+            "error_final": (("scenario",), float), "metrics_from": (("scenario",), float),
+            "saturated_fraction": (("scenario", "input"), float)}  # fmt: skip
+_SAMPLES = {"x": ("scenario", "time", "state"), "x_m": ("scenario", "time", "state"),
+            "e_delta": ("scenario", "time", "state"), "theta": ("scenario", "time", "input", "regressor"),
+            "lambda_hat": ("scenario", "time", "input"), "u": ("scenario", "time", "input"),
+            "u_c": ("scenario", "time", "input"), "r": ("scenario", "time", "command")}  # fmt: skip
+
+
+@functools.lru_cache(maxsize=64)
+def _template(labels: tuple[tuple[str, ...], ...], size: int, n_save: int, dt: float, save_every: int) -> xr.Dataset:
+    """An empty trajectory Dataset (coordinates, variables with their units, no data) for
+    :func:`trajectory_dataset` to copy with its data: building the coordinates, their indexes and
+    the units once per structure, batch size and time grid (``n_save`` samples, every ``save_every``-th step of
+    ``dt`` s), not per run (it took most of a single
+    scenario's Python time). ``labels``: the state, input and command names, then their units.
+
+    The copies share its coordinates, so their arrays are read-only (the name indexes are
+    immutable anyway); data, attributes and the Dataset itself are each copy's own.
+    """
+    state, inputs, command, *units = labels
+    unit_coords, attrs = unit_labels(state, inputs, command, *units)
+    coords = {
+        "scenario": np.arange(size),
+        "state": pd.Index(list(state), name="state"),
+        "input": pd.Index(list(inputs), name="input"),
+        "command": pd.Index(list(command), name="command"),
+        "regressor": pd.Index([*state, *command, "1"], name="regressor"),
+    } | {k: v for k, v in unit_coords.items() if n_save or k != "theta_units"}
+    dims = dict(_METRICS)
+    if n_save:
+        coords["time"] = ("time", np.arange(n_save) * dt * save_every, attrs["time"])
+        dims |= {k: (d, float) for k, d in _SAMPLES.items()}
+    sizes = {"scenario": size, "time": n_save, "state": len(state), "input": len(inputs), "command": len(command),
+             "regressor": len(state) + len(command) + 1}  # fmt: skip
+    # no data of its own: a zero-stride view of one zero per variable
+    data = {k: (d, np.broadcast_to(np.zeros((), dtype), tuple(sizes[n] for n in d)), attrs[k])
+            for k, (d, dtype) in dims.items()}  # fmt: skip
+    ds = xr.Dataset(data, coords=coords)
+    for name, var in ds.coords.variables.items():
+        if name not in ds.xindexes:
+            var.data.setflags(write=False)
+    return ds
 
 
 def command_samples(schedules: Sequence[Schedule], t: Array, t_end: float) -> Array:

@@ -72,57 +72,69 @@ def check_loop_step(loop: ClosedLoop, r_big: Array, failures: Sequence[Parameter
 
     The adaptive modes are the RLAS's (2.15) (the LAS's nonzero ones) at the command ``r_big``
     (the largest the loop sees, where adaptation is fastest) for every plant segment. Checks
-    passed are remembered for the process, per law, command, ``dt`` and plant segment (its ``A``
-    and ``B Lambda``: all the checks read of it). ``law_key``: the law's
+    passed are remembered for the process, per law, ``dt`` and what each check reads: ``A_m``
+    (nothing more), a plant segment under its nominal loop (its ``A`` and ``B Lambda``), the RLAS
+    (the segment's ``B Lambda`` and the command). ``law_key``: the law's
     :func:`~vadapt.codegen.fingerprint`, if the caller has it; ``solver`` (default RK4) gives the
     stability region.
     """
     check_segments_step(loop, r_big, FailureCase(loop, tuple(failures)).segments, dt, law_key, solver)
 
 
+_WHAT = {"nominal": "plant with its nominal loop from t = {:g} s",
+         "rlas": "adaptive loop (RLAS at the largest command) from t = {:g} s"}  # fmt: skip
+
+
 def check_segments_step(loop: ClosedLoop, r_big: Array, segments: Sequence[tuple[float, LinearPlant]], dt: float,
                         law_key: str | None = None, solver: Solver | None = None) -> None:  # fmt: skip
     """:func:`check_loop_step` for the plant ``segments`` (``(t_start, plant)``) of a batch's scenarios.
 
-    The eigenvalues of every segment not checked before are computed in stacked calls and
-    tested together; where one fails, the segments are tested in order, so the error names the
-    first, as one by one.
+    The eigenvalues of every check not passed before are computed in stacked calls and tested
+    together; where one fails, the checks are tested in the segments' order, so the error names
+    the first, as one by one.
     """
     law = loop.law
     solver = get_solver(solver or "rk4")
-    base = fingerprint(law_key or fingerprint(law), np.asarray(r_big, dtype=float), float(dt), solver.name)
+    base = fingerprint(law_key or fingerprint(law), float(dt), solver.name)
     if base not in _PASSED:
         check_step(dt, np.linalg.eigvals(law.reference.A_m), "reference model A_m", solver)
         if law.saturation.rate_limited and np.isfinite(law.saturation.rate_bandwidth):
             check_step(dt, np.array([-law.saturation.rate_bandwidth]), "actuator rate filter", solver)
         _passed(base)
-    new: dict[tuple, tuple[float, LinearPlant]] = {}  # segments not checked before, by key
+    r_big = np.asarray(r_big, dtype=float)
+    at_r = fingerprint(base, r_big)  # the RLAS reads the command
+    todo: dict[tuple, tuple[float, str, LinearPlant]] = {}  # checks not passed before: key -> (t0, kind, plant)
     for t0, plant in segments:
-        key = (base, plant.A.tobytes(), (plant.B * plant.Lambda).tobytes())
-        if key not in _PASSED and key not in new:
-            new[key] = (t0, plant)
-    if not new:
+        bl = (plant.B * plant.Lambda).tobytes()
+        keys = [(("nominal", base, plant.A.tobytes(), bl), "nominal")]
+        keys += [(("rlas", at_r, bl), "rlas")] if law.gains.adaptive else []
+        for key, kind in keys:
+            if key not in _PASSED and key not in todo:
+                todo[key] = (t0, kind, plant)
+    if not todo:
         return
-    times, plants = [t for t, _ in new.values()], [p for _, p in new.values()]
-    A_cl = np.stack([p.A + (p.B * p.Lambda) @ law.nominal.K_x for p in plants])
-    checks = [(A_cl, "plant with its nominal loop from t = {:g} s")]
-    if law.gains.adaptive:
-        M = rlas_matrices(loop, r_big, plants)[0]
+    eigs: dict[str, np.ndarray] = {}
+    nominal = [p for _, kind, p in todo.values() if kind == "nominal"]
+    if nominal:
+        eigs["nominal"] = np.linalg.eigvals(np.stack([p.A + (p.B * p.Lambda) @ law.nominal.K_x for p in nominal]))
+    adaptive = [p for _, kind, p in todo.values() if kind == "rlas"]
+    if adaptive:
+        M = rlas_matrices(loop, r_big, adaptive)[0]
         if not np.all(np.isfinite(M)):
             raise ModelError(
                 f"the command reaches {np.linalg.norm(r_big):.3g} (command units), so large that the "
                 "adaptive loop's RLAS (2.15) overflows; give commands of a physical size"
             )
-        checks.append((M, "adaptive loop (RLAS at the largest command) from t = {:g} s"))
-    eigs = [np.linalg.eigvals(stack) for stack, _ in checks]
+        eigs["rlas"] = np.linalg.eigvals(M)
     try:
-        check_step(dt, np.concatenate([e.ravel() for e in eigs]), "loop", solver)  # the criterion is per eigenvalue
+        check_step(dt, np.concatenate([e.ravel() for e in eigs.values()]), "loop", solver)  # per eigenvalue
     except StepSizeError:
-        for k, t0 in enumerate(times):  # the first failing segment, in order, as one by one
-            for e, (_, what) in zip(eigs, checks, strict=True):
-                check_step(dt, e[k], what.format(t0), solver)
+        done = dict.fromkeys(eigs, 0)
+        for t0, kind, _ in todo.values():  # the first failing check, in order, as one by one
+            check_step(dt, eigs[kind][done[kind]], _WHAT[kind].format(t0), solver)
+            done[kind] += 1
         raise
-    for key in new:
+    for key in todo:
         _passed(key)
 
 
@@ -404,13 +416,21 @@ def _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, 
             if id(lp) not in first:
                 first[id(lp)] = lp.initial_state()
         y0 = np.stack([first[id(lp)] for lp in loops])
-    with numba.parallel_chunksize(1):  # chunks handed out one by one: cores of unequal speed stay busy
-        rk4(
-            y0, float(dt), int(nsteps), int(save_every),
-            m, l, int(lanes), lay.size + kernel.out_rows(m, nd)["size"], rows["size"], seg_t, seg_q, par, cmd_t,
-            cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound), path["delay"], path["hold"],
-            out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
-        )  # fmt: skip
+    # no more threads than chunks: an idle OpenMP thread of the team spins for milliseconds after
+    # the call, a core taken from other work (a single scenario's process time was twice its wall
+    # time), and waiting for it to be scheduled on a busy machine delayed the call
+    threads = numba.get_num_threads()
+    numba.set_num_threads(max(1, min(threads, -(-B // int(lanes)))))
+    try:
+        with numba.parallel_chunksize(1):  # chunks handed out one by one: cores of unequal speed stay busy
+            rk4(
+                y0, float(dt), int(nsteps), int(save_every),
+                m, l, int(lanes), lay.size + kernel.out_rows(m, nd)["size"], rows["size"], seg_t, seg_q, par, cmd_t,
+                cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound), path["delay"], path["hold"],
+                out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
+            )  # fmt: skip
+    finally:
+        numba.set_num_threads(threads)
 
 
 def save_trajectory(ds: xr.Dataset, path: str) -> None:
