@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -47,11 +48,14 @@ def _main(
 
     Requests larger than the limits below are refused before they start, with the estimate.
     """
-    import matplotlib
-
     from vadapt.progress import enable
 
-    matplotlib.use("Agg")  # figures go to files; a notebook importing vadapt keeps its own backend
+    # figures go to files (a notebook importing vadapt keeps its own backend); matplotlib reads
+    # MPLBACKEND when a command first imports it: importing it here cost every command 0.2 s
+    if "matplotlib" in sys.modules:
+        sys.modules["matplotlib"].use("Agg")
+    else:
+        os.environ["MPLBACKEND"] = "Agg"
     enable()  # progress bars (terminal) or periodic lines (logs) on stderr
     try:
         limits.set_limits(max_steps=max_steps, max_memory_gb=max_memory_gb, max_states=max_states)
