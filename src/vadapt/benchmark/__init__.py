@@ -172,7 +172,9 @@ def run_vadapt(loop: ClosedLoop, batch: list[Case], *, save: str = "metrics", dt
 
 
 def _stats(seconds: list[float]) -> dict[str, float]:
-    return {"median": float(np.median(seconds)), "min": float(np.min(seconds)), "max": float(np.max(seconds))}
+    """Median, min and max of ``seconds`` and how many there are (``rounds``)."""
+    return {"median": float(np.median(seconds)), "min": float(np.min(seconds)), "max": float(np.max(seconds)),
+            "rounds": len(seconds)}  # fmt: skip
 
 
 def _timed(fn, repeats: int) -> tuple[list[float], object]:
@@ -184,8 +186,21 @@ def _timed(fn, repeats: int) -> tuple[list[float], object]:
     return times, out
 
 
+_VECTOR_FEATURES = ("sse", "ssse", "avx", "fma", "f16c", "neon", "asimd", "sve", "amx")
+
+
 def machine() -> dict:
-    """CPU model, core count and the vector unit the kernels are compiled for."""
+    """CPU model, core count, the host's vector features and those the kernels are compiled for
+    (``NUMBA_CPU_NAME`` / ``NUMBA_CPU_FEATURES`` can differ from the host), and the vector unit
+    the kernels use."""
+    from numba.core import config as numba_config
+
+    from vadapt.codegen import host_features
+
+    host = host_features()
+    flags = numba_config.CPU_FEATURES
+    compiled = frozenset(f[1:] for f in flags.split(",") if f.startswith("+")) if flags is not None else host
+    vector = lambda fs: sorted(f for f in fs if f.startswith(_VECTOR_FEATURES))  # noqa: E731
     model = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -197,7 +212,8 @@ def machine() -> dict:
     target = vector_target()
     return {"cpu": model, "cores": os.cpu_count(), "python": platform.python_version(),
             "compiled_for": target.cpu, "vector_isa": target.isa, "vector_bits": target.width,
-            "lanes": target.lanes, "numba_cpu_name": os.environ.get("NUMBA_CPU_NAME")}  # fmt: skip
+            "lanes": target.lanes, "numba_cpu_name": os.environ.get("NUMBA_CPU_NAME"),
+            "host_vector_features": vector(host), "compiled_vector_features": vector(compiled)}  # fmt: skip
 
 
 def peak_memory_mb(batch: int, t_final: float = 3.0) -> float:
@@ -212,8 +228,11 @@ def peak_memory_mb(batch: int, t_final: float = 3.0) -> float:
     return int(out.stdout.strip().splitlines()[-1]) / 1024.0
 
 
-def startup_seconds() -> float:
-    """Wall time of a second ``vadapt simulate`` of a small scenario (kernels cached on disk)."""
+def startup_seconds(runs: int = 3) -> dict[str, float]:
+    """A second ``vadapt simulate`` of a small scenario (kernels cached on disk): wall time and CPU
+    time of the process (s), medians of ``runs``."""
+    import resource
+
     from vadapt.experiments.chapter3 import example_path
 
     text = Path(example_path()).read_text().replace("t_final = 100.0", "t_final = 5.0")
@@ -222,9 +241,14 @@ def startup_seconds() -> float:
         path.write_text(text)
         exe = str(Path(sys.executable).with_name("vadapt"))
         subprocess.run([exe, "simulate", str(path), "--json"], capture_output=True, check=True)
-        t0 = time.perf_counter()
-        subprocess.run([exe, "simulate", str(path), "--json"], capture_output=True, check=True)
-        return time.perf_counter() - t0
+        wall, cpu = [], []
+        for _ in range(runs):
+            r0, t0 = resource.getrusage(resource.RUSAGE_CHILDREN), time.perf_counter()
+            subprocess.run([exe, "simulate", str(path), "--json"], capture_output=True, check=True)
+            wall.append(time.perf_counter() - t0)
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    return {"wall_s": float(np.median(wall)), "cpu_s": float(np.median(cpu)), "runs": runs}
 
 
 def law_latency_us(loop: ClosedLoop) -> float:
@@ -300,6 +324,9 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
     results = [{"method": "vadapt", "batch": batch, "threads": t, "seconds_per_scenario": _stats(times["vadapt", t]),
                 "max_deviation": dev_vadapt, "settings": f"RK4, dt = {DT * 1e3:g} ms, {vector_target().describe()}"}
                for t in thread_counts]  # fmt: skip
+    for r in results[1:]:  # the speed-up over 1 thread in each round (both ran back to back in it)
+        r["speedup_vs_1_thread"] = _stats([a / b for a, b in zip(times["vadapt", 1], times["vadapt", r["threads"]],
+                                                                 strict=True)])  # fmt: skip
     results.append({"method": "numba-plain", "batch": 1, "threads": 1,
                     "seconds_per_scenario": _stats(times["numba-plain"]),
                     "max_deviation": deviation(trajs["numba-plain"]),
@@ -329,7 +356,7 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
     results += jsbsim_bench.rows(quick=quick)
     extra = {
         "law_evaluation_us": law_latency_us(loop),
-        "second_simulate_wall_s": startup_seconds(),
+        "second_simulate": startup_seconds(),
         "single_scenario": single_scenario(loop),
         "peak_memory_mb": {str(b): peak_memory_mb(b) for b in ((10_000,) if quick else (100_000,))},
         "scaling": scaling(loop, quick=quick, out_dir=out_dir),
@@ -375,28 +402,52 @@ def campaign_rows(*, rounds: int, samples: int) -> list[dict]:
     return rows
 
 
-def single_scenario(loop: ClosedLoop, t_final: float = 10.0) -> dict:
+def single_scenario(loop: ClosedLoop, t_final: float = 10.0, rounds: int = 5, per_round: int = 3) -> dict:
     """A second ``simulate`` of a new single scenario of a known structure vs the per-scenario cost
-    of a batch of 256 (both ``t_final`` s, metrics only), medians of 5."""
-    _, cs = cases(270, seed=13, t_final=t_final)
-    run_vadapt(loop, cs[:1], t_final=t_final)
-    single = [_timed(lambda c=c: run_vadapt(loop, [c], t_final=t_final), 1)[0][0] for c in cs[1:6]]
-    batch = [_timed(lambda: run_vadapt(loop, cs[6:262], t_final=t_final), 1)[0][0] / 256 for _ in range(3)]
-    return {"horizon_s": t_final, "single_s": float(np.median(single)), "batch_per_scenario_s": float(np.median(batch))}
+    of a batch of 256 (both ``t_final`` s, metrics only), in ``rounds`` interleaved rounds: the
+    batch on all threads, on 1 thread, then ``per_round`` new single scenarios (each a new failure
+    and command: its step-size check is new). Singles: wall and process CPU time (CPU time shows
+    threads spinning beside the call, and is what a loaded machine does not change); the batch:
+    wall time. Medians over all; the goal of issue 16 is 3x the batch's cost (all threads) + 2 ms."""
+    import numba
+
+    threads = numba.get_num_threads()
+    _, cs = cases(256 + 1 + rounds * per_round, seed=13, t_final=t_final)
+    batch_cases, singles = cs[:256], iter(cs[257:])
+    run_vadapt(loop, cs[256:257], t_final=t_final)
+    wall, cpu, batch, batch_1 = [], [], [], []
+    for _ in range(rounds):
+        for k, out in ((threads, batch), (1, batch_1)):
+            numba.set_num_threads(k)
+            out.append(_timed(lambda: run_vadapt(loop, batch_cases, t_final=t_final), 1)[0][0] / 256)
+        numba.set_num_threads(threads)
+        for _ in range(per_round):
+            c = next(singles)
+            c0, t0 = time.process_time(), time.perf_counter()
+            run_vadapt(loop, [c], t_final=t_final)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+    per = float(np.median(batch))
+    return {"horizon_s": t_final, "single_s": float(np.median(wall)), "single_min_s": float(np.min(wall)),
+            "single_cpu_s": float(np.median(cpu)), "singles": len(wall), "batch_per_scenario_s": per,
+            "batch_threads": threads, "batch_per_scenario_1_thread_s": float(np.median(batch_1)), "rounds": rounds,
+            "goal_s": 3.0 * per + 2e-3}  # fmt: skip
 
 
 SCALING_HORIZON = 10.0  # s, horizon of the batch-size sweep
 
 
 def scaling(loop: ClosedLoop, *, quick: bool, out_dir: Path | None) -> dict:
-    """Seconds per scenario vs batch size (10 s horizon) and vs horizon (batch 200)."""
+    """Seconds per scenario vs batch size (10 s horizon; batches up to 100: the median of 3 calls)
+    and vs horizon (batch 200)."""
     batches = (1, 10, 100, 1000) if quick else (1, 10, 100, 1000, 10_000, 100_000)
     horizons = (10.0, 30.0, 100.0) if quick else (10.0, 30.0, 100.0, 300.0)
     by_batch, by_horizon = {}, {}
     _, cs = cases(max(batches), seed=9, t_final=SCALING_HORIZON)
-    for b in batches:
-        t, _ = _timed(lambda b=b: run_vadapt(loop, cs[:b], t_final=SCALING_HORIZON), 1)
-        by_batch[b] = t[0] / b
+    for b in batches:  # small batches: the median of 3 calls, each on new scenarios
+        runs = [_timed(lambda k=k, b=b: run_vadapt(loop, cs[k * b : (k + 1) * b], t_final=SCALING_HORIZON), 1)[0][0]
+                for k in range(3 if 3 * b <= len(cs) and b <= 100 else 1)]  # fmt: skip
+        by_batch[b] = float(np.median(runs)) / b
     for h in horizons:
         _, ch = cases(200, seed=11, t_final=h)
         t, _ = _timed(lambda ch=ch, h=h: run_vadapt(loop, ch, t_final=h), 1)
@@ -424,21 +475,22 @@ def print_table(res: dict) -> None:
     con = Console(width=200)
     m = res["machine"]
     table = Table(title=f"{res['workload']} on {m['cpu']} ({m['cores']} cores)")
-    for col in ("method", "threads", "batch", "s/scenario median", "min", "max", "x python-control",
+    for col in ("method", "threads", "batch", "rounds", "s/scenario median", "min", "max", "x python-control",
                 "x numba-plain per core", "max deviation", "settings"):  # fmt: skip
         table.add_column(col)
     for r in res["results"]:
         if r["method"].startswith(("campaign", "jsbsim")):
             continue
         s = r["seconds_per_scenario"]
-        table.add_row(r["method"], str(r["threads"]), str(r["batch"]), f"{s['median'] * 1e3:.3f} ms",
+        table.add_row(r["method"], str(r["threads"]), str(r["batch"]), str(s["rounds"]), f"{s['median'] * 1e3:.3f} ms",
                       f"{s['min'] * 1e3:.3f} ms", f"{s['max'] * 1e3:.3f} ms", f"{r['ratio_to_python_control']:.1f}",
                       f"{r['ratio_per_core']['numba-plain']:.2f}", f"{r['max_deviation']:.2e}",
                       r["settings"])  # fmt: skip
     con.print(table)
     con.print(
         f"kernels compiled for {m['compiled_for']}: {m['vector_isa']}, {m['vector_bits']}-bit vectors, "
-        f"{m['lanes']} lanes"
+        f"{m['lanes']} lanes; vector features compiled for: {', '.join(m['compiled_vector_features'])} "
+        f"(host: {', '.join(m['host_vector_features'])})"
     )
     for r in res["results"]:
         if r["method"].startswith("campaign"):
@@ -451,13 +503,27 @@ def print_table(res: dict) -> None:
             )
     for line in jsbsim_bench.lines(res["results"]):
         con.print(line)
+    vad = [r for r in res["results"] if r["method"] == "vadapt" and "speedup_vs_1_thread" in r]
+    for r in vad:
+        sp = r["speedup_vs_1_thread"]
+        con.print(
+            f"vadapt on {r['threads']} threads vs 1: {sp['median']:.2f}x faster (median of {sp['rounds']} "
+            f"interleaved rounds, range {sp['min']:.2f}-{sp['max']:.2f}x)"
+        )
     one = res["single_scenario"]
     con.print(
-        f"second simulate of a new single scenario ({one['horizon_s']:g} s): {one['single_s'] * 1e3:.2f} ms; "
-        f"per scenario in a batch of 256: {one['batch_per_scenario_s'] * 1e3:.3f} ms"
+        f"second simulate of a new single scenario ({one['horizon_s']:g} s): {one['single_s'] * 1e3:.2f} ms wall "
+        f"(median of {one['singles']}, min {one['single_min_s'] * 1e3:.2f} ms; process CPU "
+        f"{one['single_cpu_s'] * 1e3:.2f} ms); per scenario in a batch of 256: "
+        f"{one['batch_per_scenario_s'] * 1e3:.3f} ms on {one['batch_threads']} thread(s), "
+        f"{one['batch_per_scenario_1_thread_s'] * 1e3:.3f} ms on 1; goal 3x + 2 ms = {one['goal_s'] * 1e3:.2f} ms"
     )
     con.print(f"one law evaluation from Python: {res['law_evaluation_us']:.2f} us (median)")
-    con.print(f"second `vadapt simulate` (small scenario): {res['second_simulate_wall_s']:.2f} s wall")
+    second = res["second_simulate"]
+    con.print(
+        f"second `vadapt simulate` (small scenario): {second['wall_s']:.2f} s wall, {second['cpu_s']:.2f} s CPU "
+        f"(medians of {second['runs']})"
+    )
     for b, mb in res["peak_memory_mb"].items():
         con.print(f"peak memory, {b} scenarios, metrics only: {mb:.0f} MB")
     for k, v in res["scaling"]["seconds_per_scenario_by_batch"].items():
