@@ -304,12 +304,15 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
     thread_counts = sorted({1, threads_all})
     times: dict = {("vadapt", t): [] for t in thread_counts} | {name: [] for name, _ in solvers}
     times["numba-plain"] = []
+    cores: dict[int, list[float]] = {t: [] for t in thread_counts}  # process CPU time / wall time of vadapt's runs
     trajs: dict[str, list] = {name: [] for name, _ in solvers} | {"numba-plain": []}
     for k in range(max(rounds, len(acc))):
         for threads in thread_counts:
             numba.set_num_threads(threads)
+            c0 = time.process_time()
             t, _ = _timed(lambda: run_vadapt(loop, cs), 1)
             times["vadapt", threads].append(t[0] / batch)
+            cores[threads].append((time.process_time() - c0) / t[0])
         numba.set_num_threads(threads_all)
         case = acc[k % len(acc)]
         t, traj = _timed(lambda case=case: run_numba_plain(loop, case), 3)  # one scenario per call
@@ -324,6 +327,8 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
     results = [{"method": "vadapt", "batch": batch, "threads": t, "seconds_per_scenario": _stats(times["vadapt", t]),
                 "max_deviation": dev_vadapt, "settings": f"RK4, dt = {DT * 1e3:g} ms, {vector_target().describe()}"}
                for t in thread_counts]  # fmt: skip
+    for r in results:  # the cores the runs had: about `threads` on an idle machine, fewer when others work
+        r["cores_used"] = _stats(cores[r["threads"]])
     for r in results[1:]:  # the speed-up over 1 thread in each round (both ran back to back in it)
         r["speedup_vs_1_thread"] = _stats([a / b for a, b in zip(times["vadapt", 1], times["vadapt", r["threads"]],
                                                                  strict=True)])  # fmt: skip
@@ -508,7 +513,8 @@ def print_table(res: dict) -> None:
         sp = r["speedup_vs_1_thread"]
         con.print(
             f"vadapt on {r['threads']} threads vs 1: {sp['median']:.2f}x faster (median of {sp['rounds']} "
-            f"interleaved rounds, range {sp['min']:.2f}-{sp['max']:.2f}x)"
+            f"interleaved rounds, range {sp['min']:.2f}-{sp['max']:.2f}x; cores it had: process CPU time / wall "
+            f"time {r['cores_used']['median']:.2f}, range {r['cores_used']['min']:.2f}-{r['cores_used']['max']:.2f})"
         )
     one = res["single_scenario"]
     con.print(
