@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import os
 import re
 import shutil
@@ -9,6 +10,8 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
+from dataclasses import fields, is_dataclass
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -22,10 +25,11 @@ from vadapt.campaign import CampaignError
 from vadapt.campaign.cli import campaign_app
 from vadapt.campaign.execute import HISTORIES_PER_SPEC, run_campaign
 from vadapt.campaign.search import random_search, worst_case, write_worst
-from vadapt.campaign.space import load_campaign
+from vadapt.campaign.space import load_campaign, parse_campaign
 from vadapt.campaign.store import ResultStore, worst_rows
+from vadapt.errors import VadaptError
 from vadapt.experiments.chapter3 import example_path
-from vadapt.scenario import load_scenario
+from vadapt.scenario import load_scenario, parse_scenario
 from vadapt.sim.simulate import simulate
 
 # rtamt's ANTLR runtime imports typing.io
@@ -248,6 +252,110 @@ def test_resume_after_sigkill(campaign_file, local, tmp_path):
         now = (out / "chunks" / name).stat()
         assert (now.st_ino, now.st_mtime_ns) == (st.st_ino, st.st_mtime_ns)
     pd.testing.assert_frame_equal(ResultStore(out).read_histories(), local[0].read_histories())
+
+
+def _same(a, b, where: str = "scenario") -> None:
+    """``a`` and ``b`` equal field by field (dataclasses, arrays, containers; callables: the same)."""
+    if a is b:
+        return
+    assert type(a) is type(b), where
+    if is_dataclass(a):
+        for f in fields(a):
+            _same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
+    elif isinstance(a, np.ndarray):
+        assert a.shape == b.shape and np.array_equal(a, b, equal_nan=True), where
+    elif isinstance(a, tuple | list):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same(x, y, f"{where}[{i}]")
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            _same(a[k], b[k], f"{where}[{k!r}]")
+    elif callable(a):
+        raise AssertionError(f"{where}: two different callables")
+    else:
+        assert a == b or (a != a and b != b), f"{where}: {a!r} != {b!r}"
+
+
+VARIED = {
+    "simulation.t_final": {"grid": [10.0, 12.0]},
+    "plant.input_delay_s": {"values": [0.0, 0.01]},
+    "failures.0.lambda_alpha": {"uniform": [-1.5, 0.0]},
+    "failures.1.time": {"uniform": [3.0, 9.5]},
+    "command.amplitude": {"uniform": [0.05, 0.15]},
+    "command.seed": {"seeds": 2},
+}
+
+
+def _varied_campaign(keys=tuple(VARIED)):
+    """A campaign over ``keys`` of :data:`VARIED` (failures, command, horizon, input delay) of a
+    base scenario with a second failure, whose ``rlas.delta_c`` follows the command (no ``delta_c``)."""
+    base = tomllib.loads(example_path().read_text())
+    del base["rlas"]["delta_c"]
+    base["failures"].append({"time": 9.0, "lambda_delta": 0.5})
+    document = {"scenario": "base.toml", "seed": 3, "samples": 3, "space": {k: VARIED[k] for k in keys},
+                "set": {"simulation.t_final": 12.0, "failures.0.time": 2.0}}  # fmt: skip
+    return parse_campaign(document, base)
+
+
+@pytest.mark.parametrize(
+    "keys",
+    [
+        ("command.amplitude", "command.seed"),
+        ("failures.0.lambda_alpha", "failures.1.time"),
+        ("simulation.t_final", "failures.0.lambda_alpha"),
+        ("plant.input_delay_s", "command.amplitude"),
+        tuple(VARIED),
+    ],
+)
+def test_campaign_scenarios_equal_a_full_parse_field_by_field(keys):
+    """A campaign reads again only the tables its space changes: each scenario equals the full
+    parse of its document (a deep copy, no memo), also after a scenario that failed to build."""
+    campaign = _varied_campaign(keys)
+    params = campaign.parameters
+    bad = params[1] | {"failures.1.time": 12.5}  # after t_final: refused, naming the key
+    for i, p in enumerate([*params, bad, *params[:4], bad, params[-1]]):
+        data = copy.deepcopy(campaign.scenario_data(p))
+        try:
+            full = parse_scenario(data, name=f"scenario {i}", limits=campaign.limits)
+        except VadaptError as exc:
+            with pytest.raises(CampaignError) as fast:
+                campaign.scenario(p, name=f"scenario {i}")
+            assert str(fast.value).endswith(f"): {exc}") and "failures[1].time" in str(exc), str(fast.value)
+            continue
+        _same(campaign.scenario(p, name=f"scenario {i}"), full)
+    if "command.amplitude" in keys:  # delta_c, each scenario's largest command, follows the command
+        delta_c = [campaign.scenario(p).rlas.delta_c[0] for p in params]
+        assert len(set(delta_c)) == len(params)
+        assert all(0 < abs(d) <= p["command.amplitude"] for d, p in zip(delta_c, params, strict=True))
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "named"),
+    [
+        ("command.amplitude", "big", "command.amplitude"),
+        ("command.period", 0.001, "command.period"),
+        ("failures.0.lambda_alpha", float("nan"), "failures[0].lambda_alpha"),
+        ("simulation.dt", -1.0, "simulation.dt"),
+        ("plant.input_delay_s", 0.0123, "plant.input_delay_s"),
+        ("rlas.verify_window", True, "rlas.verify_window"),
+    ],
+)
+def test_bad_value_in_a_campaign_scenario_is_the_full_parse_error(key, value, named):
+    """A value the scenario refuses gives, after valid scenarios (their tables reused), the full
+    parse's one-line error, naming the key; the next valid scenario is built as before."""
+    campaign = _varied_campaign()
+    good = campaign.parameters[1]
+    campaign.scenario(good)
+    p = good | {key: value}
+    with pytest.raises(VadaptError) as full:
+        parse_scenario(copy.deepcopy(campaign.scenario_data(p)), limits=campaign.limits)
+    for _ in range(2):  # an error is not remembered
+        with pytest.raises(CampaignError) as fast:
+            campaign.scenario(p)
+        assert str(fast.value).endswith(f"): {full.value}") and named in str(fast.value), str(fast.value)
+    _same(campaign.scenario(good), parse_scenario(copy.deepcopy(campaign.scenario_data(good)), limits=campaign.limits))
 
 
 def test_search_beats_random_on_a_constructed_region(tmp_path):

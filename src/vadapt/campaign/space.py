@@ -33,6 +33,7 @@ from vadapt.campaign.specs import Spec, parse_specs, signal_names, signal_units
 from vadapt.errors import RejectedFlightError, VadaptError
 from vadapt.limits import Limits, check, current
 from vadapt.scenario import Scenario, parse_scenario
+from vadapt.scenario.base import Memo
 from vadapt.toml_table import check_depth, read_toml
 
 CROSSED = ("grid", "values", "seeds")
@@ -235,25 +236,44 @@ class Campaign:
         shared with the base document, which nothing downstream modifies (a deep copy of the
         whole document cost about 1 ms per scenario)."""
         data = dict(self.base)
+        copied: set[int] = set()  # the containers copied for this scenario (two keys may share a path)
         for key, value in params.items():
             node: Any = data
-            for part in key.split(".")[:-1]:  # copy the containers along the path, then assign
+            *path, last = key.split(".")
+            for part in path:  # copy the containers along the path, then assign
                 index = int(part) if isinstance(node, list) and part.isdigit() else part
                 try:
                     child = node[index]
                 except (KeyError, IndexError, TypeError):
                     break  # assign() reports the bad path
-                if isinstance(child, dict | list):
-                    node[index] = child = copy.copy(child)
+                if isinstance(child, dict | list) and id(child) not in copied:
+                    node[index] = child = child.copy()
+                    copied.add(id(child))
                 node = child
+            else:
+                if isinstance(node, dict):
+                    node[last] = value
+                    continue
             assign(data, key, value, f'space."{key}"')
         return data
 
+    @cached_property
+    def memo(self) -> Memo:
+        """What the scenario readers built from the tables the space does not change, reused by
+        :meth:`scenario` (per process: a pickled campaign leaves it behind)."""
+        return {}
+
+    def __getstate__(self) -> dict:
+        """The campaign as pickled (for Dask workers): without :attr:`memo`, which holds this process's objects."""
+        return {k: v for k, v in self.__dict__.items() if k != "memo"}
+
     def scenario(self, params: dict[str, Any], name: str = "scenario") -> Scenario:
-        """The validated :class:`Scenario` for ``params``."""
+        """The validated :class:`Scenario` for ``params``: :func:`~vadapt.scenario.parse_scenario` of
+        :meth:`scenario_data`, which reads again only the tables the space changes (:attr:`memo`)."""
         try:
             # parse_campaign checked the base document's nesting; the space sets scalars only
-            return parse_scenario(self.scenario_data(params), name=name, limits=self.limits, nesting_checked=True)
+            return parse_scenario(self.scenario_data(params), name=name, limits=self.limits, nesting_checked=True,
+                                  memo=self.memo)  # fmt: skip
         except RejectedFlightError:
             raise  # a result of the campaign (a row with its reason), not an error of the file
         except VadaptError as exc:

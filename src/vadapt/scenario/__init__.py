@@ -17,7 +17,7 @@ from pathlib import Path
 
 from vadapt import limits as _limits
 from vadapt.errors import ScenarioError, VadaptError
-from vadapt.scenario.base import Scenario, VerificationSettings
+from vadapt.scenario.base import Memo, Scenario, VerificationSettings, reusing
 from vadapt.toml_table import Table, check_depth, read_toml
 
 __all__ = ["Scenario", "VerificationSettings", "example", "load_scenario", "parse_scenario"]
@@ -27,17 +27,20 @@ KINDS = ("linear", "transport", "jsbsim")
 
 
 def parse_scenario(data: dict, *, name: str = "scenario", limits: _limits.Limits | None = None,
-                   nesting_checked: bool = False) -> Scenario:  # fmt: skip
+                   nesting_checked: bool = False, memo: Memo | None = None) -> Scenario:  # fmt: skip
     """Build a :class:`Scenario` from a parsed TOML document.
 
     ``limits`` (default: :func:`vadapt.limits.current`) bound the steps and plant states asked for.
     ``nesting_checked``: the caller has checked the document's nesting depth (a campaign checks its
     base document once; the values its space sets are numbers, strings or booleans).
+    ``memo``: a campaign's (:class:`~vadapt.scenario.base.Memo`): what its readers built from the
+    same table objects for an earlier scenario is reused (``data`` shares the tables the campaign's
+    space does not change with its base document; nothing may modify them).
     """
     if not nesting_checked:
         check_depth(data, name)
     try:
-        with _limits.using(limits or _limits.current()):
+        with _limits.using(limits or _limits.current()), reusing(memo):
             return _parse(data, name)
     except ScenarioError:
         raise

@@ -7,11 +7,14 @@ controller tables belong to the plant kind's module (:mod:`.linear`, :mod:`.tran
 
 from __future__ import annotations
 
+import contextlib
 import json
-from collections.abc import Callable
+import operator
+from collections.abc import Callable, Iterator
+from contextvars import ContextVar
 from dataclasses import dataclass, field, replace
 from functools import cached_property
-from typing import Literal
+from typing import Literal, TypeVar
 
 import numpy as np
 import xarray as xr
@@ -29,6 +32,48 @@ from vadapt.sim.simulate import simulate
 from vadapt.toml_table import Table
 
 Save = Literal["full", "metrics"]
+T = TypeVar("T")
+# a campaign's memo of its scenario readers' results (reused): reader -> (inputs, keys marked read, result)
+Memo = dict[str, tuple]
+_MEMO: ContextVar[Memo | None] = ContextVar("vadapt_scenario_memo", default=None)
+
+
+@contextlib.contextmanager
+def reusing(memo: Memo | None) -> Iterator[None]:
+    """Make ``memo`` the one :func:`reused` consults inside the ``with`` block (None: build everything)."""
+    token = _MEMO.set(memo)
+    try:
+        yield
+    finally:
+        _MEMO.reset(token)
+
+
+def reused(what: str, inputs: tuple, tables: tuple[Table, ...], read: Callable[[], T]) -> T:
+    """``read()``, or, inside :func:`reusing` a campaign's memo, what it returned for the previous
+    scenario if that one's ``inputs`` were the same objects (compared by identity).
+
+    A campaign's scenarios are its base document with the keys of its space replaced
+    (:meth:`~vadapt.campaign.space.Campaign.scenario_data`): every table those keys do not touch
+    is the base document's own object, which nothing modifies, so a reader given the same objects
+    builds the same thing. The tables the space does not change are thus read and checked once
+    per campaign, those it changes for every scenario, by the same code. ``inputs`` must hold
+    everything ``read`` depends on: the raw tables (None where absent) and the objects built
+    before it. The keys ``read`` marked read in ``tables`` (for their
+    :meth:`~vadapt.toml_table.Table.done` checks) are marked again when its result is reused. An
+    error is never kept: the next scenario reads its tables again and raises it again.
+    """
+    memo = _MEMO.get()
+    if memo is None:
+        return read()
+    entry = memo.get(what)
+    if entry is not None and len(entry[0]) == len(inputs) and all(map(operator.is_, entry[0], inputs)):
+        for table, keys in zip(tables, entry[1], strict=True):
+            table.used |= keys
+        return entry[2]
+    before = [set(t.used) for t in tables]
+    result = read()
+    memo[what] = (inputs, tuple(t.used - b for t, b in zip(tables, before, strict=True)), result)
+    return result
 
 
 @dataclass(frozen=True)
@@ -61,6 +106,10 @@ class InputPath:
 def read_input_path(pt: Table) -> InputPath:
     """``[plant] input_delay_s`` (s, >= 0) and ``input_gain`` (a positive scalar or one per input);
     :func:`finish` checks the delay against the step and the gain against the inputs."""
+    return reused("input path", (pt.data,), (pt,), lambda: _input_path(pt))
+
+
+def _input_path(pt: Table) -> InputPath:
     delay = pt.number("input_delay_s", 0.0)
     if delay < 0:
         raise ScenarioError(f"key '{pt.key('input_delay_s')}' = {delay:g} s is negative; give a delay >= 0 s")
@@ -151,6 +200,10 @@ def read_command(t: Table, names: tuple[str, ...]) -> Command:
 
 def command_table(top: Table, loop: ClosedLoop) -> Command:
     """Read ``[command]`` (default: a constant zero) for ``loop``'s command names."""
+    return reused("command", (top.data.get("command"), loop), (top,), lambda: _command(top, loop))
+
+
+def _command(top: Table, loop: ClosedLoop) -> Command:
     ct = Table(top.get("command", {"kind": "constant", "value": 0.0}, kind=dict), "command")
     command = read_command(ct, loop.law.reference.command_names)
     ct.done()
@@ -183,10 +236,25 @@ def read_actuator_failure(t: Table, model: Actuated) -> ActuatorFailure:
 
 
 def read_failures(
-    top: Table, plant: LinearPlant, build: Callable[[Table, float, tuple[ParameterChange, ...]], ParameterChange]
+    top: Table,
+    plant: LinearPlant,
+    build: Callable[[Table, float, tuple[ParameterChange, ...]], ParameterChange],
+    depends: tuple | None = None,
 ) -> tuple[ParameterChange, ...]:
     """``[[failures]]`` in time order (file order on ties): ``build(table, time, earlier)`` makes each
-    one (``earlier``: the failures before it); ``label`` renames it; each is checked against ``plant``."""
+    one (``earlier``: the failures before it); ``label`` renames it; each is checked against ``plant``.
+
+    ``depends``: the objects ``build`` reads besides the tables; given, a campaign whose space
+    leaves ``[[failures]]`` and ``[simulation]`` alone builds them once (:func:`reused`)."""
+    if depends is None:
+        return _failures(top, plant, build)
+    inputs = (top.data.get("failures"), top.data.get("simulation"), plant, *depends)
+    return reused("failures", inputs, (top,), lambda: _failures(top, plant, build))
+
+
+def _failures(
+    top: Table, plant: LinearPlant, build: Callable[[Table, float, tuple[ParameterChange, ...]], ParameterChange]
+) -> tuple[ParameterChange, ...]:
     tables = [Table(raw, f"failures[{i}]") for i, raw in enumerate(top.get("failures", [], kind=list))]
     out: list[ParameterChange] = []
     for time, i in sorted((failure_time(top, t), i) for i, t in enumerate(tables)):
@@ -213,6 +281,11 @@ def built_once(top: Table, pt: Table, sections: tuple[str, ...], build: Callable
     or the command solves the nominal design (Riccati) and the Lyapunov equation once, and its
     scenarios share the loop objects (one kernel call). The key is the JSON of exactly those
     tables; the objects built are immutable, so sharing them is safe."""
+    inputs = (sections, pt.data, *(top.data.get(k) for k in sections))
+    return reused("loops", inputs, (top, pt), lambda: _built(top, pt, sections, build))
+
+
+def _built(top: Table, pt: Table, sections: tuple[str, ...], build: Callable[[], tuple]) -> tuple:
     present = {k: top.data[k] for k in sections if k in top.data}
     key = json.dumps([pt.data, present], sort_keys=True, default=repr)
     if key in _BUILT:
@@ -265,6 +338,23 @@ def finish(
 
     ``dt`` fixes the step (a JSBSim aircraft's), refusing ``simulation.dt`` then; ``input_path``
     (:func:`read_input_path`) is checked against the step and the plant's inputs."""
+    simulation = reused("simulation", (top.data.get("simulation"), dt), (top,), lambda: _simulation(top, dt))
+    t_final, dt, save_every, bound = simulation
+    if isinstance(command, SquareWave) and command.period < 2 * dt:
+        raise ScenarioError(f"key 'command.period' = {command.period:g} s is shorter than two steps "
+                            f"(2 x simulation.dt = {2 * dt:g} s); give a longer period or a smaller dt")  # fmt: skip
+    rl = top.data.get("rlas")
+    by_command = command if not (isinstance(rl, dict) and "delta_c" in rl) else None  # the default delta_c
+    rlas = reused("rlas", (rl, by_command, simulation, loop), (top,), lambda: _rlas(top, loop, command, t_final))
+    top.done()
+    path = input_path or InputPath()
+    reused("input path check", (path, loop, simulation), (), lambda: _check_input_path(path, loop.plant.m, dt))
+    return Scenario(name, loop, baseline, command, failures, t_final, dt, save_every, bound, rlas, description,
+                    runner, model, path)  # fmt: skip
+
+
+def _simulation(top: Table, dt: float | None) -> tuple[float, float, int, float]:
+    """``[simulation]``: ``t_final``, ``dt`` (unless fixed), ``save_every``, ``divergence_bound``."""
     st = Table(top.get("simulation", {}, kind=dict), "simulation")
     t_final = st.number("t_final", 30.0, positive=True)
     if dt is None:
@@ -273,9 +363,11 @@ def finish(
     bound = st.number("divergence_bound", 1e3, positive=True)
     st.done()
     check("keys 'simulation.t_final' / 'simulation.dt'", t_final / dt, "max_steps", "integration steps", current())
-    if isinstance(command, SquareWave) and command.period < 2 * dt:
-        raise ScenarioError(f"key 'command.period' = {command.period:g} s is shorter than two steps "
-                            f"(2 x simulation.dt = {2 * dt:g} s); give a longer period or a smaller dt")  # fmt: skip
+    return t_final, dt, save_every, bound
+
+
+def _rlas(top: Table, loop: ClosedLoop, command: Command, t_final: float) -> VerificationSettings:
+    """``[rlas]`` (``delta_c`` by default the largest command of ``command`` over ``t_final``)."""
     rl = Table(top.get("rlas", {}, kind=dict), "rlas")
     plant, l = loop.plant, loop.law.l
     dc = rl.array("delta_c", None, shape=(l,)) if "delta_c" in rl.data else command.to_schedule(t_final, l).largest()
@@ -289,12 +381,13 @@ def finish(
         verify_window=rl.number("verify_window", 5.0, positive=True),
     )
     rl.done()
-    top.done()
-    path = input_path or InputPath()
+    return rlas
+
+
+def _check_input_path(path: InputPath, m: int, dt: float) -> None:
+    """Check ``[plant] input_delay_s`` against the step ``dt`` and ``input_gain`` against the ``m`` inputs."""
     try:
-        input_path_arrays(1, plant.m, dt, path.delay_s, path.gain, 0.0)
+        input_path_arrays(1, m, dt, path.delay_s, path.gain, 0.0)
     except ModelError as exc:
         key = "plant.input_delay_s" if "delay" in str(exc) else "plant.input_gain"
         raise ScenarioError(f"key '{key}': {exc}") from None
-    return Scenario(name, loop, baseline, command, failures, t_final, dt, save_every, bound, rlas, description,
-                    runner, model, path)  # fmt: skip

@@ -136,7 +136,8 @@ def parse(top: _Table, pt: _Table, name: str, description: str) -> Scenario:
     path = read_input_path(pt)
     plant, info, loop, baseline = built_once(top, pt, ("reference", "nominal", "adaptive"), build)
     command = command_table(top, loop)
-    failures = read_failures(top, plant, lambda t, time, earlier: _failure(t, time, earlier, loop, info))
+    failures = read_failures(top, plant, lambda t, time, earlier: _failure(t, time, earlier, loop, info),
+                             depends=(loop, info))  # fmt: skip
     return finish(top, name, description, loop, baseline, command, failures, input_path=path)
 
 

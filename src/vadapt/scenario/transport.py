@@ -112,5 +112,5 @@ def parse(top: Table, pt: Table, name: str, description: str) -> Scenario:
         failures = [read_actuator_failure(t, model)] if "actuator" in t.data else []
         return failure_event(model, time, *failures, A=A, after=earlier[-1] if earlier else None)
 
-    failures = read_failures(top, model.plant, failure)
+    failures = read_failures(top, model.plant, failure, depends=(model,))
     return finish(top, name, description, loop, nominal, command, failures, input_path=path)
