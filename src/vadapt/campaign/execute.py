@@ -192,10 +192,10 @@ def run_campaign(campaign: Campaign, store: ResultStore, *, scheduler: str | Non
                 store.write(chunk, table)
                 done += table.num_rows
                 progress(done)
+            if not store.histories_path.is_file():
+                store.write_histories(worst_histories(campaign, store.read()))
         finally:
-            store.flush()  # the last chunk files to disk, also when the run stops on an error
-        if not store.histories_path.is_file():
-            store.write_histories(worst_histories(campaign, store.read()))
+            store.flush()  # the last files and the manifest to disk, also when the run stops on an error
     return RunSummary(campaign.size, resumed, done - resumed)
 
 

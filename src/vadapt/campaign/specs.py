@@ -103,12 +103,17 @@ def traces(ds: xr.Dataset, scenarios: Sequence[Scenario]) -> list[Trace]:
     t_final = float(ds.attrs["t_final_s"])
     bound = np.array([sc.divergence_bound for sc in scenarios], dtype=float)
     t_div, error_max = col["t_diverged"], col["error_max"]
-    # x and x_m are strided views of the whole saved state: read them twice, not once per use
-    E = X - XM
-    e_norm = np.sqrt(np.einsum("bts,bts->bt", E, E))  # einsum: 5x np.linalg.norm's speed over 2 states
+    # x and x_m are strided views of the whole saved state, (scenario, time, state) with few states:
+    # x - x_m one state at a time into contiguous (scenario, time) rows, the sums of squares over
+    # the states as the outer axis (2x and 5x faster than over the short last axis)
+    E = np.empty((X.shape[2], *X.shape[:2]))
+    for j in range(X.shape[2]):
+        np.subtract(X[..., j], XM[..., j], out=E[j])
+    e_norm = np.sqrt(np.einsum("sbt,sbt->bt", E, E))
+    Xs = X.transpose(2, 0, 1)
     with np.errstate(invalid="ignore"):
-        peak = np.sqrt(np.nanmax(np.einsum("bts,bts->bt", X, X), axis=1, initial=0.0))
-    held = {"e": E, "x": X, "xm": XM, "u": U, "uc": UC, "r": R, "e_norm": e_norm}
+        peak = np.sqrt(np.nanmax(np.einsum("sbt,sbt->bt", Xs, Xs), axis=1, initial=0.0))
+    held = {"e": E.transpose(1, 2, 0), "x": X, "xm": XM, "u": U, "uc": UC, "r": R, "e_norm": e_norm}
     # the scenarios with NaN samples (after a divergence): a NaN in x or x_m is one in e_norm
     nan_rows = np.isnan(e_norm).any(axis=1)
     for a in (U, UC, R):
@@ -122,19 +127,21 @@ def traces(ds: xr.Dataset, scenarios: Sequence[Scenario]) -> list[Trace]:
     e_norm = held["e_norm"]
     error_max = np.where(np.isfinite(t_div), np.maximum(error_max, bound), error_max)
     saturated = col["saturated_fraction"].max(axis=1, initial=0.0)
-    families = _families(scenarios[0]) if scenarios else {}
+
+    def by_name(scenario: Scenario) -> dict[str, np.ndarray]:  # signal name -> its (scenario, time) array
+        return {f"{p}_{name}": held[p][:, :, j] for p, names in _families(scenario).items()
+                for j, name in enumerate(names)} | {"e_norm": e_norm}  # fmt: skip
+
+    first = by_name(scenarios[0]) if scenarios else {}
+    columns = (col["metrics_from"], t_div, col["error_rms"], error_max, col["error_final"], saturated, peak, bound)
     out = []
-    for b, sc in enumerate(scenarios):
-        fam = families if b == 0 or sc.loop is scenarios[0].loop else _families(sc)
-        signals = {f"{p}_{name}": held[p][b, :, j] for p, names in fam.items() for j, name in enumerate(names)}
-        signals["e_norm"] = e_norm[b]
-        out.append(Trace(
-            scenario=sc, time=time, signals=signals, t_fail=float(col["metrics_from"][b]),
-            t_final=t_final, t_diverged=float(t_div[b]),
-            error_rms=float(col["error_rms"][b]), error_max=float(error_max[b]),
-            error_final=float(col["error_final"][b]), saturated_fraction=float(saturated[b]),
-            peak_state=float(peak[b]), divergence_bound=float(bound[b]),
-        ))  # fmt: skip
+    for b, (sc, (t_fail, t_d, rms, e_max, e_final, sat, p, bd)) in enumerate(
+        zip(scenarios, zip(*(c.tolist() for c in columns), strict=True), strict=True)
+    ):
+        arrays = first if sc.loop is scenarios[0].loop else by_name(sc)
+        out.append(Trace(scenario=sc, time=time, signals={k: a[b] for k, a in arrays.items()}, t_fail=t_fail,
+                         t_final=t_final, t_diverged=t_d, error_rms=rms, error_max=e_max, error_final=e_final,
+                         saturated_fraction=sat, peak_state=p, divergence_bound=bd))  # fmt: skip
     return out
 
 
@@ -242,10 +249,10 @@ class Envelope(Spec):
         window = (t >= self.delay - 1e-9) & (t <= self.until + 1e-9)
         s = np.where(window, np.abs(sig), -np.inf)
         k = np.argmax(s, axis=1)
-        peak = s[np.arange(len(traces)), k]
-        return [Evaluation(self.bound - float(v), f"max |{self.signal}| = {v:.4g} at t = {time[i]:.2f} s")
-                if w.any() else Evaluation(math.nan, f"window starts after the horizon {tr.t_final:g} s")
-                for v, i, w, tr in zip(peak, k, window, traces, strict=True)]  # fmt: skip
+        peak, at, inside = s[np.arange(len(traces)), k].tolist(), time[k].tolist(), window.any(axis=1).tolist()
+        return [Evaluation(self.bound - v, f"max |{self.signal}| = {v:.4g} at t = {t:.2f} s")
+                if w else Evaluation(math.nan, f"window starts after the horizon {tr.t_final:g} s")
+                for v, t, w, tr in zip(peak, at, inside, traces, strict=True)]  # fmt: skip
 
     def describe(self) -> str:
         """One line."""

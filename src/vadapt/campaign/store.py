@@ -18,9 +18,10 @@ non-empty folder that is not a store, and never touches a file it does not own.
 Chunk ``k`` holds exactly the scenarios ``k * chunk .. (k + 1) * chunk - 1``. It is written to a
 temporary file in ``chunks/`` and renamed into place (``os.replace``, atomic on POSIX), so a chunk
 file either exists complete or not at all; its row count and checksum then go into
-``manifest.json``, flushed to disk (``fsync``) before its rename every time. Chunk files are
-flushed at most every :data:`SYNC_INTERVAL_S` s and at the end of a run (a flush costs 3-6 ms,
-as much as the rest of the work on 20 short-period scenarios). A run restarted on the same
+``manifest.json``. The store flushes to disk (``fsync``) at most every :data:`SYNC_INTERVAL_S` s
+and at the end of a run: first the files written since the last flush, then the manifest
+(flushed before its rename), then their folders; an ``fsync`` costs 1-6 ms, as much as the rest
+of the work on 20 short-period scenarios. A run restarted on the same
 folder checks every chunk (checksum, or for a chunk killed before its checksum was recorded the
 Parquet footer and the row count), recomputes a damaged one and says so, skips the rest and
 removes leftover temporary files. After a killed process (SIGKILL included: its written files
@@ -46,7 +47,8 @@ import os
 import shlex
 import socket
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -75,22 +77,30 @@ def worst_rows(df: pd.DataFrame, spec: str, k: int) -> list:
     return list(df[f"robustness.{spec}"].fillna(np.inf).sort_values(kind="stable").index[:k])
 
 
-SYNC_INTERVAL_S = 2.0  # longest time a written chunk file waits for its flush to disk
+SYNC_INTERVAL_S = 2.0  # longest time a written chunk file and its manifest entry wait for their flush to disk
 
 
-def _write_atomic(path: Path, data: bytes, *, sync: bool = True) -> None:
+def _temporary(path: Path, data: bytes) -> Path:
+    """``data`` written to a temporary file beside ``path`` (to be renamed into place)."""
     tmp = path.with_name(f"{_TMP}{path.name}.{os.getpid()}")
     with open(tmp, "wb") as fh:
         fh.write(data)
-        fh.flush()
-        if sync:
-            os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    return tmp
+
+
+def _write_atomic(path: Path, data: bytes, *, sync: bool = True, sync_dir: bool = True) -> None:
+    """Write ``path`` through a temporary file renamed into place; ``sync``: the file flushed to disk
+    before its rename, ``sync_dir`` then its folder (else the caller flushes the folder)."""
+    tmp = _temporary(path, data)
     if sync:
-        _sync_dir(path.parent)
+        _sync(tmp)
+    os.replace(tmp, path)
+    if sync and sync_dir:
+        _sync(path.parent)
 
 
-def _sync_file(path: Path) -> None:
+def _sync(path: Path) -> None:
+    """Flush the file or folder at ``path`` to disk (``fsync``)."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -98,12 +108,15 @@ def _sync_file(path: Path) -> None:
         os.close(fd)
 
 
-def _sync_dir(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+def _sync_all(paths: Collection[Path]) -> None:
+    """:func:`_sync` of every path, at once (in threads): the file system commits them together
+    (four files: 1-9 ms instead of 11-16 ms one after the other, on ext4)."""
+    if len(paths) <= 1:
+        for path in paths:
+            _sync(path)
+        return
+    with ThreadPoolExecutor(len(paths)) as pool:
+        list(pool.map(_sync, paths))
 
 
 def _parquet(table: pa.Table) -> bytes:
@@ -122,7 +135,8 @@ class ResultStore:
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root)
         self.chunks = self.root / "chunks"
-        self._unsynced: list[Path] = []  # chunk files written since the last flush
+        self._unsynced: list[Path] = []  # files written since the last flush
+        self._chunks: dict[str, dict] | None = None  # the manifest's chunk entries not yet flushed
         self._synced_at = time.monotonic()
 
     @property
@@ -175,7 +189,7 @@ class ResultStore:
                 "command": shlex.join(command),
                 "chunks": {},
             }
-            _write_atomic(store.root / MANIFEST, json.dumps(manifest, indent=2).encode())
+            _write_atomic(store.root / MANIFEST, json.dumps(manifest, indent=2).encode(), sync_dir=False)
             store._write_sources(campaign, manifest["command"])
         return store
 
@@ -186,7 +200,8 @@ class ResultStore:
                  "scenario.toml": tomli_w.dumps(campaign.base)}  # fmt: skip
         for name, text in files.items():
             if not (missing_only and (self.root / name).is_file()):
-                _write_atomic(self.root / name, text.encode())
+                _write_atomic(self.root / name, text.encode(), sync_dir=False)
+        _sync(self.root)  # the renames of the manifest and of these files
 
     def _unstarted(self) -> bool:
         """True if the folder holds nothing, or only what a run killed before its manifest left."""
@@ -283,30 +298,38 @@ class ResultStore:
                 p.unlink(missing_ok=True)
 
     def write(self, chunk: int, table: pa.Table) -> None:
-        """Write one chunk atomically, then record its row count and checksum in the manifest.
+        """Write one chunk atomically and record its row count and checksum for the manifest.
 
-        The chunk file is flushed to disk with the others written since the last flush once
-        :data:`SYNC_INTERVAL_S` s have passed (:meth:`flush` at the end of a run); the manifest
-        every time."""
+        The chunk file and the manifest are flushed to disk with the others written since the
+        last flush once :data:`SYNC_INTERVAL_S` s have passed (:meth:`flush` at the end of a
+        run). Killed before, the chunk file is complete or absent, and a rerun checks it without
+        its checksum (its footer and row count, :meth:`verify`)."""
         path = self.chunk_path(chunk)
         data = _parquet(table)
         _write_atomic(path, data, sync=False)
         self._unsynced.append(path)
+        if self._chunks is None:
+            self._chunks = dict(self.manifest.get("chunks", {}))
+        self._chunks[str(chunk)] = {"rows": table.num_rows, "sha256": hashlib.sha256(data).hexdigest()}
         if time.monotonic() - self._synced_at >= SYNC_INTERVAL_S:
             self.flush()
-        manifest = self.manifest
-        chunks = manifest.get("chunks", {}) | {str(chunk): {"rows": table.num_rows,
-                                                            "sha256": hashlib.sha256(data).hexdigest()}}  # fmt: skip
-        self._save_manifest(manifest | {"chunks": chunks})
 
     def flush(self) -> None:
-        """Flush the chunk files written since the last flush (and their folder) to disk."""
-        for path in self._unsynced:
-            if path.is_file():
-                _sync_file(path)
-        if self._unsynced:
-            _sync_dir(self.chunks)
+        """Flush to disk the files written since the last flush and the manifest with their entries
+        (its new version before its rename), then their folders."""
+        files = [path for path in self._unsynced if path.is_file()]
+        if self._chunks is None:
+            _sync_all(files)
+        else:
+            manifest = self.root / MANIFEST
+            text = json.dumps(self.manifest | {"chunks": self._chunks}, indent=2)
+            tmp = _temporary(manifest, text.encode())
+            _sync_all([*files, tmp])
+            os.replace(tmp, manifest)
+            files.append(manifest)
+        _sync_all({path.parent for path in files})
         self._unsynced.clear()
+        self._chunks = None
         self._synced_at = time.monotonic()
 
     @property
@@ -315,8 +338,9 @@ class ResultStore:
         return self.root / HISTORIES
 
     def write_histories(self, table: pa.Table) -> None:
-        """Write the worst scenarios' time histories atomically."""
-        _write_atomic(self.histories_path, _parquet(table))
+        """Write the worst scenarios' time histories atomically (flushed to disk by :meth:`flush`)."""
+        _write_atomic(self.histories_path, _parquet(table), sync=False)
+        self._unsynced.append(self.histories_path)
 
     def read_histories(self) -> pd.DataFrame | None:
         """The stored time histories (``None`` until the run has completed and written them)."""
