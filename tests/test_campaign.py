@@ -23,10 +23,10 @@ from typer.testing import CliRunner
 
 from vadapt.campaign import CampaignError
 from vadapt.campaign.cli import campaign_app
-from vadapt.campaign.execute import HISTORIES_PER_SPEC, run_campaign
+from vadapt.campaign.execute import HISTORIES_PER_SPEC, run_campaign, worst_histories
 from vadapt.campaign.search import random_search, worst_case, write_worst
 from vadapt.campaign.space import load_campaign, parse_campaign
-from vadapt.campaign.store import ResultStore, worst_rows
+from vadapt.campaign.store import ResultStore, lowest, worst_rows
 from vadapt.errors import VadaptError
 from vadapt.experiments.chapter3 import example_path
 from vadapt.scenario import load_scenario, parse_scenario
@@ -208,6 +208,17 @@ def test_run_stores_the_worst_time_histories(campaign_file, local):
     window = (t >= 5.0 - 1e-9) & (t <= 15.0 + 1e-9)
     rob = 0.05 - np.abs(h.e_alpha[window]).max()
     assert rob == pytest.approx(df.loc[df.scenario == k, "robustness.envelope"].item(), abs=1e-12)
+    # kept from the chunks as they were computed: the same as simulating those scenarios again
+    pd.testing.assert_frame_equal(hist, worst_histories(campaign, df).to_pandas())
+
+
+def test_lowest_robustness_nan_last_ties_in_order():
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        r = rng.choice([-1.0, 0.0, 0.5, np.nan, -2.5], size=int(rng.integers(0, 12)))
+        k = int(rng.integers(0, 5))
+        expected = sorted(range(r.size), key=lambda i: (np.inf if np.isnan(r[i]) else r[i], i))[:k]
+        assert lowest(r, k).tolist() == expected
 
 
 def test_results_of_another_campaign_are_refused(local, tmp_path):

@@ -31,7 +31,7 @@ import pyarrow as pa
 from vadapt.campaign import CampaignError
 from vadapt.campaign.space import Campaign
 from vadapt.campaign.specs import Evaluation, Trace, traces
-from vadapt.campaign.store import Notify, ResultStore, worst_rows
+from vadapt.campaign.store import Notify, ResultStore, lowest, worst_rows
 from vadapt.errors import RejectedFlightError, VadaptError
 from vadapt.progress import silenced
 from vadapt.sim.simulate import simulate
@@ -107,6 +107,12 @@ def evaluate(campaign: Campaign, params: Sequence[dict[str, Any]], first: int = 
     A JSBSim campaign adds ``rejected``: why a scenario was not flown (``""`` when it was); such a
     row has NaN metrics and fails every spec (robustness NaN, the reason in its detail).
     """
+    return _evaluate(campaign, params, first)[0]
+
+
+def _evaluate(campaign: Campaign, params: Sequence[dict[str, Any]],
+              first: int) -> tuple[dict[str, np.ndarray], list[Trace | Rejected]]:  # fmt: skip
+    """:func:`evaluate`'s columns and the runs they were computed from."""
     index = np.arange(first, first + len(params), dtype=np.int64)
     runs = simulate_params(campaign, params, [f"scenario {i}" for i in index])
     flown = [i for i, t in enumerate(runs) if isinstance(t, Trace)]
@@ -127,7 +133,7 @@ def evaluate(campaign: Campaign, params: Sequence[dict[str, Any]], first: int = 
         cols[f"robustness.{spec.name}"] = rob
         cols[f"pass.{spec.name}"] = rob > 0
         cols[f"detail.{spec.name}"] = np.array([e.detail for e in evals], dtype=object)
-    return cols
+    return cols, runs
 
 
 def chunk_count(campaign: Campaign) -> int:
@@ -135,8 +141,37 @@ def chunk_count(campaign: Campaign) -> int:
     return math.ceil(campaign.size / campaign.chunk)
 
 
-def run_chunk(campaign: Campaign, chunk: int) -> pa.Table:
-    """The result rows of chunk number ``chunk`` (scenarios ``chunk * run.chunk`` on).
+# a scenario's time histories as histories.parquet holds them: its time (s) and signals, or None: not flown
+History = tuple[np.ndarray, dict[str, np.ndarray]] | None
+
+
+@dataclass(frozen=True)
+class Worst:
+    """The :data:`HISTORIES_PER_SPEC` worst scenarios of each spec among some scenarios: each
+    one's robustness (one per spec) and time histories, by scenario."""
+
+    robustness: dict[int, tuple[float, ...]]
+    histories: dict[int, History]
+
+    def merged(self, other: Worst, campaign: Campaign) -> Worst:
+        """The worst of both (the worst of the scenarios of both are among them)."""
+        robustness = self.robustness | other.robustness
+        keep = _worst(campaign, robustness)
+        histories = self.histories | other.histories
+        return Worst({s: robustness[s] for s in keep}, {s: histories[s] for s in keep})
+
+
+@dataclass(frozen=True)
+class ChunkResult:
+    """A chunk's result rows and its :class:`Worst` (the campaign's worst scenarios are among
+    those of its chunks: their histories need no second simulation)."""
+
+    rows: pa.Table
+    worst: Worst
+
+
+def run_chunk(campaign: Campaign, chunk: int) -> ChunkResult:
+    """The result of chunk number ``chunk`` (scenarios ``chunk * run.chunk`` on).
 
     BLAS runs on one thread meanwhile: the LAPACK calls of a chunk are small (a 2 x 2 Riccati
     equation took 3.8 ms with OpenBLAS's threads competing with the kernel's, 0.7 ms on one).
@@ -146,7 +181,28 @@ def run_chunk(campaign: Campaign, chunk: int) -> pa.Table:
     first = chunk * campaign.chunk
     params = campaign.parameters[first : first + campaign.chunk]
     with threadpool_limits(limits=1, user_api="blas"):
-        return pa.table(evaluate(campaign, params, first))
+        cols, runs = _evaluate(campaign, params, first)
+    rob = [cols[f"robustness.{s.name}"].tolist() for s in campaign.specs]
+    robustness = {first + i: tuple(r[i] for r in rob) for i in range(len(params))}
+    keep = _worst(campaign, robustness)
+    worst = Worst({s: robustness[s] for s in keep}, {s: _history(runs[s - first]) for s in keep})
+    return ChunkResult(pa.table(cols), worst)
+
+
+def _history(run: Trace | Rejected) -> History:
+    """The time histories of ``run`` (copies: the chunk's arrays are not kept alive)."""
+    if not isinstance(run, Trace):
+        return None
+    return run.time.copy(), {k: np.array(v) for k, v in run.signals.items()}
+
+
+def _worst(campaign: Campaign, robustness: dict[int, tuple[float, ...]],
+           per_spec: int = HISTORIES_PER_SPEC) -> list[int]:  # fmt: skip
+    """The ``per_spec`` worst scenarios of each spec by their ``robustness`` (one per spec), as
+    :func:`~vadapt.campaign.store.worst_rows` picks them from the stored rows, each once, sorted."""
+    order = sorted(robustness)
+    table = np.array([robustness[s] for s in order], dtype=float).reshape(len(order), len(campaign.specs))
+    return sorted({order[i] for j in range(table.shape[1]) for i in lowest(table[:, j], per_spec).tolist()})
 
 
 @dataclass(frozen=True)
@@ -187,13 +243,15 @@ def run_campaign(campaign: Campaign, store: ResultStore, *, scheduler: str | Non
         progress(done)
         chunks = _local(campaign, todo, workers or local_workers()) if address is None else \
             _dask(campaign, todo, address)  # fmt: skip
+        worst = Worst({}, {})  # among the chunks computed now
         try:
-            for chunk, table in chunks:
-                store.write(chunk, table)
-                done += table.num_rows
+            for chunk, result in chunks:
+                store.write(chunk, result.rows)
+                worst = worst.merged(result.worst, campaign)
+                done += result.rows.num_rows
                 progress(done)
             if not store.histories_path.is_file():
-                store.write_histories(worst_histories(campaign, store.read()))
+                store.write_histories(worst_histories(campaign, store.read(), known=worst.histories))
         finally:
             store.flush()  # the last files and the manifest to disk, also when the run stops on an error
     return RunSummary(campaign.size, resumed, done - resumed)
@@ -209,18 +267,24 @@ def scheduler_address(address: str) -> str:
     return text
 
 
-def worst_histories(campaign: Campaign, df: pd.DataFrame, per_spec: int = HISTORIES_PER_SPEC) -> pa.Table:
+def worst_histories(campaign: Campaign, df: pd.DataFrame, per_spec: int = HISTORIES_PER_SPEC,
+                    known: dict[int, History] | None = None) -> pa.Table:  # fmt: skip
     """Time histories of the ``per_spec`` worst scenarios of every spec in the rows ``df``.
 
-    The scenarios (each once) are simulated again from their parameters, as :func:`evaluate`
-    did, and sampled every ``run.sample_dt`` s. Long format: ``scenario``, ``time_s`` (s) and one
-    column per signal of :func:`~vadapt.campaign.specs.signal_names` (held at the divergence
-    bound after a divergence), rows ordered by scenario then time.
+    The scenarios (each once) not in ``known`` (the histories of the chunks a run computed:
+    :class:`Worst`) are simulated again from their parameters, as :func:`evaluate` did, and
+    sampled every ``run.sample_dt`` s: a scenario's results depend on its parameters only, so
+    both give the same numbers. Long format: ``scenario``, ``time_s`` (s) and one column per
+    signal of :func:`~vadapt.campaign.specs.signal_names` (held at the divergence bound after a
+    divergence), rows ordered by scenario then time.
     """
+    known = known or {}
     picks = sorted({int(df.scenario[i]) for spec in campaign.specs for i in worst_rows(df, spec.name, per_spec)})
-    runs = simulate_params(campaign, [campaign.parameters[s] for s in picks], [f"scenario {s}" for s in picks])
-    frames = [pd.DataFrame({"scenario": np.full(t.time.size, s, dtype=np.int64), "time_s": t.time} | t.signals)
-              for s, t in zip(picks, runs, strict=True) if isinstance(t, Trace)]  # fmt: skip
+    again = [s for s in picks if s not in known]
+    runs = simulate_params(campaign, [campaign.parameters[s] for s in again], [f"scenario {s}" for s in again])
+    histories = known | {s: _history(t) for s, t in zip(again, runs, strict=True)}
+    frames = [pd.DataFrame({"scenario": np.full(h[0].size, s, dtype=np.int64), "time_s": h[0]} | h[1])
+              for s in picks if (h := histories[s]) is not None]  # fmt: skip
     if not frames:  # every pick was rejected: an empty table with the columns
         frames = [pd.DataFrame({"scenario": np.zeros(0, dtype=np.int64), "time_s": np.zeros(0)}
                                | {k: np.zeros(0) for k in campaign.signals})]  # fmt: skip

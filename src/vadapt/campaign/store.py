@@ -74,7 +74,12 @@ Notify = Callable[[str], None]
 
 def worst_rows(df: pd.DataFrame, spec: str, k: int) -> list:
     """Row labels of the ``k`` lowest-robustness rows of ``spec`` in ``df`` (NaN last, ties in row order)."""
-    return list(df[f"robustness.{spec}"].fillna(np.inf).sort_values(kind="stable").index[:k])
+    return list(df.index[lowest(df[f"robustness.{spec}"].to_numpy(dtype=float), k)])
+
+
+def lowest(robustness: np.ndarray, k: int) -> np.ndarray:
+    """Positions of the ``k`` lowest values of ``robustness`` (NaN last, ties in order)."""
+    return np.argsort(np.where(np.isnan(robustness), np.inf, robustness), kind="stable")[:k]
 
 
 SYNC_INTERVAL_S = 2.0  # longest time a written chunk file and its manifest entry wait for their flush to disk
