@@ -176,7 +176,7 @@ def _changeable(name: str, value: ArrayLike, n: int, m: int) -> Array:
     if name == "A":
         return as_matrix("A", value, (n, n))
     arr = as_vector(name, value, n if name == "d" else m)
-    if name == "Lambda" and np.any(arr < 0):
+    if name == "Lambda" and (arr < 0).any():
         raise ModelError(
             f"Lambda = {arr.tolist()} has a negative effectiveness; use 0 for a dead actuator "
             "and values in (0, 1] for a partial loss"

@@ -66,6 +66,9 @@ class ParameterChange:
     f: Array | None = None
     d: Array | None = None
     label: str = field(default="failure")
+    # the last plant applied to and its result: a scenario checks its failures on the plant when it is
+    # read, and the simulator applies them to the same plant again
+    _applied: tuple[LinearPlant, LinearPlant] | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.time) or self.time < 0:
@@ -73,10 +76,14 @@ class ParameterChange:
 
     def apply(self, plant: LinearPlant) -> LinearPlant:
         """The plant after this change."""
+        if self._applied is not None and self._applied[0] is plant:
+            return self._applied[1]
         changes = {
             k: v for k, v in (("A", self.A), ("Lambda", self.Lambda), ("f", self.f), ("d", self.d)) if v is not None
         }
-        return plant.changed(**changes)
+        failed = plant.changed(**changes)
+        object.__setattr__(self, "_applied", (plant, failed))
+        return failed
 
 
 def plant_segments(plant: LinearPlant, failures: Sequence[ParameterChange]) -> list[tuple[float, LinearPlant]]:

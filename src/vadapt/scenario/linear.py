@@ -45,6 +45,7 @@ from vadapt.toml_table import Table as _Table
 
 _SP_DERIVATIVES = ("L_alpha", "L_q", "M_alpha", "M_q", "M_delta")
 _SP_UNCERTAINTY = ("lambda_alpha", "lambda_q", "lambda_delta", "d_trm")
+_NOMINAL = ShortPeriodUncertainty()  # the defaults of a failure's (3.1) uncertainty: none
 
 
 def _plant(t: _Table) -> tuple[LinearPlant, dict]:
@@ -121,7 +122,7 @@ def _failure(t: _Table, time: float, earlier: tuple[ParameterChange, ...], loop:
         failure = read_actuator_failure(t, actuators)
         return failure_event(actuators, time, failure, A=t.array("A"))
     if info["model"] == "short_period":
-        unc = ShortPeriodUncertainty(**{k: t.number(k, getattr(ShortPeriodUncertainty(), k)) for k in _SP_UNCERTAINTY})
+        unc = ShortPeriodUncertainty(**{k: t.number(k, getattr(_NOMINAL, k)) for k in _SP_UNCERTAINTY})
         return short_period_failure(time, unc, info["derivatives"], integrator=info["integrator"])
     return ParameterChange(time, A=t.array("A"), Lambda=t.array("Lambda"), f=t.array("f"), d=t.array("d"))
 
