@@ -212,6 +212,22 @@ def test_run_stores_the_worst_time_histories(campaign_file, local):
     pd.testing.assert_frame_equal(hist, worst_histories(campaign, df).to_pandas())
 
 
+def test_a_chunk_runs_blas_on_one_thread(monkeypatch):
+    """Inside a chunk BLAS (NumPy's and SciPy's OpenBLAS) runs on one thread, outside as before."""
+    from threadpoolctl import threadpool_info
+
+    from vadapt.campaign import execute
+
+    def blas_threads() -> set[int]:
+        return {lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
+
+    seen, real = [], execute.simulate_params
+    monkeypatch.setattr(execute, "simulate_params", lambda *a, **k: seen.append(blas_threads()) or real(*a, **k))
+    before = blas_threads()
+    execute.run_chunk(_varied_campaign(("command.amplitude",)), 0)
+    assert seen == [{1}] and blas_threads() == before
+
+
 def test_lowest_robustness_nan_last_ties_in_order():
     rng = np.random.default_rng(4)
     for _ in range(50):

@@ -15,6 +15,7 @@ stored beside the rows, so the report reads them and never simulates.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 import os
@@ -176,17 +177,25 @@ def run_chunk(campaign: Campaign, chunk: int) -> ChunkResult:
     BLAS runs on one thread meanwhile: the LAPACK calls of a chunk are small (a 2 x 2 Riccati
     equation took 3.8 ms with OpenBLAS's threads competing with the kernel's, 0.7 ms on one).
     """
-    from threadpoolctl import threadpool_limits
-
     first = chunk * campaign.chunk
     params = campaign.parameters[first : first + campaign.chunk]
-    with threadpool_limits(limits=1, user_api="blas"):
+    with _blas().limit(limits=1, user_api="blas"):
         cols, runs = _evaluate(campaign, params, first)
     rob = [cols[f"robustness.{s.name}"].tolist() for s in campaign.specs]
     robustness = {first + i: tuple(r[i] for r in rob) for i in range(len(params))}
     keep = _worst(campaign, robustness)
     worst = Worst({s: robustness[s] for s in keep}, {s: _history(runs[s - first]) for s in keep})
     return ChunkResult(pa.table(cols), worst)
+
+
+@functools.cache
+def _blas():
+    """threadpoolctl's controller of this process's BLAS libraries (NumPy's and SciPy's, loaded
+    first), found once: the search costs 3 ms, as much as the rest of the work on 15 scenarios."""
+    import scipy.linalg  # noqa: F401 - loads SciPy's BLAS, which the nominal designs call
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 def _history(run: Trace | Rejected) -> History:
