@@ -260,7 +260,9 @@ def run_campaign(campaign: Campaign, store: ResultStore, *, scheduler: str | Non
                 done += result.rows.num_rows
                 progress(done)
             if not store.histories_path.is_file():
-                store.write_histories(worst_histories(campaign, store.read(), known=worst.histories))
+                # every chunk computed now: the campaign's worst are among worst's; else read the stored rows
+                picks = worst_scenarios(campaign, store.read()) if resumed else _worst(campaign, worst.robustness)
+                store.write_histories(histories_table(campaign, picks, worst.histories))
         finally:
             store.flush()  # the last files and the manifest to disk, also when the run stops on an error
     return RunSummary(campaign.size, resumed, done - resumed)
@@ -278,26 +280,35 @@ def scheduler_address(address: str) -> str:
 
 def worst_histories(campaign: Campaign, df: pd.DataFrame, per_spec: int = HISTORIES_PER_SPEC,
                     known: dict[int, History] | None = None) -> pa.Table:  # fmt: skip
-    """Time histories of the ``per_spec`` worst scenarios of every spec in the rows ``df``.
+    """Time histories of the ``per_spec`` worst scenarios of every spec in the rows ``df``
+    (:func:`histories_table`)."""
+    return histories_table(campaign, worst_scenarios(campaign, df, per_spec), known or {})
 
-    The scenarios (each once) not in ``known`` (the histories of the chunks a run computed:
-    :class:`Worst`) are simulated again from their parameters, as :func:`evaluate` did, and
-    sampled every ``run.sample_dt`` s: a scenario's results depend on its parameters only, so
-    both give the same numbers. Long format: ``scenario``, ``time_s`` (s) and one column per
-    signal of :func:`~vadapt.campaign.specs.signal_names` (held at the divergence bound after a
-    divergence), rows ordered by scenario then time.
+
+def worst_scenarios(campaign: Campaign, df: pd.DataFrame, per_spec: int = HISTORIES_PER_SPEC) -> list[int]:
+    """The ``per_spec`` worst scenarios of every spec in the rows ``df``, each once, sorted."""
+    return sorted({int(df.scenario[i]) for spec in campaign.specs for i in worst_rows(df, spec.name, per_spec)})
+
+
+def histories_table(campaign: Campaign, picks: Sequence[int], known: dict[int, History]) -> pa.Table:
+    """Time histories of the scenarios ``picks`` (sorted, each once).
+
+    Those not in ``known`` (the histories of the chunks a run computed: :class:`Worst`) are
+    simulated again from their parameters, as :func:`evaluate` did, and sampled every
+    ``run.sample_dt`` s: a scenario's results depend on its parameters only, so both give the same
+    numbers. Long format: ``scenario``, ``time_s`` (s) and one column per signal of
+    :func:`~vadapt.campaign.specs.signal_names` (held at the divergence bound after a divergence),
+    rows ordered by scenario then time; a scenario not flown (JSBSim) has none.
     """
-    known = known or {}
-    picks = sorted({int(df.scenario[i]) for spec in campaign.specs for i in worst_rows(df, spec.name, per_spec)})
     again = [s for s in picks if s not in known]
     runs = simulate_params(campaign, [campaign.parameters[s] for s in again], [f"scenario {s}" for s in again])
     histories = known | {s: _history(t) for s, t in zip(again, runs, strict=True)}
-    frames = [pd.DataFrame({"scenario": np.full(h[0].size, s, dtype=np.int64), "time_s": h[0]} | h[1])
-              for s in picks if (h := histories[s]) is not None]  # fmt: skip
-    if not frames:  # every pick was rejected: an empty table with the columns
-        frames = [pd.DataFrame({"scenario": np.zeros(0, dtype=np.int64), "time_s": np.zeros(0)}
-                               | {k: np.zeros(0) for k in campaign.signals})]  # fmt: skip
-    return pa.Table.from_pandas(pd.concat(frames, ignore_index=True), preserve_index=False)
+    flown = [(s, h) for s in picks if (h := histories[s]) is not None]
+    names = list(flown[0][1][1]) if flown else campaign.signals
+    columns = {"scenario": [np.full(h[0].size, s, dtype=np.int64) for s, h in flown]}
+    columns |= {"time_s": [h[0] for _, h in flown]} | {k: [h[1][k] for _, h in flown] for k in names}
+    empty = {"scenario": np.zeros(0, dtype=np.int64)}  # every pick rejected: the columns, no rows
+    return pa.table({k: np.concatenate(v) if v else empty.get(k, np.zeros(0)) for k, v in columns.items()})
 
 
 def _rows(campaign: Campaign, chunk: int) -> int:
