@@ -7,9 +7,10 @@ The local executor runs the chunks in this process (the compiled simulator sprea
 over all cores), a JSBSim campaign's in one worker process per core; the Dask executor submits
 them to a ``distributed`` cluster. Every scenario's result depends on its parameters only, so both give
 identical rows. Rows are written to the :class:`~vadapt.campaign.store.ResultStore` as chunks
-finish, in this process only. Once every chunk is done, the time histories of the
-:data:`HISTORIES_PER_SPEC` worst scenarios of each spec are simulated again here (locally) and
-stored beside the rows, so the report reads them and never simulates.
+finish, in this process only. Each chunk also brings back the time histories of its
+:data:`HISTORIES_PER_SPEC` worst scenarios of each spec (:class:`ChunkResult`); once every chunk
+is done, those of the campaign's worst are stored beside the rows (a scenario of a chunk an
+earlier run stored is simulated again here), so the report reads them and never simulates.
 """
 
 from __future__ import annotations
