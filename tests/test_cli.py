@@ -386,3 +386,18 @@ def test_rlas_spec_option_gives_mil_f_8785c_verdicts():
     assert "rad/s" in text and " s " in text and "(rad)" in text and "command units" not in text
     bad = _run("rlas", str(example_path()), "--spec", "mil-f-8785c-A1")
     assert bad.exit_code == 2 and "n_alpha" in bad.output
+
+
+def test_rlas_at_a_saturating_operating_point_never_passes():
+    """The linear transport after the engine out at its default RLAS command (the doublets' 0.3 rad of
+    virtual rudder, held) drives the throttles into their limits: the RLAS (2.15) has no limits, so
+    the verdict fails and the reason names the saturated inputs and what to change."""
+    path = str(example_path()).replace("short_period_severe", "transport_failure3")
+    res = runner.invoke(app, ["rlas", path, "--json"])
+    assert res.exit_code == 0, res.output
+    data = strict_json.loads(res.stdout)
+    assert data["converged"] is True and {"t1", "t2", "t3", "t4"} <= set(data["saturated_inputs"])
+    assert data["spec"]["pass"] is False
+    assert "saturates t1, t2, t3, t4" in data["spec"]["reason"] and "smaller delta_c" in data["spec"]["reason"]
+    res = runner.invoke(app, ["rlas", path])
+    assert "saturates t1" in res.stdout and "[rlas] delta_c" in " ".join(res.stdout.split())

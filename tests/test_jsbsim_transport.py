@@ -131,3 +131,22 @@ def test_cli_transport_design_after_the_shared_aircraft_flew_an_engine_out(tmp_p
     for _ in range(2):
         res = runner.invoke(app, ["simulate", path, "--json"])
         assert res.exit_code == 0, res.output
+
+
+def test_cli_rlas_on_the_transport_design_converges_over_the_loops_slowest_mode() -> None:
+    """The identified design's collective thrust barely moves alpha..r (the 5-state model holds the
+    airspeed), so its adaptation is a mode of hours (RLAS time constant over 1e4 s): the fig 2-1 runs
+    must cover five of them. At the example's 0.1 rad virtual rudder nothing saturates and the
+    verdict is the modes' (the lightly damped oscillatory mode fails thesis-3.10, as on the linear
+    transport); at the doublets' 0.3 rad held constant both rudder halves saturate, which the RLAS
+    cannot describe: never a pass, and the reason names them."""
+    runner = CliRunner()
+    res = runner.invoke(app, ["rlas", str(EXAMPLE), "--json"])
+    assert res.exit_code == 0, res.output
+    data = strict_json.loads(res.stdout)
+    assert data["delta_c"] == [0.0, 0.0, 0.0, 0.1] and data["converged"] is True
+    assert data["saturated_inputs"] == [] and "reason" not in data["spec"]
+    runs = data["runs"]
+    assert runs[0]["slowest_tau_s"] > 1e4 and runs[-1]["t_final_s"] >= 5 * runs[0]["slowest_tau_s"]
+    zetas = [m["zeta"] for m in data["modes"] if m["kind"] == "oscillatory"]
+    assert data["spec"]["pass"] is False and min(zetas) < 0.35

@@ -187,3 +187,53 @@ def test_rlas_skill_on_the_design_model_is_the_closed_form():
         W = solve_continuous_lyapunov(M.T, E.T @ c @ c.T @ E - c @ c.T)
         sampled = pred.reference_error[j] * np.sqrt(design.dt)  # sum over samples -> integral over the window
         assert sampled == pytest.approx(np.sqrt(z0 @ W @ z0), rel=0.01)
+
+
+def _last_theta(case, t_final: float, dt: float = 0.05) -> np.ndarray:
+    """Theta (m x p) at the last saved sample of a constant unit command, saved as the iteration saves."""
+    ds = simulate(case.loop, Constant(1.0), [], t_final=t_final, dt=dt, save_every=max(1, round(t_final / dt / 200)))
+    return ds.theta.isel(scenario=0, time=-1).values
+
+
+def test_theta_xc_iteration_runs_for_the_loops_slowest_mode():
+    """A slow loop: x_dot = -x + u following x_m_dot = -2 x_m + 2 r, Q = 2 (P = 1/2), Gamma = 1e-3 I.
+    Its RLAS is [[-2 + theta_xc, 1], [-gamma/2, 0]], gamma = 1e-3 (x_mc^2 + r_c^2 + 1), x_mc = r_c:
+    the slow root's time constant is 500-700 s at r_c = 1, and doubling from 60 s (to 1920 s)
+    cannot see the limit. The runs must cover 5 of it, and the estimate must meet the limit's
+    condition of Theorem 2.2's proof, Theta_c omega_mc = 0 (B Lambda of full rank)."""
+    import vadapt as va
+    from vadapt.sim.case import FailureCase
+
+    ref = va.ReferenceModel([[-2.0]], [[2.0]])
+    law = va.adaptive_law(ref, va.adaptive_gains(B_s=[[1.0]], n_commands=1, Q=2.0, Gamma=1e-3 * np.eye(3)))
+    case = FailureCase(va.closed_loop(va.linear_plant([[-1.0]], [[1.0]]), law))
+    est = estimate_theta_xc(case, 1.0, dt=0.05)
+    assert est.converged and est.reason == ""
+    for run in est.history:  # the RLAS's slow root at each run's estimate, in closed form
+        a, gamma = -2.0 + run["theta_xc"][0], 1e-3 * 3.0
+        assert run["slowest_tau_s"] == pytest.approx(-2.0 / (a + np.sqrt(a * a - 2.0 * gamma)), rel=1e-9)
+    assert est.history[1]["t_final_s"] >= 5 * est.history[0]["slowest_tau_s"] > 1920.0
+    w = case.omega_mc([1.0])
+    theta_c = _last_theta(case, est.history[-1]["t_final_s"]) - case.theta_star
+    start = float(np.abs(-case.theta_star @ w).max())  # Theta(0) = 0
+    assert float(np.abs(theta_c @ w).max()) < 1e-3 * start
+    np.testing.assert_allclose(est.theta_xc, theta_c[:, :1], rtol=1e-9)
+    # what the former schedule read at its last run (1920 s) is still far from that condition
+    assert float(np.abs((_last_theta(case, 1920.0) - case.theta_star) @ w).max()) > 0.05 * start
+
+
+def test_theta_xc_iteration_says_what_did_not_converge():
+    """With too few runs for the slow mode the estimate is refused with the runs, the change, the
+    tolerance and the time constant, in seconds and gain units, and what to change."""
+    import vadapt as va
+    from vadapt.sim.case import FailureCase
+
+    ref = va.ReferenceModel([[-2.0]], [[2.0]])
+    law = va.adaptive_law(ref, va.adaptive_gains(B_s=[[1.0]], n_commands=1, Q=2.0, Gamma=1e-3 * np.eye(3)))
+    case = FailureCase(va.closed_loop(va.linear_plant([[-1.0]], [[1.0]]), law))
+    est = estimate_theta_xc(case, 1.0, dt=0.05, max_iter=2)
+    assert not est.converged
+    tau = est.history[0]["slowest_tau_s"]
+    assert f"runs of the constant command to t = 60, {5 * tau:.6g} s" in est.reason
+    assert f"time constant of {est.history[1]['slowest_tau_s']:.4g} s" in est.reason and "gain units" in est.reason
+    assert "give theta_xc, or another constant command" in est.reason

@@ -10,6 +10,7 @@ from typing import Annotated
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from vadapt import limits
@@ -205,8 +206,12 @@ def _operating_point(sc, theta_xc: str | None, delta_c: str | None) -> tuple[np.
         given, source = sc.rlas.theta_xc, "scenario file"
     th, info = choose_theta_xc(sc.case, dc, dt=sc.dt, given=given, source=source)
     if info.get("converged") is False:
-        why = "the simulation diverged" if info["diverged"] else f"no convergence in {info['iterations']} iterations"
-        info["theta_xc_unusable"] = f"theta_xc estimate (fig 2-1) unusable: {why}"
+        info["theta_xc_unusable"] = f"theta_xc estimate (fig 2-1) did not converge: {info['reason']}"
+    if info.get("saturated_inputs"):
+        info["operating_point_saturated"] = (
+            f"the constant command delta_c = {dc.tolist()} (command units) saturates "
+            f"{', '.join(info['saturated_inputs'])} at the end of the theta_xc run; the RLAS (2.15) assumes "
+            "inactive limits: choose a smaller delta_c (--delta-c or [rlas] delta_c)")  # fmt: skip
     return dc, th, info
 
 
@@ -234,9 +239,9 @@ def _rlas_result(
     else:
         modes = select_modes(spec, model.matrix, model.n, plant.state_names)
         verdict = spec.check(modes)
-    if "theta_xc_unusable" in info:  # modes of an unconverged theta_xc say nothing: never a pass
-        if verdict is not None:
-            verdict = verdict | {"pass": False, "reason": info["theta_xc_unusable"]}
+    why = [info[k] for k in ("theta_xc_unusable", "operating_point_saturated") if k in info]
+    if why and verdict is not None:  # modes of an unconverged theta_xc or a saturated loop say nothing
+        verdict = verdict | {"pass": False, "reason": "; ".join(why)}
     p = sc.loop.plant
     ref = sc.loop.law.reference
     theta_units = [_shown(gain_unit(ui, us)) for ui in p.input_units for us in p.state_units]
@@ -303,8 +308,9 @@ def rlas_cmd(
     console.print(f"theta_xc = [{theta}] (row-major m x n; {res['theta_xc_source']})")
     if res["model"] != "the plant itself":
         console.print(f"analysed on {res['model']}")
-    if res.get("converged") is False:
-        console.print("[yellow]warning: the theta_xc iteration did not converge (vadapt rlas --json shows it)[/yellow]")
+    for key in ("theta_xc_unusable", "operating_point_saturated"):
+        if key in res:
+            console.print(f"[yellow]warning: {escape(res[key])}[/yellow]")
     spec = res["spec"]
     table = Table(title="RLAS modes, no flying-qualities spec" if spec is None
                   else f"RLAS {spec['axis']} modes, spec {spec['name']}")  # fmt: skip
@@ -321,7 +327,7 @@ def rlas_cmd(
                       "mil-f-8785c-lat-<class>-<A|B|C><1|2|3> beta, p and r)")  # fmt: skip
     else:
         console.print(f"overall: {'pass' if spec['pass'] else 'FAIL'}"
-                      + (f" ({spec['reason']})" if "reason" in spec else ""))  # fmt: skip
+                      + (f" ({escape(spec['reason'])})" if "reason" in spec else ""))  # fmt: skip
 
 
 @app.command()
@@ -346,9 +352,13 @@ def verify(
     except VadaptError as exc:
         _fail(exc)
     out = {"scenario": sc.name, "delta_c": res["delta_c"], **ver.as_dict()}
+    if "operating_point_saturated" in res:
+        out["operating_point_saturated"] = res["operating_point_saturated"]
     if json_out:
         typer.echo(dumps(out, indent=2))
         return
+    if "operating_point_saturated" in out:
+        console.print(f"[yellow]warning: {escape(out['operating_point_saturated'])}[/yellow]")
     table = Table(title=f"RLAS vs simulation, {ver.window_s:g} s windows")
     table.add_column("window start t1 [s]")
     table.add_column("relative RMS mismatch of e [%]")

@@ -230,12 +230,32 @@ def las_eigenvalues(loop: ClosedLoop, r_c, *, plant=None, theta_xc=None) -> Arra
 
 @dataclass
 class ThetaXcEstimate:
-    """Result of the fig 2-1 iteration: the estimate, its history and the mode sensitivities."""
+    """Result of the fig 2-1 iteration: the estimate, its history and the mode sensitivities.
+
+    ``reason`` says, when ``converged`` is false, in one sentence with units what did not converge,
+    over which runs, and what to change. ``saturated`` names the inputs clipped at the end of the
+    last run: at such an operating point the RLAS (2.15), which assumes inactive limits, does not
+    describe the loop.
+    """
 
     theta_xc: Array
     converged: bool
     history: list[dict] = field(default_factory=list)
     sensitivity: list[dict] = field(default_factory=list)
+    reason: str = ""
+    saturated: tuple[str, ...] = ()
+
+
+SETTLING_TIME_CONSTANTS = 5.0
+"""A run of the theta_xc iteration lasts at least this many of the slowest RLAS time constants
+after the last failure (the slow mode then has ``exp(-5)``, 0.7 %, of its excursion left)."""
+
+
+def slowest_time_constant(modes: Sequence[Mode]) -> float:
+    """``1 / min(-Re lambda)`` over the stable modes (s): the time scale the loop settles on
+    (0 when no mode is stable; zero eigenvalues are not modes, :func:`modal_table`)."""
+    rates = [-m.eigenvalue.real for m in modes if m.eigenvalue.real < 0]
+    return 1.0 / min(rates) if rates else 0.0
 
 
 def theta_xc_readout(case: FailureCase, ds: xr.Dataset, at: float | None = None, *, scenario: int = 0) -> Array:
@@ -259,10 +279,13 @@ def estimate_theta_xc(
     """Estimate ``theta_xc`` by the simulate-and-iterate procedure of fig 2-1, automated.
 
     Each iteration simulates the constant command ``r_c`` under the case's failures (applied at
-    their times) over a horizon twice the previous one (``t_settle`` first), reads
-    ``theta_x - theta_x*`` at the end (:func:`theta_xc_readout`), and rebuilds the RLAS. It stops
-    when the estimate changes by less than ``rtol`` (relative, floor 1e-6). Also returns the
-    sensitivity of each RLAS mode to each element of ``theta_xc`` (central differences).
+    their times), reads ``theta_x - theta_x*`` at the end (:func:`theta_xc_readout`), and rebuilds
+    the RLAS. It stops when the estimate changes by less than ``rtol`` (relative, floor 1e-6). The
+    first run lasts ``t_settle`` after the last failure; each next one twice the previous, and at
+    least :data:`SETTLING_TIME_CONSTANTS` times the slowest time constant of the RLAS just built
+    (a loop with a mode of hours settles in hours, not in the doubling's minutes), within the step
+    limit (:mod:`vadapt.limits`). Also returns the sensitivity of each RLAS mode to each element of
+    ``theta_xc`` (central differences).
 
     Parameters
     ----------
@@ -282,8 +305,9 @@ def estimate_theta_xc(
     Returns
     -------
     ThetaXcEstimate
-        ``theta_xc`` (m x n, gain units), ``converged``, the ``history`` of the iterations and the
-        mode ``sensitivity``.
+        ``theta_xc`` (m x n, gain units), ``converged`` (and the ``reason`` when not), the
+        ``history`` of the iterations (each run's ``t_final_s``, estimate, change and the RLAS's
+        ``slowest_tau_s``) and the mode ``sensitivity``.
 
     Examples
     --------
@@ -293,32 +317,61 @@ def estimate_theta_xc(
     >>> est.converged, est.theta_xc.shape
     (True, (1, 2))
     """
+    from vadapt import limits
+
     loop, plant = case.loop, case.final_plant
     n = loop.law.n
     prev = np.zeros((loop.law.m, n))
     est = ThetaXcEstimate(prev, False)
-    horizon = t_settle + case.t_last
+    longest = limits.current().max_steps * dt  # the longest run the step limit allows (s)
+    horizon = min(t_settle + case.t_last, longest)
     for k in range(max_iter):
         ds = simulate(loop, Constant(r_c), list(case.failures), t_final=horizon, dt=dt, save="full",
                       save_every=max(1, round(horizon / dt / 200)))  # fmt: skip
         if int(ds.diverged[0]):
             est.history.append({"iteration": k + 1, "t_final_s": horizon, "diverged": True})
+            est.reason = f"the simulation of the constant command diverged (run {k + 1}, {horizon:.6g} s)"
             return est
         current = theta_xc_readout(case, ds)[:, :n]
         modes = rlas(case, r_c, theta_xc=current).modes
+        tau = slowest_time_constant(modes)
         change = float(np.abs(current - prev).max())
+        u_c, u = (ds[v].isel(scenario=0, time=-1).values for v in ("u_c", "u"))
+        clipped = np.abs(u_c - u) > 1e-9 * (1.0 + np.abs(u_c))
+        est.saturated = tuple(name for name, c in zip(loop.plant.input_names, clipped, strict=True) if c)
         est.history.append(
             {"iteration": k + 1, "t_final_s": horizon, "theta_xc": current.ravel().tolist(),
-             "change": change, "modes": [md.as_dict() for md in modes]}
+             "change": change, "modes": [md.as_dict() for md in modes], "slowest_tau_s": tau,
+             "saturated_inputs": list(est.saturated)}
         )  # fmt: skip
         est.theta_xc = current
-        if k > 0 and change <= rtol * max(1e-6 / rtol, float(np.abs(current).max())):
+        scale = max(1e-6 / rtol, float(np.abs(current).max()))
+        if k > 0 and change <= rtol * scale:
             est.converged = True
             break
         prev = current
-        horizon *= 2
+        wanted = max(2 * horizon, case.t_last + SETTLING_TIME_CONSTANTS * tau)
+        if horizon >= longest or k == max_iter - 1:
+            est.reason = _unconverged_reason(est.history, case.t_last, rtol * scale, wanted > longest)
+            break
+        horizon = min(wanted, longest)
     est.sensitivity = mode_sensitivity(loop, r_c, plant, est.theta_xc)
     return est
+
+
+def _unconverged_reason(history: list[dict], t_last: float, tolerance: float, step_limited: bool) -> str:
+    """One sentence, with units, of why the fig 2-1 iteration stopped unconverged and what to change."""
+    last = history[-1]
+    runs = ", ".join(f"{h['t_final_s']:.6g}" for h in history)
+    tau = last["slowest_tau_s"]
+    settle = t_last + SETTLING_TIME_CONSTANTS * tau
+    why = (f"theta_x changed by {last['change']:.3g} (largest element, gain units) between the last two runs, "
+           f"tolerance {tolerance:.3g}; runs of the constant command to t = {runs} s (last failure at "
+           f"{t_last:g} s); the slowest RLAS mode has a time constant of {tau:.4g} s, so the loop settles "
+           f"in about {settle:.4g} s")  # fmt: skip
+    if step_limited:
+        return why + ", beyond the step limit: raise it (--max-steps), or give theta_xc"
+    return why + "; give theta_xc, or another constant command (delta_c)"
 
 
 def choose_theta_xc(
@@ -334,16 +387,21 @@ def choose_theta_xc(
     ``given`` (from the command line, the scenario's ``[rlas] theta_xc`` or zero) is taken as it
     is and ``source`` names it; without it ``theta_xc`` is iterated by fig 2-1
     (:func:`estimate_theta_xc`). The second value is JSON-ready: ``theta_xc_source`` and, when
-    iterated, ``iterations``, ``converged``, ``diverged`` (a simulation of the iteration diverged)
-    and ``sensitivity``.
+    iterated, ``iterations``, ``converged``, ``diverged`` (a simulation of the iteration diverged),
+    ``runs`` (each run's horizon ``t_final_s``, the estimate's ``change``, the RLAS's
+    ``slowest_tau_s`` and the ``saturated_inputs`` at its end), ``saturated_inputs`` (of the last
+    run), ``sensitivity`` and, when not converged, the ``reason`` (:class:`ThetaXcEstimate`).
     """
     law = case.loop.law
     if given is not None:
         return np.asarray(given, dtype=float).reshape(law.m, law.n), {"theta_xc_source": source}
     est = estimate_theta_xc(case, r_c, dt=dt)
     diverged = any(h.get("diverged", False) for h in est.history)
-    return est.theta_xc, {"theta_xc_source": "iterated (fig 2-1)", "iterations": len(est.history),
-                          "converged": est.converged, "diverged": diverged, "sensitivity": est.sensitivity}  # fmt: skip
+    runs = [{k: h.get(k) for k in ("t_final_s", "change", "slowest_tau_s", "saturated_inputs")} for h in est.history]
+    info = {"theta_xc_source": "iterated (fig 2-1)", "iterations": len(est.history), "converged": est.converged,
+            "diverged": diverged, "runs": runs, "saturated_inputs": list(est.saturated),
+            "sensitivity": est.sensitivity}  # fmt: skip
+    return est.theta_xc, info | ({"reason": est.reason} if est.reason else {})
 
 
 def mode_sensitivity(loop: ClosedLoop, r_c, plant: LinearPlant, theta_xc: Array, h: float = 1e-4) -> list[dict]:

@@ -407,8 +407,9 @@ class RlasModes(Spec):
     def evaluate(self, trace: Trace) -> Evaluation:
         """Smallest RLAS margin (:meth:`~vadapt.analysis.flying_qualities.ModeSpec.margins`, -); detail: JSON.
 
-        An iterated ``theta_xc`` that did not converge (for example because the simulation diverged)
-        caps the margin at -1, as an unstable mode: such a scenario never passes.
+        An iterated ``theta_xc`` that did not converge (for example because the simulation diverged),
+        or whose run ends with an input saturated (the RLAS assumes inactive limits), caps the
+        margin at -1, as an unstable mode: such a scenario never passes.
 
         The detail is the modal table; each mode's row carries its smallest margin (``None``: no
         limit of the spec applies to it).
@@ -433,7 +434,10 @@ class RlasModes(Spec):
         margin, extra = limits.margin(modes), {}
         if info.get("converged") is False:  # the modes of an unconverged theta_xc prove nothing: never a pass
             margin = min(margin, -1.0)
-            extra = {"theta_xc_converged": False, "diverged": info["diverged"]}
+            extra = {"theta_xc_converged": False, "diverged": info["diverged"], "reason": info["reason"]}
+        if info.get("saturated_inputs"):  # nor do those of a saturated operating point (the RLAS has no limits)
+            margin = min(margin, -1.0)
+            extra["saturated_inputs"] = info["saturated_inputs"]
         detail = dumps({"spec": limits.name, "delta_c": dc, "modes": rows} | extra)
         return Evaluation(margin, detail)
 
