@@ -186,3 +186,31 @@ run_campaign(camp, ResultStore.create({str(tmp_path / "results")!r}, camp, ["tes
     assert res.returncode != 0
     assert "CampaignError: a worker process of the JSBSim campaign died" in res.stderr
     assert "__main__" in res.stderr.splitlines()[-1]
+
+
+def test_worst_case_search_on_worker_processes_is_the_serial_search(campaign_file) -> None:
+    """The same search flown in this process and on 2 worker processes: the same points in the same
+    order, so the same best point and value, for the optimiser and the random baseline."""
+    from vadapt.campaign.search import worst_case
+
+    camp = load_campaign(campaign_file)
+    serial = worst_case(camp, "peak", 10, seed=2, workers=1)
+    parallel = worst_case(camp, "peak", 10, seed=2, workers=2)
+    for a, b in ((serial.optimiser, parallel.optimiser), (serial.random, parallel.random)):
+        assert a.params == b.params and a.robustness == b.robustness
+        np.testing.assert_array_equal(a.history, b.history)
+    assert np.isfinite(serial.optimiser.robustness)
+
+
+def test_a_search_whose_workers_cannot_start_is_one_campaign_error(campaign_file, tmp_path) -> None:
+    """A script without the __main__ guard: the search's workers fail to start; one CampaignError."""
+    script = tmp_path / "unguarded_search.py"
+    script.write_text(f"""
+from vadapt.campaign.search import worst_case
+from vadapt.campaign.space import load_campaign
+worst_case(load_campaign({str(campaign_file)!r}), "peak", 10, seed=1, workers=2)
+""")
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert res.returncode != 0
+    assert "CampaignError: a worker process of the JSBSim campaign died" in res.stderr
+    assert "the search stopped" in res.stderr.splitlines()[-1]

@@ -80,6 +80,9 @@ def search(
     out: Annotated[Path, typer.Option("--out", help="Worst scenario found (scenario TOML).")] = Path("worst.toml"),
     seed: Annotated[int, typer.Option("--seed", help="Seed of the optimiser and the random baseline.")] = 0,
     json_out: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
+    workers: Annotated[
+        int | None, typer.Option("--workers", min=1, help="Local processes for JSBSim flights (default: all cores).")
+    ] = None,
 ) -> None:
     """Worst-case search: differential evolution vs uniform random sampling at the same budget."""
     from vadapt.campaign.search import worst_case, write_worst
@@ -90,7 +93,7 @@ def search(
         output_file(out)
         camp = load_campaign(campaign)
         start = time.perf_counter()
-        result = worst_case(camp, spec, budget, seed=seed)
+        result = worst_case(camp, spec, budget, seed=seed, workers=workers)
         path = write_worst(camp, result, out)
     except VadaptError as exc:
         _fail(exc)

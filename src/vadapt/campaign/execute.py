@@ -331,24 +331,38 @@ def _local(campaign: Campaign, todo: Sequence[int], workers: int):
 
 def _processes(campaign: Campaign, todo: Sequence[int], workers: int):
     """Chunks computed in ``workers`` new processes, as they finish (each result written here)."""
-    import multiprocessing
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
+    from concurrent.futures import FIRST_COMPLETED, wait
 
-    context = multiprocessing.get_context("spawn")  # no inherited threads or JSBSim objects
-    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_watch_parent, initargs=(os.getpid(),))
-    try:
+    with flight_processes(workers, "the chunks finished before it are stored: rerun to finish the rest") as pool:
         futures = {pool.submit(run_chunk, campaign, c): c for c in todo}
         pending = set(futures)
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in sorted(done, key=futures.get):
                 yield futures[future], future.result()
+
+
+@contextlib.contextmanager
+def flight_processes(workers: int, after: str):
+    """``workers`` new processes for JSBSim flights (a ``ProcessPoolExecutor``), shut down on leaving.
+
+    Started by multiprocessing's ``spawn`` (no inherited threads or JSBSim objects); each exits
+    once this process is gone. A worker that dies, or cannot start, ends the ``with`` block in one
+    :class:`CampaignError`, ``after`` saying what is kept and how to go on.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    context = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_watch_parent, initargs=(os.getpid(),))
+    try:
+        yield pool
     except BrokenProcessPool:
         raise CampaignError("a worker process of the JSBSim campaign died (killed, out of memory, or it could not "
-                            "start: a script that calls run_campaign must do so under `if __name__ == "
-                            "'__main__':`, as multiprocessing's spawn requires); the chunks finished before it are "
-                            "stored: rerun to finish the rest, or use --workers 1") from None  # fmt: skip
+                            "start: a script that calls run_campaign or worst_case must do so under `if __name__ == "
+                            f"'__main__':`, as multiprocessing's spawn requires); {after}, or use --workers 1"
+                            ) from None  # fmt: skip
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 

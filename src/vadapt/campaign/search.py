@@ -3,14 +3,19 @@
 The search minimises one spec's robustness with SciPy's ``differential_evolution`` over the box
 of the campaign's dimensions (``uniform``: its range; ``normal``: its clip range or mean +- 3
 std; numeric ``grid``: the interval it spans; ``values``, ``seeds`` and integer grids: the index
-of a value, an integer variable). Each generation is one batched simulation. The same number of
-simulations, drawn uniformly at random from the same box, is the baseline it is compared with.
-Dimensions with a single value stay fixed.
+of a value, an integer variable). Each generation is one batched simulation (a JSBSim campaign's:
+its flights spread over worker processes, as a JSBSim campaign run spreads its chunks). The same
+number of simulations, drawn uniformly at random from the same box, is the baseline it is compared
+with. Dimensions with a single value stay fixed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import math
+from collections.abc import Iterator
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,7 +26,7 @@ from scipy.optimize import differential_evolution
 
 from vadapt import progress
 from vadapt.campaign import CampaignError
-from vadapt.campaign.execute import evaluate
+from vadapt.campaign.execute import evaluate, flight_processes, local_workers
 from vadapt.campaign.space import Campaign, Dimension
 from vadapt.campaign.specs import Spec
 
@@ -70,12 +75,25 @@ class SearchResult:
                 "seed": self.seed, "optimiser": one(self.optimiser), "random": one(self.random)}  # fmt: skip
 
 
+@dataclass(frozen=True)
+class Workers:
+    """Worker processes flying a search's JSBSim flights: the executor and how many processes it has."""
+
+    executor: Executor
+    workers: int
+
+
 class _Objective:
-    """Robustness of a batch of search points; keeps every evaluation in order."""
+    """Robustness of a batch of search points; keeps every evaluation in order.
+
+    With ``pool`` (JSBSim flights in worker processes, :func:`flights`) each batch is split into
+    one part per worker and the parts are flown at once; the values come back in the points'
+    order, and each depends on its point only, so they are those of the serial search.
+    """
 
     def __init__(self, campaign: Campaign, dims: list[Dimension], fixed: dict[str, Any],
-                 bar: progress.Progress | None = None) -> None:  # fmt: skip
-        self.campaign, self.dims, self.fixed, self.bar = campaign, dims, fixed, bar
+                 bar: progress.Progress | None = None, pool: Workers | None = None) -> None:  # fmt: skip
+        self.campaign, self.dims, self.fixed, self.bar, self.pool = campaign, dims, fixed, bar, pool
         self.params: list[dict[str, Any]] = []
         self.values: list[float] = []
 
@@ -86,10 +104,18 @@ class _Objective:
     def __call__(self, X: np.ndarray) -> np.ndarray:
         """``X`` is (n_dims, n_points), as ``differential_evolution(vectorized=True)`` passes it."""
         params = [self.decode(x) for x in np.atleast_2d(X.T)]
-        rob = []
-        for start in range(0, len(params), self.campaign.chunk):
-            part = params[start : start + self.campaign.chunk]
-            rob.extend(evaluate(self.campaign, part)[f"robustness.{self.campaign.specs[0].name}"])
+        size = self.campaign.chunk
+        if self.pool is not None:  # about two parts per worker, so that a slow flight holds up less
+            size = min(size, max(1, math.ceil(len(params) / (2 * self.pool.workers))))
+        parts = [params[start : start + size] for start in range(0, len(params), size)]
+        if self.pool is None:
+            results = (evaluate(self.campaign, part) for part in parts)
+        else:
+            futures = [self.pool.executor.submit(evaluate, self.campaign, part) for part in parts]
+            results = (f.result() for f in futures)
+        rob: list[float] = []
+        for part, cols in zip(parts, results, strict=True):
+            rob.extend(cols[f"robustness.{self.campaign.specs[0].name}"])
             if self.bar is not None:
                 self.bar.advance(len(part), note=f"worst so far {min(self.values + rob):.4g}")
         self.params += params
@@ -116,15 +142,16 @@ def _problem(campaign: Campaign, spec: str) -> tuple[Campaign, list[Dimension], 
 
 
 def optimise(campaign: Campaign, spec: str, budget: int, *, seed: int = 0,
-             bar: progress.Progress | None = None) -> Outcome:  # fmt: skip
+             bar: progress.Progress | None = None, pool: Workers | None = None) -> Outcome:  # fmt: skip
     """Minimise ``spec``'s robustness by differential evolution in at most ``budget`` simulations
-    (``bar``: a progress report advanced per simulation)."""
+    (``bar``: a progress report advanced per simulation; ``pool``: worker processes for JSBSim
+    flights, :func:`flights`)."""
     one, dims, fixed = _problem(campaign, spec)
     popsize = max(1, budget // (10 * len(dims)))
     population = max(5, popsize * len(dims))
     if budget < 2 * population:
         raise CampaignError(f"--budget {budget} is too small: give at least {2 * population} simulations")
-    objective = _Objective(one, dims, fixed, bar)
+    objective = _Objective(one, dims, fixed, bar, pool)
     differential_evolution(
         objective, [d.bounds() for d in dims], popsize=popsize, maxiter=budget // population - 1, seed=seed,
         polish=False, tol=0.0, integrality=[d.choice for d in dims], vectorized=True, updating="deferred",
@@ -133,8 +160,9 @@ def optimise(campaign: Campaign, spec: str, budget: int, *, seed: int = 0,
 
 
 def random_search(campaign: Campaign, spec: str, budget: int, *, seed: int = 0,
-                  bar: progress.Progress | None = None) -> Outcome:  # fmt: skip
-    """``budget`` scenarios drawn uniformly from the search box; the one of lowest robustness."""
+                  bar: progress.Progress | None = None, pool: Workers | None = None) -> Outcome:  # fmt: skip
+    """``budget`` scenarios drawn uniformly from the search box; the one of lowest robustness
+    (``pool`` as for :func:`optimise`)."""
     one, dims, fixed = _problem(campaign, spec)
     rng = np.random.default_rng(seed)
     lo, hi = np.array([d.bounds() for d in dims]).T
@@ -142,16 +170,38 @@ def random_search(campaign: Campaign, spec: str, budget: int, *, seed: int = 0,
     for j, d in enumerate(dims):
         if d.choice:
             X[:, j] = rng.integers(0, len(d.values), budget)
-    objective = _Objective(one, dims, fixed, bar)
+    objective = _Objective(one, dims, fixed, bar, pool)
     objective(X.T)
     return objective.outcome("uniform random")
 
 
-def worst_case(campaign: Campaign, spec: str, budget: int, *, seed: int = 0) -> SearchResult:
-    """:func:`optimise`, then :func:`random_search` with as many simulations as it used."""
-    with progress.progress(f"campaign search {spec}", total=2 * budget, unit="simulations (at most)") as bar:
-        opt = optimise(campaign, spec, budget, seed=seed, bar=bar)
-        rnd = random_search(campaign, spec, opt.evaluations, seed=seed, bar=bar)
+@contextlib.contextmanager
+def flights(campaign: Campaign, workers: int | None = None) -> Iterator[Workers | None]:
+    """Worker processes for a search's JSBSim flights, as a JSBSim campaign flies them
+    (:func:`~vadapt.campaign.execute.flight_processes`; ``workers`` default
+    :func:`~vadapt.campaign.execute.local_workers`), or None: a linear campaign (its batched
+    simulator spreads each batch over the cores) or one worker, in this process."""
+    workers = workers or local_workers()
+    if campaign.batched or workers <= 1:
+        yield None
+        return
+    with flight_processes(workers, "the search stopped: run it again") as pool:
+        yield Workers(pool, workers)
+
+
+def worst_case(campaign: Campaign, spec: str, budget: int, *, seed: int = 0,
+               workers: int | None = None) -> SearchResult:  # fmt: skip
+    """:func:`optimise`, then :func:`random_search` with as many simulations as it used.
+
+    A JSBSim campaign flies each batch in ``workers`` processes (default: every core this process
+    may use; :func:`flights`), started once for the whole search; the result is the serial one.
+    Under multiprocessing's ``spawn`` a script calling this must guard the call with ``if __name__
+    == "__main__":``.
+    """
+    with (progress.progress(f"campaign search {spec}", total=2 * budget, unit="simulations (at most)") as bar,
+          flights(campaign, workers) as pool):  # fmt: skip
+        opt = optimise(campaign, spec, budget, seed=seed, bar=bar, pool=pool)
+        rnd = random_search(campaign, spec, opt.evaluations, seed=seed, bar=bar, pool=pool)
     chosen = next(s for s in campaign.specs if s.name == spec)
     return SearchResult(chosen, seed, opt, rnd, campaign.units(chosen))
 
