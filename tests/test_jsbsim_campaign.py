@@ -214,3 +214,23 @@ worst_case(load_campaign({str(campaign_file)!r}), "peak", 10, seed=1, workers=2)
     assert res.returncode != 0
     assert "CampaignError: a worker process of the JSBSim campaign died" in res.stderr
     assert "the search stopped" in res.stderr.splitlines()[-1]
+
+
+def test_metrics_only_flights_give_the_rows_of_sampled_flights(campaign_file) -> None:
+    """A campaign whose specs read metrics only flies without samples (no Dataset variables but the
+    metrics); its rows equal those of the same flights sampled for an envelope spec, bit for bit."""
+    from dataclasses import replace
+
+    from vadapt.campaign.execute import evaluate
+    from vadapt.campaign.specs import Envelope, PeakError, SaturationTime
+
+    camp = load_campaign(campaign_file)
+    metrics = replace(camp, specs=(PeakError("peak", 0.05), SaturationTime("sat", 0.2)))
+    sampled = replace(camp, specs=(*metrics.specs, Envelope("env", "e_alpha", 0.01)))
+    assert not any(s.samples for s in metrics.specs) and sampled.specs[-1].samples
+    params = [p for p in camp.parameters if p["plant.mach"] != 0.05][:3]
+    params += [p for p in camp.parameters if p["plant.mach"] == 0.05][:1]
+    a, b = evaluate(metrics, params), evaluate(sampled, params)
+    assert list(a["rejected"]) == list(b["rejected"]) and a["rejected"][-1] != ""  # Mach 0.05 does not trim
+    for col in a:
+        np.testing.assert_array_equal(a[col], b[col], err_msg=col)

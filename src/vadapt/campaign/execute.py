@@ -61,12 +61,13 @@ class Rejected:
 
 
 def simulate_params(campaign: Campaign, params: Sequence[dict[str, Any]],
-                    names: Sequence[str]) -> list[Trace | Rejected]:  # fmt: skip
+                    names: Sequence[str], *, samples: bool = True) -> list[Trace | Rejected]:  # fmt: skip
     """Simulate the scenarios of ``params`` (batched), sampled every ``campaign.sample_dt`` s.
 
-    JSBSim scenarios fly one after the other in this process (:func:`fly`)."""
+    JSBSim scenarios fly one after the other in this process (:func:`fly`), with ``samples``
+    false without samples (metrics only)."""
     if not campaign.batched:
-        return [fly(campaign, p, n) for p, n in zip(params, names, strict=True)]
+        return [fly(campaign, p, n, samples=samples) for p, n in zip(params, names, strict=True)]
     scenarios = [campaign.scenario(p, name=n) for p, n in zip(params, names, strict=True)]
     groups: dict[tuple, list[int]] = {}
     for i, sc in enumerate(scenarios):
@@ -88,13 +89,19 @@ def simulate_params(campaign: Campaign, params: Sequence[dict[str, Any]],
     return out
 
 
-def fly(campaign: Campaign, params: dict[str, Any], name: str) -> Trace | Rejected:
+def fly(campaign: Campaign, params: dict[str, Any], name: str, *, samples: bool = True) -> Trace | Rejected:
     """One JSBSim scenario flown and sampled every ``campaign.sample_dt`` s, or why it was not: a
-    flight condition that does not trim, a flight JSBSim stops (:class:`Rejected`)."""
+    flight condition that does not trim, a flight JSBSim stops (:class:`Rejected`).
+
+    The flight saves the law's signals only (not the aircraft's airspeed, attitude and surface
+    positions, which no spec reads), and with ``samples`` false no samples at all: the metrics,
+    which the compiled loop sums at every step either way, are the same.
+    """
     try:
         sc = campaign.scenario(params, name=name)
+        sc = replace(sc, save_every=max(1, round(campaign.sample_dt / sc.dt)))
         with silenced():
-            ds = replace(sc, save_every=max(1, round(campaign.sample_dt / sc.dt))).run()
+            ds = sc.runner(sc, save="full" if samples else "metrics", extras=False)
     except RejectedFlightError as exc:
         return Rejected(_first_line(exc))
     return traces(ds, [sc])[0]
@@ -116,7 +123,8 @@ def _evaluate(campaign: Campaign, params: Sequence[dict[str, Any]],
               first: int) -> tuple[dict[str, np.ndarray], list[Trace | Rejected]]:  # fmt: skip
     """:func:`evaluate`'s columns and the runs they were computed from."""
     index = np.arange(first, first + len(params), dtype=np.int64)
-    runs = simulate_params(campaign, params, [f"scenario {i}" for i in index])
+    samples = any(spec.samples for spec in campaign.specs)  # else a JSBSim flight keeps its metrics only
+    runs = simulate_params(campaign, params, [f"scenario {i}" for i in index], samples=samples)
     flown = [i for i, t in enumerate(runs) if isinstance(t, Trace)]
     cols: dict[str, np.ndarray] = {"scenario": index}
     for d in campaign.dimensions:
@@ -150,7 +158,8 @@ History = tuple[np.ndarray, dict[str, np.ndarray]] | None
 @dataclass(frozen=True)
 class Worst:
     """The :data:`HISTORIES_PER_SPEC` worst scenarios of each spec among some scenarios: each
-    one's robustness (one per spec) and time histories, by scenario."""
+    one's robustness (one per spec) and time histories, by scenario (none for a JSBSim flight
+    that kept its metrics only: :func:`histories_table` flies it again, sampled)."""
 
     robustness: dict[int, tuple[float, ...]]
     histories: dict[int, History]
@@ -160,7 +169,7 @@ class Worst:
         robustness = self.robustness | other.robustness
         keep = _worst(campaign, robustness)
         histories = self.histories | other.histories
-        return Worst({s: robustness[s] for s in keep}, {s: histories[s] for s in keep})
+        return Worst({s: robustness[s] for s in keep}, {s: histories[s] for s in keep if s in histories})
 
 
 @dataclass(frozen=True)
@@ -185,7 +194,8 @@ def run_chunk(campaign: Campaign, chunk: int) -> ChunkResult:
     rob = [cols[f"robustness.{s.name}"].tolist() for s in campaign.specs]
     robustness = {first + i: tuple(r[i] for r in rob) for i in range(len(params))}
     keep = _worst(campaign, robustness)
-    worst = Worst({s: robustness[s] for s in keep}, {s: _history(runs[s - first]) for s in keep})
+    sampled = [s for s in keep if not (isinstance(runs[s - first], Trace) and runs[s - first].time.size == 0)]
+    worst = Worst({s: robustness[s] for s in keep}, {s: _history(runs[s - first]) for s in sampled})
     return ChunkResult(pa.table(cols), worst)
 
 

@@ -91,13 +91,22 @@ def signal_units(scenario: Scenario) -> dict[str, str]:
 
 
 def traces(ds: xr.Dataset, scenarios: Sequence[Scenario]) -> list[Trace]:
-    """Split a ``save="full"`` simulation of ``scenarios`` into one :class:`Trace` each.
+    """Split a simulation of ``scenarios`` into one :class:`Trace` each.
 
     The signals are computed for the whole batch at once (NaN samples after a divergence held at
-    each scenario's divergence bound); each trace's signals are views of those arrays."""
-    time = ds.time.values
-    # the arrays once (each ``ds.x`` builds a DataArray: 0.25 ms, eleven times per scenario)
-    X, XM, U, UC, R = (ds[k].values for k in ("x", "x_m", "u", "u_c", "r"))
+    each scenario's divergence bound); each trace's signals are views of those arrays. A
+    ``save="metrics"`` run gives traces without samples (no signal values, ``peak_state`` NaN),
+    which only the specs that read metrics (``Spec.samples`` false) take."""
+    if "x" in ds:
+        time = ds.time.values
+        # the arrays once (each ``ds.x`` builds a DataArray: 0.25 ms, eleven times per scenario)
+        X, XM, U, UC, R = (ds[k].values for k in ("x", "x_m", "u", "u_c", "r"))
+    else:
+        b, lay = len(scenarios), scenarios[0].loop.layout
+        time = np.zeros(0)
+        X = XM = np.zeros((b, 0, lay.n))
+        U = UC = np.zeros((b, 0, lay.m))
+        R = np.zeros((b, 0, lay.l))
     col = {k: ds[k].values for k in ("t_diverged", "metrics_from", "error_max", "error_rms", "error_final",
                                      "saturated_fraction")}  # fmt: skip
     t_final = float(ds.attrs["t_final_s"])
@@ -113,6 +122,8 @@ def traces(ds: xr.Dataset, scenarios: Sequence[Scenario]) -> list[Trace]:
     Xs = X.transpose(2, 0, 1)
     with np.errstate(invalid="ignore"):
         peak = np.sqrt(np.nanmax(np.einsum("sbt,sbt->bt", Xs, Xs), axis=1, initial=0.0))
+    if not time.size:
+        peak[:] = np.nan
     held = {"e": E.transpose(1, 2, 0), "x": X, "xm": XM, "u": U, "uc": UC, "r": R, "e_norm": e_norm}
     # the scenarios with NaN samples (after a divergence): a NaN in x or x_m is one in e_norm
     nan_rows = np.isnan(e_norm).any(axis=1)
@@ -168,6 +179,7 @@ class Spec:
     name: str
     kind: ClassVar[str] = ""
     units: ClassVar[str] = ""
+    samples: ClassVar[bool] = True  # reads the trace's sampled signals (or peak_state), not only its metrics
 
     def evaluate(self, trace: Trace) -> Evaluation:
         """Robustness of ``trace`` (> 0: met)."""
@@ -266,6 +278,7 @@ class PeakError(Spec):
 
     bound: float = 1.0
     kind: ClassVar[str] = "peak_error"
+    samples: ClassVar[bool] = False
     units: ClassVar[str] = "units of x"
 
     def units_for(self, signal_units: dict[str, str]) -> str:
@@ -330,6 +343,7 @@ class SaturationTime(Spec):
 
     max_fraction: float = 0.2
     kind: ClassVar[str] = "saturation"
+    samples: ClassVar[bool] = False
     units: ClassVar[str] = "fraction of the time (0-1)"
 
     @classmethod
@@ -388,6 +402,7 @@ class RlasModes(Spec):
     delta_c: float | None = None
     theta_xc: str = "auto"
     kind: ClassVar[str] = "rlas"
+    samples: ClassVar[bool] = False
     units: ClassVar[str] = "relative spec margin (dimensionless)"
 
     @classmethod
@@ -475,6 +490,7 @@ class DelayMargin(Spec):
     delta_c: float | None = None
     theta_xc: str = "auto"
     kind: ClassVar[str] = "margin"
+    samples: ClassVar[bool] = False
     units: ClassVar[str] = "s"
 
     @classmethod

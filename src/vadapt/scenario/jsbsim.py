@@ -100,16 +100,18 @@ class Flight:
     failure: tuple[float, ShortPeriodUncertainty] | None
     effector_failures: EffectorEvents = ()
 
-    def __call__(self, sc: Scenario, *, baseline: bool = False, save: Save = "full") -> xr.Dataset:
+    def __call__(self, sc: Scenario, *, baseline: bool = False, save: Save = "full", extras: bool = True) -> xr.Dataset:
         """Fly ``sc``'s law (its baseline's with ``baseline``) on the aircraft restored to its trim
-        (:func:`shared`)."""
+        (:func:`shared`); ``extras=False``: without the aircraft's own variables (airspeed, pitch,
+        altitude, surface positions: :func:`~vadapt.sim.jsbsim_loop.run_jsbsim`)."""
         loop = sc.baseline if baseline else sc.loop
         with LOCK:
             plant = shared(self.aircraft, self.mach, self.altitude_m, effectors=bool(self.effector_failures))
             plant.restore_trim()
             return run_jsbsim(plant, loop, sc.command, sc.t_final, self.failure, self.effector_failures, save=save,
                               save_every=sc.save_every, divergence_bound=sc.divergence_bound,
-                              input_delay=sc.input_path.delay_s, input_gain=sc.input_path.gain)  # fmt: skip
+                              input_delay=sc.input_path.delay_s, input_gain=sc.input_path.gain,
+                              extras=extras)  # fmt: skip
 
 
 def _needs_effectors(top: Table) -> bool:

@@ -264,6 +264,7 @@ def run_jsbsim(
     save_every: int = 1,
     divergence_bound: float = 1e3,
     show_progress: bool = True,
+    extras: bool = True,
 ) -> xr.Dataset:
     """Fly ``loop``'s law on the trimmed ``plant`` (sections 3.6, 5.4), JSBSim stepped from Python.
 
@@ -296,6 +297,10 @@ def run_jsbsim(
         ``|x|`` beyond which a run counts as diverged (as for linear plants).
     show_progress : bool, optional
         Report progress (when the CLI turned progress on).
+    extras : bool, optional
+        With ``save="full"``, also read and save the aircraft's airspeed, pitch, altitude, elevator
+        and effector positions (False: the law's signals only, as campaigns read them; fewer
+        property reads per step and no variables merged into the Dataset).
 
     Returns
     -------
@@ -343,9 +348,10 @@ def run_jsbsim(
     full = save == "full"
     # the properties read each step: the law's states and alpha; then, when saving, the extras
     needed = tuple(dict.fromkeys([prop for _, prop, _, _ in w.measured] + ["aero/alpha-rad"]))
-    extras = tuple(prop for _, prop, _, _ in _EXTRAS)
-    extras += tuple(e.position for e in plant.effectors) if effectors else ()  # type: ignore[attr-defined]
-    reads = needed + extras
+    extra = tuple(prop for _, prop, _, _ in _EXTRAS)
+    extra += tuple(e.position for e in plant.effectors) if effectors else ()  # type: ignore[attr-defined]
+    reads = needed + extra if extras or not full else needed  # metrics only: the extras are not read
+    extras = extras and full
     comp = _compiled(loop, w, reads)
     trim, pm = plant.trim_point, plant.fdm.get_property_manager()
     nodes = [pm.get_node(prop, False) for prop in reads]
@@ -371,7 +377,7 @@ def run_jsbsim(
     rr = np.ascontiguousarray(schedule(np.minimum(time + 0.5 * dt, steps * dt)).reshape(steps + 1, lay.l))
     n_save = steps // every + 1 if full else 0
     trace = np.full((max(n_save, 1), comp.width), np.nan)
-    used = nodes if full else nodes[: len(needed)]
+    used = nodes if extras else nodes[: len(needed)]
     k_stop, diverged = _fly(plant, comp, w, used, buf, par, io, ring, rr, trace, due, steps, show_progress)
     out = allocate(1, n_save, lay)
     rep = comp.reports
@@ -387,7 +393,7 @@ def run_jsbsim(
         trace[k_stop // every + 1 :] = np.nan
         out["Y"][0], out["U"][0], out["UC"][0] = trace[:, :N], trace[:, N : N + m], trace[:, N + m : N + 2 * m]
     ds = trajectory_dataset(loop, out, [schedule], [events], np.array([t_metric]), dt, steps, every)
-    if full:
+    if extras:
         raw = trace[:, N + 2 * m :]
         for name, prop, factor, unit in _EXTRAS:
             ds[name] = (("scenario", "time"), raw[None, :, reads.index(prop)] * factor, {"units": unit})
