@@ -234,3 +234,18 @@ def test_metrics_only_flights_give_the_rows_of_sampled_flights(campaign_file) ->
     assert list(a["rejected"]) == list(b["rejected"]) and a["rejected"][-1] != ""  # Mach 0.05 does not trim
     for col in a:
         np.testing.assert_array_equal(a[col], b[col], err_msg=col)
+
+
+def test_a_metrics_only_campaign_keeps_the_worst_flights_histories(tmp_path) -> None:
+    """Its flights keep no samples, so the worst ones are flown again, sampled, for histories.parquet."""
+    text = CAMPAIGN.replace("{ grid = [0.3, 0.35, 0.05] }", "{ grid = [0.3] }").replace("[0.5, 0.8]", "[0.5]")
+    text = text.replace('[specs.divergence]\nkind = "divergence"\n', "")
+    path = tmp_path / "metrics.toml"
+    path.write_text(text)
+    camp = load_campaign(path)
+    assert camp.size == 4 and [s.kind for s in camp.specs] == ["peak_error"]
+    store = ResultStore.create(tmp_path / "results", camp, ["test"])
+    run_campaign(camp, store, workers=1)
+    hist = pq.read_table(store.histories_path).to_pandas()
+    assert len(set(hist.scenario)) == 3  # the 3 worst of the 4 flights
+    assert (hist.groupby("scenario").size() == round(15.0 / 0.05) + 1).all() and np.isfinite(hist.e_norm).all()
