@@ -323,19 +323,27 @@ def test_kernel_cache_falls_back_when_its_folder_cannot_be_made(tmp_path, monkey
 
 def test_wide_kernel_sets_its_llvm_attributes():
     """The attributes go in through llvmlite's internals: a llvmlite upgrade that drops them would
-    only show as a slower simulator, so check the IR of a function that calls the intrinsic."""
+    only show as a slower simulator (without ``noalias`` on the arrays' data the AVX-512 step,
+    which reads its gains inside the lane loop, is not vectorised at all), so check the IR of a
+    function that calls the intrinsic."""
+    import re
+
     import numba
 
     from vadapt import codegen
 
     @numba.njit
-    def twice(x):
+    def twice(x, out):
         codegen.wide_kernel(512)
-        return 2.0 * x
+        out[0] = 2.0 * x[0]
 
-    assert twice(1.5) == 3.0
+    out = np.zeros(1)
+    twice(np.array([1.5]), out)
+    assert out[0] == 3.0
     ir = next(iter(twice.inspect_llvm().values()))
     assert "alignstack=64" in ir and '"prefer-vector-width"="512"' in ir
+    for name in ("x", "out"):  # numba passes an array's data as argument 4 of its members
+        assert re.search(rf'noalias[^%]*%"?arg\.{name}\.4\b', ir), f"no noalias on the data of {name}"
 
 
 def test_refused_width_attribute_gives_a_working_kernel(monkeypatch, caplog):

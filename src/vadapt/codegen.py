@@ -18,6 +18,7 @@ import inspect
 import logging
 import os
 import platform
+import re
 import sys
 import tempfile
 from dataclasses import dataclass, fields, is_dataclass
@@ -27,6 +28,7 @@ from types import ModuleType
 import llvmlite
 import llvmlite.binding as ll
 import numpy as np
+from llvmlite import ir as llvm_ir
 from numba.core import config as numba_config
 from numba.core import types
 from numba.core.codegen import get_host_cpu_features
@@ -73,8 +75,18 @@ class Packed:
 
 
 def dot(terms: list[tuple[str | None, str]]) -> str:
-    """``a1*b1 + a2*b2 + ...`` of the pairs whose coefficient is not structurally zero."""
-    kept = [f"{a}*{b}" for a, b in terms if a is not None]
+    """``a1*b1 + a2*b2 + ...`` of the pairs whose coefficient is not structurally zero (a factor
+    ``1.0`` left out: ``x*1.0`` is ``x``)."""
+    kept = [a if b == "1.0" else f"{a}*{b}" for a, b in terms if a is not None]
+    return " + ".join(kept) if kept else "0.0"
+
+
+def plus(*parts: str | None) -> str:
+    """``a + b + ...`` of the parts that are not structurally zero (None or ``"0.0"``).
+
+    Compiled code keeps an explicit ``x + 0.0`` (it turns ``-0.0`` into ``0.0``, so LLVM may not
+    drop it without fast-math flags): the generated source leaves such terms out."""
+    kept = [t for t in parts if t is not None and t != "0.0"]
     return " + ".join(kept) if kept else "0.0"
 
 
@@ -137,15 +149,18 @@ class VectorTarget:
     isa: str
     width: int
     lanes: int
+    #: whether arithmetic takes a scalar from memory broadcast to every lane (AVX-512's embedded
+    #: broadcast): the generated step then reads each gain where it is used
+    broadcast_operands: bool = False
 
     def describe(self) -> str:
         """One line: CPU, instruction set, vector width, lanes."""
         return f"{self.cpu}, {self.isa} ({self.width}-bit vectors), {self.lanes} scenarios per kernel step"
 
 
-# (instruction set, vector width in bits, lanes)
-_TARGETS = {"avx512": ("AVX-512", 512, 8), "avx2": ("AVX2", 256, 8), "neon": ("NEON", 128, 4),
-            "sse": ("SSE2", 128, 4)}  # fmt: skip
+# (instruction set, vector width in bits, lanes, broadcast memory operands)
+_TARGETS = {"avx512": ("AVX-512", 512, 8, True), "avx2": ("AVX2", 256, 8, False), "neon": ("NEON", 128, 4, False),
+            "sse": ("SSE2", 128, 4, False)}  # fmt: skip
 
 
 @functools.cache
@@ -200,7 +215,7 @@ def _width_attribute(width: int) -> str:
 
 @intrinsic(prefer_literal=True)
 def wide_kernel(typingctx, width):
-    """``wide_kernel(W)``, called first in a generated kernel: sets two LLVM attributes of it.
+    """``wide_kernel(W)``, called first in a generated kernel: sets LLVM attributes of it.
 
     ``prefer-vector-width=W`` (a literal int, :attr:`VectorTarget.width`): LLVM's default for x86
     server cores is 256-bit vectors even where AVX-512 is present; the step, wide and free of
@@ -211,6 +226,10 @@ def wide_kernel(typingctx, width):
     straddle cache lines, and which depends on where the thread's stack starts: the same kernel
     ran at two speeds, 1.3x apart, from one process to the next. Aligned, the spills are aligned
     moves.
+    ``noalias`` on the data of every array argument: the kernel's arrays never overlap (the
+    caller's contract). LLVM then vectorises the lane loop with the loads of ``par`` inside it,
+    without run-time alias checks, so the step may read a gain where it uses it (see
+    :func:`vadapt.sim.kernel.step_source`).
     """
     if not isinstance(width, types.IntegerLiteral):
         return None
@@ -224,6 +243,9 @@ def wide_kernel(typingctx, width):
         attrs.add("nounwind")
         if _width_attribute_works():
             set.add(attrs, _width_attribute(bits))
+        for arg in builder.function.args:  # an array's data: member 4 of numba's array model
+            if re.fullmatch(r"arg\.\w+\.4", arg.name) and isinstance(arg.type, llvm_ir.PointerType):
+                arg.add_attribute("noalias")
         return context.get_dummy_value()
 
     return types.none(width), lower

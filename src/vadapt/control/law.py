@@ -27,7 +27,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vadapt.codegen import Packed, compile_source, dot
+from vadapt.codegen import Packed, compile_source, dot, plus
 from vadapt.control.saturation import Saturation, clip, ellipse_scale
 from vadapt.errors import ModelError
 from vadapt.models.gains import AdaptiveGains, NominalGains
@@ -105,12 +105,22 @@ class LawSource:
             terms = [(pk.ref("K_r", i, j), r(j)) for j in range(l)] + [(theta(i, n + j), r(j)) for j in range(l)]
             out.append(f"c0_{i} = {dot(terms)} + {theta(i, p - 1)}")
         for j in range(n):
-            out.append(f"bmr_{j} = {dot([(pk.ref('B_m', j, k), r(k)) for k in range(l)])}")
+            if self.bmr(j):
+                out.append(f"bmr_{j} = {dot([(pk.ref('B_m', j, k), r(k)) for k in range(l)])}")
         omega_r = [r(k) for k in range(l)] + ["1.0"]
         for j in range(p):
-            if self.adapted(j):
+            if self.adapted(j) and self.wr(j):
                 out.append(f"wr_{j} = {dot([(pk.ref('Gamma_omega', n + k, j), w) for k, w in enumerate(omega_r)])}")
         return out
+
+    def bmr(self, j: int) -> str | None:
+        """Name of ``(B_m r)_j`` in the step terms, None where row ``j`` of ``B_m`` is structurally zero."""
+        return f"bmr_{j}" if any(self.pk.ref("B_m", j, k) for k in range(self.l)) else None
+
+    def wr(self, j: int) -> str | None:
+        """Name of ``wr_j``, the ``[r; 1]`` part of ``(Gamma_omega^T omega)_j``, None where it is
+        structurally zero."""
+        return f"wr_{j}" if any(self.pk.ref("Gamma_omega", self.n + k, j) for k in range(self.l + 1)) else None
 
     def adapted(self, j: int) -> bool:
         """Whether regressor entry ``j`` adapts (its column of ``Theta`` has an update)."""
@@ -177,11 +187,12 @@ class LawSource:
         out += [f"du{s}_{i} = u{s}_{i} - uc{s}_{i}" for i in range(m)]
         out += [f"eu{s}_{j} = {x(j)} - {xm(j)} - {ed(j)}" for j in range(n)]
         out += [f"s{s}_{i} = {dot([(pk.ref('BsTP', i, j), f'eu{s}_{j}') for j in range(n)])}" for i in range(m)]
-        out += [f"dxm{s}_{j} = {dot([(pk.ref('A_m', j, k), xm(k)) for k in range(n)])} + bmr_{j}" for j in range(n)]
+        out += [f"dxm{s}_{j} = {plus(dot([(pk.ref('A_m', j, k), xm(k)) for k in range(n)]), self.bmr(j))}"
+                for j in range(n)]  # fmt: skip
         if g.tsh:  # (4.18)
             for j in range(n):
                 hedge = [(pk.ref("B_s", j, i), f"({lh(i)}*du{s}_{i})") for i in range(m)]
-                out.append(f"ded{s}_{j} = {dot([(pk.ref('A_m', j, k), ed(k)) for k in range(n)])} + {dot(hedge)}")
+                out.append(f"ded{s}_{j} = {plus(dot([(pk.ref('A_m', j, k), ed(k)) for k in range(n)]), dot(hedge))}")
         if self.mod == "dead_zone":  # no update while e_u^T P e_u < e0^2
             quad = [(pk.ref("P", j, k), f"(eu{s}_{j}*eu{s}_{k})") for j in range(n) for k in range(n)]
             out.append(f"dz{s} = 1.0 if {dot(quad)} >= {pk.get('e0sq', 0)} else 0.0")
@@ -193,7 +204,7 @@ class LawSource:
             for i in range(m):
                 rate = dot([(pk.ref("Gamma_u", i, k), f"s{s}_{k}") for k in range(m)])
                 out.append(f"v{s}_{i} = dz{s}*({rate})" if self.mod == "dead_zone" else f"v{s}_{i} = {rate}")
-            out += [f"w{s}_{j} = {dot([(pk.ref('Gamma_omega', k, j), x(k)) for k in range(n)])} + wr_{j}"
+            out += [f"w{s}_{j} = {plus(dot([(pk.ref('Gamma_omega', k, j), x(k)) for k in range(n)]), self.wr(j))}"
                     for j in range(p) if self.adapted(j)]  # fmt: skip
             if self.explicit:
                 out += self._theta_rates(s, theta)

@@ -31,7 +31,7 @@ from collections.abc import Callable
 import numba as nb
 import numpy as np
 
-from vadapt.codegen import Packed, compile_source, dot, fingerprint, pairwise_sum, vector_target, wide_kernel
+from vadapt.codegen import Packed, compile_source, dot, fingerprint, pairwise_sum, plus, vector_target, wide_kernel
 from vadapt.control.law import LawSource
 from vadapt.control.saturation import clip, ellipse_scale, rate_limit
 from vadapt.sim.result import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM
@@ -65,10 +65,14 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     reports of the lanes; rows ``q`` (:func:`lane_rows`), the lanes' commands and plant
     parameters. ``par`` holds the packed gains. Row ``k`` holds lane ``b`` at ``k * lanes + b``.
     One array with constant offsets lets LLVM prove that the lanes do not overlap, so it
-    vectorises the lane loop without run-time alias checks; the gains are read into scalars
-    before the loop. ``a_pattern`` (n, n) marks the entries of the lanes' ``A`` that may be
-    nonzero (default all). ``width`` (bits) is the vector width LLVM is asked to use (default
-    :func:`~vadapt.codegen.vector_target`'s). ``solver`` gives the tableau (:mod:`vadapt.sim.solver`).
+    vectorises the lane loop without run-time alias checks (``par`` is declared apart from
+    ``buf`` by :func:`~vadapt.codegen.wide_kernel`). Where the CPU's arithmetic takes broadcast
+    memory operands (:attr:`~vadapt.codegen.VectorTarget.broadcast_operands`, AVX-512), every use
+    of a gain reads its own entry of ``par`` (the returned :class:`~vadapt.codegen.Packed` holds
+    the copies); elsewhere the gains are read into scalars before the loop. ``a_pattern`` (n, n)
+    marks the entries of the lanes' ``A`` that may be nonzero (default all). ``width`` (bits) is
+    the vector width LLVM is asked to use (default :func:`~vadapt.codegen.vector_target`'s).
+    ``solver`` gives the tableau (:mod:`vadapt.sim.solver`).
 
     ``delay``: the plant reads a delayed input (an exact delay of ``d`` whole steps, per lane).
     With ``tau = d h`` the stage times of step ``k`` minus ``tau`` are those of step ``k - d``,
@@ -116,7 +120,8 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     if explicit:
         body += [f"th1_{k} = y[{o_th + k}, b]" for k in range(m * p)]
     body += src.step_terms(lambda i, j: f"y[{o_th + i * p + j}, b]", lambda j: f"r_{j}")
-    body += [f"er_{j} = {dot([(pk.ref('E', j, k), f'r_{k}') for k in range(l)])}" for j in range(n)]
+    er = [dot([(pk.ref("E", j, k), f"r_{k}") for k in range(l)]) for j in range(n)]  # E r, held over the step
+    body += [f"er_{j} = {e}" for j, e in enumerate(er) if e != "0.0"]
     body += [f"dl = q[{rows['dl']}, b]"] if delay else []
     for s in range(1, S + 1):
 
@@ -136,7 +141,8 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         for j in range(n):  # plant (5.1)
             inputs = [(pk.ref("B_p", j, i), f"(lam_{i}*{up}{s}_{i} + f_{i})") for i in range(m)]
             states = [(f"A_{j}_{k}" if a_nz[j, k] else None, f"x{s}_{k}") for k in range(n)]
-            body.append(f"dx{s}_{j} = d_{j} + {dot(states)} + {dot(inputs)} + er_{j}")
+            held = f"er_{j}" if er[j] != "0.0" else None
+            body.append(f"dx{s}_{j} = {plus(f'd_{j}', dot(states), dot(inputs), held)}")
         if act:
             body += [f"dact{s}_{i} = rate_limit(us{s}_{i} - act{s}_{i}, {pk.get('rate_max', i)}, "
                      f"{pk.get('rate_bandwidth', 0)})" for i in range(m)]  # fmt: skip
@@ -174,20 +180,20 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         body += [
             f"out[{o_th + i * p + j}, b] = th1_{i * p + j}" for i in range(m) for j in range(p) if not src.adapted(j)
         ]
-    elif g.adaptive:  # Theta_{n+1} = Theta_n - sum_s c_s v_s w_s^T
-        body += [f"a{s}_{i} = {acc_of[s]}*v{s}_{i}" for s in range(1, S + 1) for i in range(m)]
-        body += [f"asum_{i} = {' + '.join(f'a{s}_{i}' for s in range(1, S + 1))}" for i in range(m)]
+    elif g.adaptive:  # Theta_{n+1} = Theta_n - sum_s c_s v_s w_s^T, row by row (short live ranges)
         for i in range(m):
+            body += [f"a{s}_{i} = {acc_of[s]}*v{s}_{i}" for s in range(1, S + 1)]
+            body.append(f"asum_{i} = {' + '.join(f'a{s}_{i}' for s in range(1, S + 1))}")
             for j in range(p):
                 k = o_th + i * p + j
                 if not src.adapted(j):  # an entry that does not adapt keeps Theta0
                     body += [f"th_{k} = y[{k}, b]", f"out[{k}, b] = th_{k}"]
                     continue
                 if src.weight_is_held(j):  # w_j is the same at every stage
-                    upd = f"asum_{i}*wr_{j}"
+                    upd = f"asum_{i}*{src.wr(j)}" if src.wr(j) else None
                 else:
                     upd = " + ".join(f"a{s}_{i}*w{s}_{j}" for s in range(1, S + 1))
-                body += [f"th_{k} = y[{k}, b] - ({upd})", f"out[{k}, b] = th_{k}"]
+                body += [f"th_{k} = y[{k}, b]" + (f" - ({upd})" if upd else ""), f"out[{k}, b] = th_{k}"]
     # divergence: |x_{n+1}|^2, and a sum that is NaN when a new state is not finite (a balanced
     # sum: a chain of 125 additions would be the step's longest dependency). Theta must be in it:
     # an overflowed Theta gives u_c = inf, which a magnitude limit turns back into a finite u
@@ -203,10 +209,16 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         return f"buf[{base[mt[1]] + int(mt[2]) * lanes} + b]"
 
     body = [re.sub(r"\b(y|out|q)\[(\d+), b\]", flat, line) for line in body]
-    # the gains are read into scalars before the lane loop: no loads the loop must prove apart
-    used = sorted({int(k) for line in body for k in re.findall(r"\bpar\[(\d+)\]", line)})
-    head = [f"p_{k} = par[{k}]" for k in used]
-    body = [re.sub(r"\bpar\[(\d+)\]", r"p_\1", line) for line in body]
+    # the gains: where arithmetic takes a broadcast operand from memory (AVX-512), each use reads
+    # its own entry of par (the load folds into the instruction: no broadcast held in a register
+    # across the step, none spilled); elsewhere each is read once, into a scalar before the loop
+    if vector_target().broadcast_operands:
+        body, pk = _gains_per_use(body, pk)
+        head = []
+    else:
+        used = sorted({int(k) for line in body for k in re.findall(r"\bpar\[(\d+)\]", line)})
+        head = [f"p_{k} = par[{k}]" for k in used]
+        body = [re.sub(r"\bpar\[(\d+)\]", r"p_\1", line) for line in body]
     source = "\n".join([
         '"""Generated by vadapt.sim.kernel.step_source: one RK4 step of a closed loop over lanes."""',
         "import numba as nb",
@@ -235,6 +247,21 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         "",
     ])  # fmt: skip
     return source, pk
+
+
+def _gains_per_use(body: list[str], pk: Packed) -> tuple[list[str], Packed]:
+    """``body`` with every ``par[k]`` renumbered to read its own entry, and the packed values in that
+    order (a gain used ``u`` times is copied ``u`` times)."""
+    order: list[int] = []
+
+    def one(mt: re.Match) -> str:
+        order.append(int(mt[1]))
+        return f"par[{len(order) - 1}]"
+
+    body = [re.sub(r"\bpar\[(\d+)\]", one, line) for line in body]
+    copies = Packed()
+    copies.add("per_use", pk.values[np.array(order, dtype=np.int64)])
+    return body, copies
 
 
 def lane_rows(n: int, m: int, l: int, nd: int = 0) -> dict[str, int]:
