@@ -190,10 +190,10 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
                     body += [f"th_{k} = y[{k}, b]", f"out[{k}, b] = th_{k}"]
                     continue
                 if src.weight_is_held(j):  # w_j is the same at every stage
-                    upd = f"asum_{i}*{src.wr(j)}" if src.wr(j) else None
-                else:
-                    upd = " + ".join(f"a{s}_{i}*w{s}_{j}" for s in range(1, S + 1))
-                body += [f"th_{k} = y[{k}, b]" + (f" - ({upd})" if upd else ""), f"out[{k}, b] = th_{k}"]
+                    upd = [f"asum_{i}*{src.wr(j)}"] if src.wr(j) else []
+                else:  # one multiply-add per stage
+                    upd = [f"a{s}_{i}*w{s}_{j}" for s in range(1, S + 1)]
+                body += [f"th_{k} = {' - '.join([f'y[{k}, b]', *upd])}", f"out[{k}, b] = th_{k}"]
     # divergence: |x_{n+1}|^2, and a sum that is NaN when a new state is not finite (a balanced
     # sum: a chain of 125 additions would be the step's longest dependency). Theta must be in it:
     # an overflowed Theta gives u_c = inf, which a magnitude limit turns back into a finite u
