@@ -346,6 +346,39 @@ def test_wide_kernel_sets_its_llvm_attributes():
         assert re.search(rf'noalias[^%]*%"?arg\.{name}\.4\b', ir), f"no noalias on the data of {name}"
 
 
+def test_unmarked_arrays_fall_back_to_gains_read_once(monkeypatch, tmp_path, caplog):
+    """If numba names an array's members otherwise (simulated: a pattern that matches nothing),
+    ``noalias`` cannot be set: the probe says so in one warning and the step reads each gain once,
+    before the lane loop, even on a CPU whose arithmetic takes broadcast operands (with per-use
+    gains and no ``noalias`` LLVM would not vectorise the step). The answer is kept per version."""
+    import re
+
+    from vadapt import codegen
+    from vadapt.sim import kernel
+
+    def gains_read_before_the_loop() -> list[str]:
+        source, _ = kernel.step_source(_loop(True), lanes=8)
+        return [line for line in source.splitlines() if re.fullmatch(r"\s*p_\d+ = par\[\d+\]", line)]
+
+    wide = codegen.VectorTarget("probe", "AVX-512", 512, 8, broadcast_operands=True)
+    monkeypatch.setattr(kernel, "vector_target", lambda: wide)
+    monkeypatch.setenv("VADAPT_KERNEL_CACHE", str(tmp_path / "kc"))
+    codegen.array_noalias_works.cache_clear()
+    try:
+        assert codegen.array_noalias_works()  # this numba: gains read where used
+        assert gains_read_before_the_loop() == []
+        monkeypatch.setenv("VADAPT_KERNEL_CACHE", str(tmp_path / "other"))
+        monkeypatch.setattr(codegen, "_ARRAY_DATA", re.compile(r"no such argument"))
+        codegen.array_noalias_works.cache_clear()
+        with caplog.at_level("WARNING", logger="vadapt"):
+            assert not codegen.array_noalias_works()
+        assert len([r for r in caplog.records if "noalias" in r.getMessage()]) == 1
+        assert [p.read_text() for p in (tmp_path / "other").glob(".noalias-*")] == ["0"]
+        assert gains_read_before_the_loop(), "the gains are not read into scalars before the lane loop"
+    finally:
+        codegen.array_noalias_works.cache_clear()
+
+
 def test_refused_width_attribute_gives_a_working_kernel(monkeypatch, caplog):
     """If llvmlite refuses the attribute (simulated: one LLVM cannot parse), the kernel compiles
     without it, with one warning, and computes the same."""

@@ -213,6 +213,51 @@ def _width_attribute(width: int) -> str:
     return f'"prefer-vector-width"="{width}"'
 
 
+# the data pointer of an array argument in numba's lowering: member 4 of its array model (internals)
+_ARRAY_DATA = re.compile(r"arg\.\w+\.4")
+
+
+@functools.cache
+def array_noalias_works() -> bool:
+    """Whether :func:`wide_kernel` marks the data of a kernel's array arguments ``noalias``.
+
+    It finds them by numba's names for the members of an array argument (internals, checked with
+    numba 0.68). The AVX-512 step reads each gain where it uses it
+    (:attr:`VectorTarget.broadcast_operands`), which LLVM vectorises only with ``noalias``: without
+    it that step is about 4x slower. Probed once per numba and llvmlite version on a throw-away
+    function (the answer is kept in :func:`cache_dir`); if a later numba names the members
+    otherwise, the step reads each gain once instead (the earlier, slower AVX-512 step, the same
+    results) and one line says so, never an error.
+    """
+    import numba
+
+    marker = cache_dir() / f".noalias-numba-{numba.__version__}-llvmlite-{llvmlite.__version__}"
+    try:
+        return marker.read_text() == "1"
+    except OSError:
+        pass
+    try:
+
+        @numba.njit
+        def probe(a, b):
+            wide_kernel(128)
+            b[0] = a[0]
+
+        probe(np.zeros(1), np.zeros(1))
+        ir = next(iter(probe.inspect_llvm().values()))
+        ok = all(re.search(rf'noalias[^%]*%"?arg\.{name}\.4\b', ir) for name in ("a", "b"))
+    except Exception:  # any failure of the internals: the slower kernel, not an error
+        ok = False
+    if not ok:
+        log.warning("vadapt: this numba (%s) does not let vadapt mark the kernel's arrays noalias; the AVX-512 "
+                    "step reads each gain once instead (slower, the same results)", numba.__version__)  # fmt: skip
+    try:
+        marker.write_text("1" if ok else "0")
+    except OSError:
+        pass
+    return ok
+
+
 @intrinsic(prefer_literal=True)
 def wide_kernel(typingctx, width):
     """``wide_kernel(W)``, called first in a generated kernel: sets LLVM attributes of it.
@@ -244,7 +289,7 @@ def wide_kernel(typingctx, width):
         if _width_attribute_works():
             set.add(attrs, _width_attribute(bits))
         for arg in builder.function.args:  # an array's data: member 4 of numba's array model
-            if re.fullmatch(r"arg\.\w+\.4", arg.name) and isinstance(arg.type, llvm_ir.PointerType):
+            if _ARRAY_DATA.fullmatch(arg.name) and isinstance(arg.type, llvm_ir.PointerType):
                 arg.add_attribute("noalias")
         return context.get_dummy_value()
 

@@ -31,7 +31,17 @@ from collections.abc import Callable
 import numba as nb
 import numpy as np
 
-from vadapt.codegen import Packed, compile_source, dot, fingerprint, pairwise_sum, plus, vector_target, wide_kernel
+from vadapt.codegen import (
+    Packed,
+    array_noalias_works,
+    compile_source,
+    dot,
+    fingerprint,
+    pairwise_sum,
+    plus,
+    vector_target,
+    wide_kernel,
+)
 from vadapt.control.law import LawSource
 from vadapt.control.saturation import clip, ellipse_scale, rate_limit
 from vadapt.sim.result import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM
@@ -67,7 +77,8 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     One array with constant offsets lets LLVM prove that the lanes do not overlap, so it
     vectorises the lane loop without run-time alias checks (``par`` is declared apart from
     ``buf`` by :func:`~vadapt.codegen.wide_kernel`). Where the CPU's arithmetic takes broadcast
-    memory operands (:attr:`~vadapt.codegen.VectorTarget.broadcast_operands`, AVX-512), every use
+    memory operands (:attr:`~vadapt.codegen.VectorTarget.broadcast_operands`, AVX-512; and
+    :func:`~vadapt.codegen.array_noalias_works`), every use
     of a gain reads its own entry of ``par`` (the returned :class:`~vadapt.codegen.Packed` holds
     the copies); elsewhere the gains are read into scalars before the loop. ``a_pattern`` (n, n)
     marks the entries of the lanes' ``A`` that may be nonzero (default all). ``width`` (bits) is
@@ -212,7 +223,7 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     # the gains: where arithmetic takes a broadcast operand from memory (AVX-512), each use reads
     # its own entry of par (the load folds into the instruction: no broadcast held in a register
     # across the step, none spilled); elsewhere each is read once, into a scalar before the loop
-    if vector_target().broadcast_operands:
+    if vector_target().broadcast_operands and array_noalias_works():
         body, pk = _gains_per_use(body, pk)
         head = []
     else:
