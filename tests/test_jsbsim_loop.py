@@ -15,6 +15,7 @@ from vadapt.plants.jsbsim_effectors import JSBSimEffectorPlant
 from vadapt.plants.jsbsim_plant import JSBSimPlant
 from vadapt.scenario import example, load_scenario
 from vadapt.sim.jsbsim_loop import run_jsbsim
+from vadapt.sim.simulate import simulate
 from vadapt.sim.solver import RK4
 
 T_FINAL = 12.0  # s: the severe failure at 7 s and the first doublet at 10 s
@@ -64,7 +65,11 @@ def test_replayed_inputs_reproduce_the_short_period_flight(severe, delay_s: floa
     loop, (t_fail, unc) = severe.loop, severe.runner.failure
     ds = run_jsbsim(_trimmed(), loop, severe.command, T_FINAL, (t_fail, unc), input_delay=delay_s,
                     input_gain=gain)  # fmt: skip
-    assert ds.attrs["input_delay_s"] == pytest.approx(delay_s)
+    if delay_s or gain != 1.0:  # the input path as simulate writes it: data variables (scenario, input)
+        assert ds.input_delay.dims == ("scenario",) and ds.input_delay.attrs["units"] == "s"
+        assert float(ds.input_delay[0]) == pytest.approx(delay_s) and ds.input_gain.values.tolist() == [[gain]]
+    else:
+        assert "input_delay" not in ds and "input_gain" not in ds
     x, u = ds.x.values[0], ds.u.values[0]
     applied = _applied(u, round(delay_s * 120), np.array([gain]))
     replay = _trimmed()
@@ -192,7 +197,11 @@ def test_scenario_input_path_keys_reach_the_flight(tmp_path) -> None:
     path.write_text(text)
     sc = load_scenario(path)
     ds = sc.run()
-    assert ds.attrs["input_delay_s"] == pytest.approx(0.1)
+    assert float(ds.input_delay[0]) == pytest.approx(0.1) and float(ds.input_gain[0, 0]) == pytest.approx(0.9)
+    linear = simulate(sc.loop, sc.command, list(sc.failures), t_final=0.5, dt=sc.dt, **sc.input_path.kwargs())
+    for name in ("input_delay", "input_gain"):  # one convention: the linear simulator's variables, alike
+        assert ds[name].dims == linear[name].dims and ds[name].attrs == linear[name].attrs
+        np.testing.assert_allclose(ds[name].values, linear[name].values, rtol=1e-12)
     replay = _trimmed()
     replay.restore_trim()
     replay.schedule_failure(sc.runner.failure[1], sc.runner.failure[0])

@@ -57,7 +57,15 @@ from vadapt.plants.jsbsim_plant import FT, JSBSimPlant
 from vadapt.plants.short_period import ShortPeriodUncertainty
 from vadapt.sim.closed_loop import ClosedLoop
 from vadapt.sim.kernel import lane_rows, out_rows, step_source
-from vadapt.sim.result import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM, allocate, trajectory_dataset
+from vadapt.sim.result import (
+    ERR_COUNT,
+    ERR_FINAL,
+    ERR_MAX,
+    ERR_SQ_SUM,
+    allocate,
+    trajectory_dataset,
+    with_input_path,
+)
 
 DIVERGENCE_RAD = 0.25  # |alpha - alpha_trim| beyond which a run is a departure
 
@@ -402,9 +410,9 @@ def run_jsbsim(
             ds = ds.assign(actuator_position=(("scenario", "time", "actuator"), raw[None][..., cols]))
             ds = ds.assign_coords(actuator=list(plant.input_names))  # type: ignore[attr-defined]
             ds["actuator_position"].attrs["units"] = "rad (t1..tN: throttle 0-1), absolute"
-    ds.attrs |= {"aircraft": plant.aircraft, "input_delay_s": delay * dt,
+    ds.attrs |= {"aircraft": plant.aircraft,
                  "failure": "; ".join(f"{e.label} at t = {e.time:g} s" for e in events) or "none"}  # fmt: skip
-    return ds
+    return with_input_path(ds, [delay * dt], gain[None])
 
 
 def _fly(plant, comp, w, nodes, buf, par, io, ring, rr, trace, due, steps, show_progress) -> tuple[int, bool]:

@@ -39,6 +39,23 @@ def allocate(size: int, n_save: int, lay: StateLayout) -> dict[str, np.ndarray]:
     }
 
 
+def with_input_path(ds: xr.Dataset, delay_s: Array, gain: Array) -> xr.Dataset:
+    """``ds`` with the plant's input path as data variables, when it is not the identity.
+
+    ``input_delay`` (``scenario``; s) and ``input_gain`` (``scenario``, ``input``; -): the plant
+    received ``input_gain * u(t - input_delay)``. Data variables, not attributes, because they may
+    differ per scenario of a batch (they follow ``ds.sel(scenario=...)`` and a concatenation); the
+    linear simulator and the JSBSim loop write them alike, and a run without delay and with unit
+    gain has neither.
+    """
+    delay_s, gain = np.atleast_1d(np.asarray(delay_s, dtype=float)), np.atleast_2d(np.asarray(gain, dtype=float))
+    if not delay_s.any() and np.all(gain == 1.0):
+        return ds
+    ds["input_delay"] = ("scenario", delay_s, {"units": "s", "long_name": "plant input delay"})
+    ds["input_gain"] = (("scenario", "input"), gain, {"units": "-", "long_name": "plant input gain"})
+    return ds
+
+
 def trajectory_dataset(
     loop0: ClosedLoop,
     out: dict[str, np.ndarray],

@@ -36,7 +36,7 @@ from vadapt.plants.failures import ParameterChange
 from vadapt.sim import kernel
 from vadapt.sim.case import FailureCase
 from vadapt.sim.closed_loop import ClosedLoop, rlas_matrices
-from vadapt.sim.result import allocate, trajectory_dataset
+from vadapt.sim.result import allocate, trajectory_dataset, with_input_path
 from vadapt.sim.solver import Solver, get_solver
 from vadapt.sim.stepsize import check_step
 
@@ -203,9 +203,10 @@ def simulate(
         Dims ``scenario``, ``time`` (s), ``state``, ``input``, ``command``, ``regressor``; variables
         ``x``, ``x_m``, ``e_delta``, ``theta``, ``lambda_hat``, ``u``, ``u_c``, ``r`` (full save) and
         ``diverged``, ``t_diverged``, ``error_rms``, ``error_max``, ``error_final``,
-        ``saturated_fraction`` (always). Units: a ``units`` attribute on each, per-element
-        coordinates ``state_units``, ``input_units``, ``command_units``, ``theta_units``
-        (:mod:`vadapt.sim.trajectory`). ``ds.vadapt.plot()`` draws it.
+        ``saturated_fraction`` (always), ``input_delay``, ``input_gain`` (when the input path is not
+        the identity: :func:`~vadapt.sim.result.with_input_path`). Units: a ``units`` attribute on
+        each, per-element coordinates ``state_units``, ``input_units``, ``command_units``,
+        ``theta_units`` (:mod:`vadapt.sim.trajectory`). ``ds.vadapt.plot()`` draws it.
 
     Raises
     ------
@@ -294,10 +295,7 @@ def simulate(
             {k: v[start:stop] for k, v in path.items()}, method, law_keys,
         )  # fmt: skip
     ds = trajectory_dataset(loops[0], out, schedules, fails, t_metric, dt, nsteps, save_every)
-    if path["delay"].any() or np.any(path["gain"] != 1.0):
-        ds["input_delay"] = ("scenario", path["delay"] * dt, {"units": "s", "long_name": "plant input delay"})
-        ds["input_gain"] = (("scenario", "input"), path["gain"], {"units": "-", "long_name": "plant input gain"})
-    return ds
+    return with_input_path(ds, path["delay"] * dt, path["gain"])
 
 
 def input_path(size: int, m: int, dt: float, delay, gain, hold) -> dict[str, np.ndarray]:
