@@ -81,7 +81,7 @@ def search(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the optimiser and the random baseline.")] = 0,
     json_out: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON.")] = False,
     workers: Annotated[
-        int | None, typer.Option("--workers", min=1, help="Local processes for JSBSim flights (default: all cores).")
+        int | None, typer.Option("--workers", min=1, help="Local processes for JSBSim flights (default 1).")
     ] = None,
 ) -> None:
     """Worst-case search: differential evolution vs uniform random sampling at the same budget."""

@@ -26,7 +26,7 @@ from scipy.optimize import differential_evolution
 
 from vadapt import progress
 from vadapt.campaign import CampaignError
-from vadapt.campaign.execute import evaluate, flight_processes, local_workers
+from vadapt.campaign.execute import evaluate, flight_processes
 from vadapt.campaign.space import Campaign, Dimension
 from vadapt.campaign.specs import Spec
 
@@ -178,10 +178,11 @@ def random_search(campaign: Campaign, spec: str, budget: int, *, seed: int = 0,
 @contextlib.contextmanager
 def flights(campaign: Campaign, workers: int | None = None) -> Iterator[Workers | None]:
     """Worker processes for a search's JSBSim flights, as a JSBSim campaign flies them
-    (:func:`~vadapt.campaign.execute.flight_processes`; ``workers`` default
-    :func:`~vadapt.campaign.execute.local_workers`), or None: a linear campaign (its batched
-    simulator spreads each batch over the cores) or one worker, in this process."""
-    workers = workers or local_workers()
+    (:func:`~vadapt.campaign.execute.flight_processes`), or None: a linear campaign (its batched
+    simulator spreads each batch over the cores) or one worker (the default), in this process.
+    Worth it for large generations only: with 6 points a generation, 120 40-s flights took 5.7 s on
+    2 processes against 3.9-4.4 s in this one (the processes' start and a round trip per generation)."""
+    workers = workers or 1
     if campaign.batched or workers <= 1:
         yield None
         return
@@ -193,8 +194,8 @@ def worst_case(campaign: Campaign, spec: str, budget: int, *, seed: int = 0,
                workers: int | None = None) -> SearchResult:  # fmt: skip
     """:func:`optimise`, then :func:`random_search` with as many simulations as it used.
 
-    A JSBSim campaign flies each batch in ``workers`` processes (default: every core this process
-    may use; :func:`flights`), started once for the whole search; the result is the serial one.
+    A JSBSim campaign flies each batch in ``workers`` processes (default 1: in this process;
+    :func:`flights`), started once for the whole search; the result is the serial one.
     Under multiprocessing's ``spawn`` a script calling this must guard the call with ``if __name__
     == "__main__":``.
     """
