@@ -113,6 +113,7 @@ def campaign_rows(*, quick: bool) -> list[dict]:
     cores = local_workers()
     one, every = (16, 48) if quick else (100, 1000)
     rows = []
+    campaign_seconds(2, 1)  # untimed: a kernel compiled the first time is not counted (workers load it cached)
     for workers, flights in ((1, one), (cores, every)):
         seconds = campaign_seconds(flights, workers)
         rows.append({"method": "jsbsim-campaign", "batch": flights, "threads": workers,
