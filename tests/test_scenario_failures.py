@@ -61,3 +61,37 @@ def test_actuator_failures_accumulate_with_earlier_ones():
 def test_refused_actuator_failures(failure, saturation, message):
     with pytest.raises(VadaptError, match=message):
         parse_scenario(_scenario(failure, saturation))
+
+
+def test_parameter_change_is_a_plain_value_with_its_memo_hidden():
+    """The memo of ParameterChange.apply (the last plant and its failed plant) is no dataclass field:
+    fields, asdict, replace, equality and pickling see the six parameters only, while a second
+    apply to the same plant still returns the same failed plant object (the campaigns' reuse)."""
+    import dataclasses
+    import pickle
+
+    import vadapt as va
+    from vadapt.plants.failures import ParameterChange
+
+    plant = va.linear_plant([[-1.0, 0.0], [0.0, -2.0]], [[1.0, 0.0], [0.0, 1.0]])
+    fail = ParameterChange(5.0, Lambda=np.array([0.0, 1.0]), f=np.array([0.1, 0.0]), label="stuck")
+    twin = ParameterChange(5.0, Lambda=np.array([0.0, 1.0]), f=np.array([0.1, 0.0]), label="stuck")
+    failed = fail.apply(plant)
+    assert fail.apply(plant) is failed  # remembered
+    assert fail.apply(va.linear_plant([[-1.0, 0.0], [0.0, -2.0]], [[1.0, 0.0], [0.0, 1.0]])) is not failed
+    assert fail.apply(plant) is not failed and fail.apply(plant).Lambda.tolist() == [0.0, 1.0]  # last plant only
+    names = ["time", "A", "Lambda", "f", "d", "label"]
+    assert [f.name for f in dataclasses.fields(fail)] == names
+    assert list(dataclasses.asdict(fail)) == names
+    assert "_applied" not in repr(fail)
+    assert fail == twin and twin == fail  # applied or not
+    assert fail != dataclasses.replace(fail, label="other") and fail != dataclasses.replace(fail, f=np.zeros(2))
+    assert fail != ParameterChange(5.0, Lambda=np.array([0.0, 1.0]), label="stuck")  # f given vs not
+    moved = dataclasses.replace(fail, time=6.0)
+    assert moved.time == 6.0 and "_applied" not in vars(moved)
+    assert moved.apply(plant).f.tolist() == [0.1, 0.0]
+    back = pickle.loads(pickle.dumps(fail))
+    assert back == fail and "_applied" not in vars(back)
+    assert len(pickle.dumps(fail)) == len(pickle.dumps(twin))  # no plants in the pickle
+    assert back.apply(plant).Lambda.tolist() == [0.0, 1.0]
+    assert hash(ParameterChange(1.0, label="x")) == hash(ParameterChange(1.0, label="x"))

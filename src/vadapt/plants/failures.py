@@ -66,24 +66,46 @@ class ParameterChange:
     f: Array | None = None
     d: Array | None = None
     label: str = field(default="failure")
-    # the last plant applied to and its result: a scenario checks its failures on the plant when it is
-    # read, and the simulator applies them to the same plant again
-    _applied: tuple[LinearPlant, LinearPlant] | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not np.isfinite(self.time) or self.time < 0:
             raise ModelError(f"failure time {self.time} must be a finite time >= 0 s")
 
+    def __eq__(self, other: object) -> bool:
+        """Equal when the same time, label and parameters (arrays compared element by element)."""
+        if other.__class__ is not self.__class__:
+            return NotImplemented
+        same = lambda a, b: a is b or (a is not None and b is not None and np.array_equal(a, b))  # noqa: E731
+        return (self.time, self.label) == (other.time, other.label) and all(
+            same(getattr(self, k), getattr(other, k)) for k in ("A", "Lambda", "f", "d")
+        )
+
+    def __getstate__(self) -> dict:
+        """Pickled as its fields alone: the memo of :meth:`apply` holds this process's plants."""
+        return {k: v for k, v in self.__dict__.items() if k != _MEMO}
+
     def apply(self, plant: LinearPlant) -> LinearPlant:
-        """The plant after this change."""
-        if self._applied is not None and self._applied[0] is plant:
-            return self._applied[1]
+        """The plant after this change.
+
+        The last plant applied to and its result are remembered outside the dataclass fields (so
+        ``fields``, ``asdict``, ``replace``, equality and pickling see a plain value): a scenario
+        checks its failures on the plant when it is read, and the simulator applies them to the
+        same plant again.
+        """
+        memo = self.__dict__.get(_MEMO)
+        if memo is not None and memo[0] is plant:
+            return memo[1]
         changes = {
             k: v for k, v in (("A", self.A), ("Lambda", self.Lambda), ("f", self.f), ("d", self.d)) if v is not None
         }
         failed = plant.changed(**changes)
-        object.__setattr__(self, "_applied", (plant, failed))
+        object.__setattr__(self, _MEMO, (plant, failed))
         return failed
+
+
+#: The instance attribute (not a dataclass field) where :meth:`ParameterChange.apply` keeps
+#: ``(plant, failed plant)`` of its last call.
+_MEMO = "_applied"
 
 
 def plant_segments(plant: LinearPlant, failures: Sequence[ParameterChange]) -> list[tuple[float, LinearPlant]]:
