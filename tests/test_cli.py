@@ -401,3 +401,43 @@ def test_rlas_at_a_saturating_operating_point_never_passes():
     assert "saturates t1, t2, t3, t4" in data["spec"]["reason"] and "smaller delta_c" in data["spec"]["reason"]
     res = runner.invoke(app, ["rlas", path])
     assert "saturates t1" in res.stdout and "[rlas] delta_c" in " ".join(res.stdout.split())
+
+
+def test_verify_windows_before_a_late_failure_have_no_skill(tmp_path):
+    """The severe failure at 12 s: before it the loop follows x_m to rounding (|x - x_m| of about
+    1e-17 on signals of order 0.1), so the windows at 0 and 5 s have no skill or mismatch (JSON null
+    with the reason; the table says n/a), not the ratio of two rounding errors (about -1e15 before).
+    The window at 15 s is a result: its skill is recomputed here from the trajectory."""
+    text = BASE.replace("time = 0.0", "time = 12.0").replace(
+        "verify_t1 = [0.0, 1.0, 2.0, 5.0, 10.0, 20.0]", "verify_t1 = [0.0, 5.0, 15.0]\ntheta_xc = [-2.262, 0.0829]"
+    )
+    path = _write(tmp_path, text)
+    data = strict_json.loads(_run("verify", str(path), "--json").stdout)  # strict: a NaN would fail here
+    assert data["last_failure_s"] == 12.0
+    early, late = data["windows"][:2], data["windows"][2]
+    for w in early:
+        assert w["relative_mismatch"] is None and w["skill"] == {"alpha": None, "q": None}
+        assert w["undefined"]["states"] == ["alpha", "q"] and "rounding" in w["undefined"]["reason"]
+    assert "undefined" not in late and 0.5 < late["skill"]["alpha"] <= 1.0
+    table = _run("verify", str(path)).stdout
+    assert "n/a, n/a" in table and "x = x_m to rounding" in table and "before the last failure" in table
+    # the late window's skill from the trajectory: 1 - ||e - e_rlas|| / ||e||, the RLAS written out here
+    import numpy as np
+    from scipy.linalg import expm
+
+    from vadapt.control.commands import Constant
+    from vadapt.control.nominal import ideal_gains
+    from vadapt.sim.simulate import simulate
+
+    sc = load_scenario(path)
+    law = sc.loop.law
+    M, omega_mc = _rlas_by_hand(sc, np.diag(law.gains.Gamma_omega), np.diag(law.gains.Q), data["theta_xc"], 0.1)
+    theta_star = ideal_gains(sc.failures[-1].apply(sc.loop.plant), law.reference, law.nominal)
+    ds = simulate(sc.loop, Constant(0.1), list(sc.failures), t_final=20.0, dt=sc.dt).isel(scenario=0)
+    t, e = ds.time.values, (ds.x - ds.x_m).values
+    k = np.flatnonzero((t >= 15.0 - 1e-9) & (t <= 20.0 + 1e-9))
+    z0 = np.r_[e[k[0]], (ds.theta.values[k[0]] - theta_star[0]) @ omega_mc]
+    e_rlas = np.array([(expm(M * (t[j] - t[k[0]])) @ z0)[:2] for j in k])
+    skill = 1.0 - np.linalg.norm(e[k] - e_rlas, axis=0) / np.linalg.norm(e[k], axis=0)
+    assert [late["skill"]["alpha"], late["skill"]["q"]] == pytest.approx(skill.tolist(), rel=1e-6)
+    assert np.abs(e[t < 12.0]).max() < 1e-15  # the premise: x = x_m to rounding before the failure

@@ -237,3 +237,52 @@ def test_theta_xc_iteration_says_what_did_not_converge():
     assert f"runs of the constant command to t = 60, {5 * tau:.6g} s" in est.reason
     assert f"time constant of {est.history[1]['slowest_tau_s']:.4g} s" in est.reason and "gain units" in est.reason
     assert "give theta_xc, or another constant command" in est.reason
+
+
+def _window(e_sim, e_rlas, x_m):
+    from vadapt.analysis.rlas import WindowPrediction
+
+    e_sim, e_rlas, x_m = (np.asarray(a, dtype=float) for a in (e_sim, e_rlas, x_m))
+    return WindowPrediction(np.arange(e_sim.shape[0], dtype=float), e_sim, e_rlas, x_m)
+
+
+def test_window_skill_by_hand():
+    """Three samples, two states. alpha: e = [3, 4, 0], the RLAS [3, 4, 1], so ||x - x_rlas|| = 1 and
+    ||x - x_m|| = 5: skill 1 - 1/5 = 0.8. q: e = [0, 0, 2], the RLAS 0: skill 1 - 2/2 = 0. The
+    mismatch over both states: sqrt(1 + 4) / sqrt(25 + 4)."""
+    w = _window([[3.0, 0.0], [4.0, 0.0], [0.0, 2.0]], [[3.0, 0.0], [4.0, 0.0], [1.0, 0.0]], np.ones((3, 2)))
+    np.testing.assert_allclose(w.skill, [0.8, 0.0], rtol=0, atol=1e-15)
+    assert w.relative_mismatch == pytest.approx(np.sqrt(5.0 / 29.0), rel=1e-15)
+    assert not np.any(w.at_rounding)
+
+
+@pytest.mark.parametrize("relative", [0.0, 1e-16])
+def test_window_skill_is_undefined_where_x_is_x_m_to_rounding(relative):
+    """x = x_m exactly, or x - x_m of 1e-16 of x_m (below one rounding), while the RLAS predicts an
+    error of 0.1: the ratio would be 1 - 0.1 / 1e-16 = -1e15 (or 0/0); it is NaN, not a number."""
+    x_m = np.array([[1.0, -2.0], [1.5, -2.5], [2.0, -3.0]])
+    w = _window(relative * x_m, np.full((3, 2), 0.1), x_m)
+    assert np.all(w.at_rounding)
+    assert np.all(np.isnan(w.skill)) and np.isnan(w.relative_mismatch)
+
+
+def test_window_skill_just_above_rounding_is_a_number():
+    """An error of 1e-10 of x_m (far above rounding, 1e-13 relative and below) is a result: with the
+    RLAS predicting it exactly but for one sample, the skill is worked out by hand."""
+    x_m = np.ones((4, 1))
+    e = 1e-10 * np.array([[1.0], [2.0], [2.0], [4.0]])  # ||e|| = 5e-10
+    e_rlas = e.copy()
+    e_rlas[3] = 0.0  # ||e - e_rlas|| = 4e-10
+    w = _window(e, e_rlas, x_m)
+    assert not w.at_rounding[0]
+    assert w.skill[0] == pytest.approx(1.0 - 4.0 / 5.0, rel=1e-12)
+    assert w.rounding_level[0] == pytest.approx(1e3 * np.finfo(float).eps * 2.0 * (1.0 + 1e-10), rel=1e-9)
+
+
+def test_window_with_one_state_at_rounding_keeps_the_other():
+    """alpha follows x_m to rounding, q does not: alpha's skill is undefined, q's and the mismatch are not."""
+    x_m = np.ones((2, 2))
+    w = _window([[0.0, 3.0], [1e-17, 4.0]], [[0.5, 3.0], [0.5, 4.0 - 2.5]], x_m)
+    assert w.at_rounding.tolist() == [True, False]
+    assert np.isnan(w.skill[0]) and w.skill[1] == pytest.approx(1.0 - 2.5 / 5.0, rel=1e-15)
+    assert w.relative_mismatch == pytest.approx(np.sqrt(0.25 + 0.25 + 2.5**2) / np.hypot(5.0, 1e-17), rel=1e-12)

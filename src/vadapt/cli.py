@@ -338,6 +338,7 @@ def verify(
     delta_c: DeltaCOption = None,
 ) -> None:
     """RLAS verification (section 2.6): RLAS vs simulation per window, constant command."""
+    from vadapt.analysis.rlas import AT_ROUNDING, skill_text
     from vadapt.analysis.rlas import verify as run_verify
     from vadapt.scenario import load_scenario
 
@@ -351,7 +352,7 @@ def verify(
                          dt=sc.dt, theta_xc=th)  # fmt: skip
     except VadaptError as exc:
         _fail(exc)
-    out = {"scenario": sc.name, "delta_c": res["delta_c"], **ver.as_dict()}
+    out = {"scenario": sc.name, "delta_c": res["delta_c"], "last_failure_s": sc.case.t_last, **ver.as_dict()}
     if "operating_point_saturated" in res:
         out["operating_point_saturated"] = res["operating_point_saturated"]
     if json_out:
@@ -365,8 +366,15 @@ def verify(
     names = [str(s) for s in ver.trajectory.state.values]
     table.add_column(f"skill over x = x_m per state ({', '.join(names)}) [-]")
     for t, mismatch, w in zip(ver.t1, ver.relative_mismatch, ver.windows, strict=True):
-        table.add_row(f"{t:g}", f"{100 * mismatch:.2f}", ", ".join(f"{v:+.2f}" for v in w.skill))
+        table.add_row(f"{t:g}", f"{100 * mismatch:.2f}" if np.isfinite(mismatch) else "n/a",
+                      ", ".join(skill_text(v) for v in w.skill))  # fmt: skip
     console.print(table)
+    if any(np.any(w.at_rounding) for w in ver.windows):
+        console.print(f"n/a: {AT_ROUNDING}")
+    early = [f"{t:g}" for t in ver.t1 if t < sc.case.t_last]
+    if early:
+        console.print(f"windows starting before the last failure (t = {sc.case.t_last:g} s): {', '.join(early)} s; "
+                      "the RLAS is that of the failed plant, so it describes the windows after it")  # fmt: skip
 
 
 @app.command()
@@ -628,7 +636,8 @@ def _print_design(res: dict) -> None:
     ver.add_column("window start t1 [s]")
     ver.add_column("relative RMS mismatch of e [%]")
     for row in v["windows"]:
-        ver.add_row(f"{row['t1']:g}", f"{100 * row['relative_mismatch']:.2f}")
+        mismatch = row["relative_mismatch"]
+        ver.add_row(f"{row['t1']:g}", "n/a (x = x_m to rounding)" if mismatch is None else f"{100 * mismatch:.2f}")
     console.print(ver)
     dom = Table(title=f"Dominant mode, RLAS vs simulation (fit over {v['fit_window_s']} s)")
     for col in ("", "zeta [-]", "omega_n [rad/s]", "tau [s]", "spec margin [-]"):

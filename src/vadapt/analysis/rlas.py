@@ -29,6 +29,7 @@ from vadapt.models.validation import Array
 from vadapt.sim.case import FailureCase
 from vadapt.sim.closed_loop import ClosedLoop, las_matrix, rlas_matrix
 from vadapt.sim.simulate import simulate
+from vadapt.strict_json import plain
 
 if TYPE_CHECKING:
     import control
@@ -429,27 +430,59 @@ def mode_sensitivity(loop: ClosedLoop, r_c, plant: LinearPlant, theta_xc: Array,
     return out
 
 
+#: Where ``||x - x_m||`` over a window is rounding, relative to the size of the signals compared:
+#: a thousand roundings (``1000 eps``, about 2.2e-13). The simulator computes ``x`` and ``x_m`` with
+#: the same arithmetic, so a loop that follows its model exactly (before a failure) shows
+#: ``||x - x_m||`` of about ``1 eps`` of ``||x_m||``; any error an RLAS could describe is far above.
+ROUNDING_LEVEL = 1e3 * float(np.finfo(float).eps)
+#: Why a skill or a mismatch is not given (JSON ``undefined.reason``, the verify table's footnote).
+AT_ROUNDING = ("x = x_m to rounding over the window (||x - x_m|| at most 1000 eps of the signals' size): "
+               "there is no error to predict, and the ratio would compare two rounding errors")  # fmt: skip
+
+
+def skill_text(value: float) -> str:
+    """A skill (or any ratio of :class:`WindowPrediction`) as printed: ``+0.97``, or ``n/a`` where it is
+    undefined (NaN: ``x = x_m`` to rounding, :data:`AT_ROUNDING`)."""
+    return f"{value:+.2f}" if np.isfinite(value) else "n/a"
+
+
 @dataclass(frozen=True)
 class WindowPrediction:
     """The RLAS started from a simulated adaptive state: samples of ``e_a = x - x_m`` over a window.
 
-    ``time`` are the trajectory's sample times (s) in the window, ``e_sim`` the simulated ``e``
-    and ``e_rlas`` the RLAS's (rows: times; state units).
+    ``time`` are the trajectory's sample times (s) in the window, ``e_sim`` the simulated ``e``,
+    ``e_rlas`` the RLAS's and ``x_m`` the reference model's state (rows: times; state units).
     """
 
     time: Array
     e_sim: Array
     e_rlas: Array
+    x_m: Array
+
+    @property
+    def rounding_level(self) -> Array:
+        """Per state, the rounding level of ``||x - x_m||`` over the window (state units):
+        :data:`ROUNDING_LEVEL` times ``max(||x||, ||x_m||)``, 2-norms over the window's samples."""
+        size = np.maximum(np.linalg.norm(self.x_m + self.e_sim, axis=0), np.linalg.norm(self.x_m, axis=0))
+        return ROUNDING_LEVEL * size
+
+    @property
+    def at_rounding(self) -> Array:
+        """Per state, whether ``||x - x_m||`` is at most :attr:`rounding_level` (``x = x_m`` to rounding,
+        for example before a failure): there the ratios below compare rounding errors and are undefined."""
+        return self.reference_error <= self.rounding_level
 
     @property
     def relative_mismatch(self) -> float:
-        """``||e_sim - e_rlas|| / ||e_sim||`` (2-norms over the window's samples; 0 if ``e_sim = 0``).
+        """``||e_sim - e_rlas|| / ||e_sim||`` (2-norms over the window's samples and states; NaN where
+        every state is :attr:`at_rounding`).
 
         ``||e_sim||`` is the error of the reference model alone as a predictor (``x = x_m``, so
         ``e = 0``): above 1 the RLAS predicts the state worse than ``x_m`` does (:attr:`skill`).
         """
-        denom = float(np.linalg.norm(self.e_sim))
-        return float(np.linalg.norm(self.e_sim - self.e_rlas)) / denom if denom > 0 else 0.0
+        if np.all(self.at_rounding):
+            return float("nan")
+        return float(np.linalg.norm(self.e_sim - self.e_rlas) / np.linalg.norm(self.e_sim))
 
     @property
     def rlas_error(self) -> Array:
@@ -463,15 +496,17 @@ class WindowPrediction:
 
     @property
     def skill(self) -> Array:
-        """Per state, ``1 - rlas_error / reference_error`` (dimensionless; NaN where ``e_sim = 0``).
+        """Per state, ``1 - rlas_error / reference_error`` (dimensionless; NaN where :attr:`at_rounding`).
 
         1: the RLAS predicts the state exactly; 0: no better than the reference model alone
         (``x = x_m``); negative: worse than it. What the RLAS adds to ``x_m`` is the adaptive error
-        dynamics (2.15) started from the simulated ``e_a`` and ``delta_a``.
+        dynamics (2.15) started from the simulated ``e_a`` and ``delta_a``. Where ``x = x_m`` to
+        rounding (``reference_error`` at most :attr:`rounding_level`, :data:`ROUNDING_LEVEL` of the
+        signals' size) the ratio is one of two rounding errors, about 1e14 in size: not a result.
         """
         ref = self.reference_error
         with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(ref > 0, 1.0 - self.rlas_error / ref, np.nan)
+            return np.where(self.at_rounding, np.nan, 1.0 - self.rlas_error / ref)
 
 
 def predict_window(
@@ -487,9 +522,11 @@ def predict_window(
     time = trajectory.time.values
     k0 = int(np.argmin(np.abs(time - t1)))
     k1 = int(np.searchsorted(time, time[k0] + window + 1e-9))
-    e_sim = (trajectory.x - trajectory.x_m).isel(scenario=scenario).values[k0:k1]
+    x_m = trajectory.x_m.isel(scenario=scenario).values[k0:k1]
+    e_sim = trajectory.x.isel(scenario=scenario).values[k0:k1] - x_m
     delta0 = (trajectory.theta.isel(scenario=scenario).values[k0] - theta_star) @ model.omega_mc
-    return WindowPrediction(time[k0:k1], e_sim, model.propagate(e_sim[0], delta0, time[k0:k1] - time[k0]))
+    e_rlas = model.propagate(e_sim[0], delta0, time[k0:k1] - time[k0])
+    return WindowPrediction(time[k0:k1], e_sim, e_rlas, x_m)
 
 
 @dataclass(frozen=True)
@@ -538,19 +575,22 @@ class VerificationResult:
     def as_dict(self) -> dict:
         """JSON-ready: ``theta_xc``, ``window_s`` and ``windows`` (``t1`` s, ``relative_mismatch``, and
         per state ``skill``, :attr:`WindowPrediction.skill`: 1 - the RLAS's error / the reference
-        model's, NaN written as null where the state's error is zero)."""
+        model's). Where a state's ``x = x_m`` to rounding its skill is null and the window carries
+        ``undefined``: the ``states`` concerned and the ``reason`` (:data:`AT_ROUNDING`); the
+        mismatch is null when every state is.
+        """
         names = [str(s) for s in self.trajectory.state.values]
 
-        def skill(w: WindowPrediction) -> dict[str, float | None]:
-            return {n: (float(v) if np.isfinite(v) else None) for n, v in zip(names, w.skill, strict=True)}
+        def window(t: float, w: WindowPrediction) -> dict:
+            out = {"t1": t, "relative_mismatch": plain(w.relative_mismatch),
+                   "skill": {n: plain(v) for n, v in zip(names, w.skill, strict=True)}}  # fmt: skip
+            if np.any(w.at_rounding):
+                out["undefined"] = {"states": [n for n, r in zip(names, w.at_rounding, strict=True) if r],
+                                    "reason": AT_ROUNDING}  # fmt: skip
+            return out
 
-        return {
-            "theta_xc": self.theta_xc.ravel().tolist(),
-            "window_s": self.window_s,
-            "windows": [{"t1": t, "relative_mismatch": m, "skill": skill(w)}
-                        for t, m, w in zip(self.t1.tolist(), self.relative_mismatch.tolist(), self.windows,
-                                           strict=True)],
-        }  # fmt: skip
+        return {"theta_xc": self.theta_xc.ravel().tolist(), "window_s": self.window_s,
+                "windows": [window(t, w) for t, w in zip(self.t1.tolist(), self.windows, strict=True)]}  # fmt: skip
 
     def plot(self, window: int = 0, ax=None) -> Figure:
         """Simulated and RLAS-predicted ``e = x - x_m`` over one window, each state in its units.
@@ -576,8 +616,9 @@ class VerificationResult:
             ax.plot(pred.time, pred.e_rlas[:, j], "--", color=line.get_color(), label=f"e_{name} RLAS")
         ax.set_xlabel(f"time {unit_label(ds.time)}")
         ax.set_ylabel("e = x - x_m (state units in the legend)")
-        ax.set_title(f"RLAS vs simulation from t1 = {pred.time[0]:g} s: mismatch {pred.relative_mismatch:.1%}",
-                     fontsize=9)  # fmt: skip
+        mismatch = pred.relative_mismatch
+        shown = f"{mismatch:.1%}" if np.isfinite(mismatch) else "n/a (x = x_m to rounding)"
+        ax.set_title(f"RLAS vs simulation from t1 = {pred.time[0]:g} s: mismatch {shown}", fontsize=9)
         ax.legend(fontsize=7)
         return fig
 

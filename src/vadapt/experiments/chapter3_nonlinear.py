@@ -29,7 +29,7 @@ import xarray as xr
 from vadapt.analysis.aircraft import longitudinal_modes, modes_json, short_period_modes
 from vadapt.analysis.flying_qualities import get_spec
 from vadapt.analysis.modes import Mode, modal_table
-from vadapt.analysis.rlas import estimate_theta_xc, predict_window, rlas, theta_xc_readout
+from vadapt.analysis.rlas import estimate_theta_xc, predict_window, rlas, skill_text, theta_xc_readout
 from vadapt.control.commands import Constant, Doublets, SquareWave
 from vadapt.control.law import adaptive_law
 from vadapt.errors import ModelError
@@ -465,7 +465,7 @@ def _skill_rows(design: FlightDesign, runs: dict, failure: ParameterChange, thet
     ax = ax[0, 0]
     for key, ds in runs.items():
         sk = window_skill(design, ds, failure, theta_xc, SKILL_T1)
-        cells = "; ".join(f"{t1:g} s: " + ", ".join(f"{v:+.2f}" for v in s) for t1, s in zip(SKILL_T1, sk,
+        cells = "; ".join(f"{t1:g} s: " + ", ".join(skill_text(v) for v in s) for t1, s in zip(SKILL_T1, sk,
                                                                                              strict=True))  # fmt: skip
         row(f"RLAS skill over the reference model alone, square wave, severe failure: {PLANTS[key]} "
             f"(per window start: {', '.join(names)})", "not printed (figs 3-14 to 3-17 compare by eye)", cells,

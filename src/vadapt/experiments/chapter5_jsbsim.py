@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from vadapt.analysis.rlas import predict_window, rlas, theta_xc_readout
+from vadapt.analysis.rlas import predict_window, rlas, skill_text, theta_xc_readout
 from vadapt.control.commands import Command, Doublets, Schedule
 from vadapt.errors import MatchingError
 from vadapt.experiments.chapter5 import ALLOC_CYCLE, ALLOC_T_FINAL, RECOVERY_LIMIT, allocation_command
@@ -206,7 +206,7 @@ def rlas_row(flown: Flown) -> SummaryRow:
     except MatchingError as exc:
         cells = f"no RLAS: {exc}"
     else:
-        cells = "; ".join(f"{where}: " + "; ".join(f"{t1:g} s: " + ", ".join(f"{v:+.2f}" for v in row)
+        cells = "; ".join(f"{where}: " + "; ".join(f"{t1:g} s: " + ", ".join(skill_text(v) for v in row)
                                                    for t1, row in zip(starts, sk, strict=True))
                           for where, sk in skill.items())  # fmt: skip
     return SummaryRow(SECTION, f"{flown.case.label}: RLAS skill over the reference model alone, adaptive allocation "
