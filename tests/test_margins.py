@@ -94,8 +94,15 @@ def test_transport_loop_is_the_rlas_without_its_zero_modes():
 def test_bad_input(severe):
     with pytest.raises(ModelError, match="theta_xc needs 2"):
         predicted_margins(severe.case, 0.1, [[1.0, 2.0, 3.0]])
-    with pytest.raises(ModelError, match="saturates input"):
-        predicted_margins(va.load_scenario(va.example("transport_failure1")).case, [0.0, 0.1, 0.0, 0.0])
+    # the transport (rank(B Lambda) = 5 < 10): the throttles' command on the asymptote is the simulated gains'
+    from vadapt.analysis.rlas import estimate_theta_xc
+
+    tp = va.load_scenario(va.example("transport_failure1"))
+    est = estimate_theta_xc(tp.case, [0.0, 0.1, 0.0, 0.0], dt=tp.dt)
+    assert est.saturated == ("t1", "t2", "t3", "t4")
+    with pytest.raises(ModelError, match="saturates input t1"):
+        predicted_margins(tp.case, [0.0, 0.1, 0.0, 0.0], est.theta_xc, theta_eq=est.theta_end)
+    assert "t1, t2, t3, t4, e1" in predicted_margins(tp.case, [0.0, 0.1, 0.0, 0.0]).saturation_note
     with pytest.raises(CampaignError, match=r"specs\.m\.required_s"):
         parse_specs({"m": {"kind": "margin", "required_s": -0.1}}, [])
     with pytest.raises(CampaignError, match=r"specs\.m\.required_s"):
@@ -225,3 +232,74 @@ def test_simulated_local_margin_about_the_sigma_leak_equilibrium(tmp_path):
     tau = predicted_margins(sc.case, 0.1).adaptive.delay_margin_s
     loc = local_delay_margin(sc.case, 0.1, dt=sc.dt, tau_guess=tau)
     assert loc.margin_s == pytest.approx(tau, rel=0.02)
+
+
+def _redundant_case(Gamma_u, Lambda, u_max):
+    """x' = -x + [1, 1] Lambda u (two actuators on one state), x_m' = -2 x_m + 2 r, no nominal loop,
+    rectangular limits +/- u_max, the failure ``Lambda`` from t = 0: rank(B Lambda) = 1 < m = 2."""
+    from vadapt.control.saturation import saturation
+
+    plant = va.linear_plant([[-1.0]], [[1.0, 1.0]])
+    ref = va.ReferenceModel([[-2.0]], [[2.0]])
+    gains = va.adaptive_gains(B_s=plant.B, n_commands=1, Q=1.0, Gamma=[10.0, 10.0, 10.0], Gamma_u=Gamma_u)
+    sat = saturation("rectangular", 2, u_min=-np.asarray(u_max), u_max=u_max)
+    return va.FailureCase(va.closed_loop(plant, va.adaptive_law(ref, gains, None, sat)),
+                          [va.ParameterChange(0.0, Lambda=Lambda)])  # fmt: skip
+
+
+def test_saturation_check_with_a_dead_actuator_follows_the_simulation():
+    """Actuator 2 dead (Lambda = [1, 0]) and Gamma_u = diag(1, 3): Theta* (minimum norm) gives u2 no
+    command, but the law moves row 2 by 3 times row 1 (both see s = P e), so from Theta(0) = 0 on the
+    asymptote u2 = 3 u1 = 3 r (u1 = r: x_mc = r, x' = -x + u1 = 0). At r = 0.5 the simulation clips u2
+    (1.5 > 1) where Theta* alone said inside: the check says so once given the simulated gains, and
+    without them says that u2 was not checked; at r = 0.3 (u2 = 0.9) it passes with u = [0.3, 0.9]."""
+    from vadapt.analysis.margins import free_inputs
+    from vadapt.analysis.rlas import estimate_theta_xc
+
+    case = _redundant_case([1.0, 3.0], [1.0, 0.0], [1.0, 1.0])
+    assert free_inputs(case) == (1,)
+    np.testing.assert_allclose(operating_input(case, np.array([0.5])), [0.5, 0.0], atol=1e-12)  # Theta*'s
+    est = estimate_theta_xc(case, 0.5, dt=0.01)
+    assert est.converged and est.saturated == ("u2",)  # the simulation clips u2
+    np.testing.assert_allclose(est.theta_end[1], 3.0 * est.theta_end[0], rtol=1e-9)
+    np.testing.assert_allclose(operating_input(case, np.array([0.5]), est.theta_end), [0.5, 1.5], rtol=1e-6)
+    with pytest.raises(ModelError, match=r"saturates input u2 \(u = 1.5, limits \[-1, 1\]\)"):
+        predicted_margins(case, 0.5, est.theta_xc, theta_eq=est.theta_end)
+    blind = predicted_margins(case, 0.5, est.theta_xc)
+    assert (
+        "rank(B Lambda) = 1 < m = 2" in blind.saturation_note
+        and "of u2 is set by the transient" in blind.saturation_note
+    )
+    assert blind.as_dict()["saturation_check"] == blind.saturation_note
+    est = estimate_theta_xc(case, 0.3, dt=0.01)
+    assert est.saturated == ()
+    mg = predicted_margins(case, 0.3, est.theta_xc, theta_eq=est.theta_end)
+    np.testing.assert_allclose(mg.operating_input, [0.3, 0.9], rtol=1e-6)
+    assert mg.saturation_note == "" and mg.adaptive.stable
+    # the local simulated margin starts on that asymptote: held there without a perturbation
+    from vadapt.sim.closed_loop import ClosedLoop
+
+    y0 = equilibrium_state(case, 0.3, est.theta_xc, est.theta_end)
+    loop = ClosedLoop(case.final_plant, case.loop.law)
+    ds = va.simulate(loop, va.Constant(0.3), t_final=2.0, dt=0.01, y0=y0)
+    np.testing.assert_allclose(ds.u_c[0].values, np.tile([0.3, 0.9], (ds.time.size, 1)), rtol=1e-6)
+    assert np.abs(ds.x[0].values - 0.3).max() < 1e-12
+
+
+def test_saturation_check_of_redundant_actuators_follows_the_simulation():
+    """Both actuators healthy (rank 1 < 2: the same column), Gamma_u = diag(1, 1e-3): Theta*'s
+    minimum-norm split is u = [r/2, r/2], which at r = 0.8 puts u2 = 0.4 beyond its 0.3 limit, while the
+    law moves row 2 by 1e-3 times row 1, so the asymptote has u2 = 1e-3 u1 and u1 + u2 = r:
+    u = [r, 1e-3 r] / 1.001, inside. The simulated gains give that; Theta* alone checks neither."""
+    from vadapt.analysis.margins import free_inputs
+    from vadapt.analysis.rlas import estimate_theta_xc
+
+    case = _redundant_case([1.0, 1e-3], [1.0, 1.0], [1.0, 0.3])
+    assert free_inputs(case) == (0, 1)
+    np.testing.assert_allclose(operating_input(case, np.array([0.8])), [0.4, 0.4], rtol=1e-12)
+    est = estimate_theta_xc(case, 0.8, dt=0.01)
+    assert est.converged and est.saturated == ()
+    mg = predicted_margins(case, 0.8, est.theta_xc, theta_eq=est.theta_end)
+    np.testing.assert_allclose(mg.operating_input, np.array([0.8, 0.8e-3]) / 1.001, rtol=1e-6)
+    assert mg.saturation_note == ""
+    assert "of u1, u2 is set by the transient" in predicted_margins(case, 0.8, est.theta_xc).saturation_note

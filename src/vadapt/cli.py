@@ -397,7 +397,8 @@ def margins(
         dc, th, info = _operating_point(sc, theta_xc, delta_c)
         if "theta_xc_unusable" in info:
             raise VerdictError(f"{sc.name}: {info['theta_xc_unusable']}; give rlas.theta_xc or --theta-xc for margins")
-        pred = predicted_margins(sc.case, dc, th)
+        th_end = info.get("theta_end")  # the fig 2-1 run's converged gains: the asymptote's commands
+        pred = predicted_margins(sc.case, dc, th, theta_eq=None if th_end is None else np.array(th_end))
         res = {"scenario": sc.name, **pred.as_dict(), "theta_xc_source": info["theta_xc_source"], "model": sc.model}
         if sc.batched and simulated:
             res["simulated"] = simulated_margins(sc, dc, th, pred)
@@ -412,6 +413,8 @@ def margins(
     console.print(f"[bold]{res['scenario']}[/bold]: loop broken at the plant input, linearised at delta_c = "
                   f"{res['delta_c']} (command units), theta_xc = {np.round(res['theta_xc'], 4).tolist()} "
                   f"(gain units, {res['theta_xc_source']}), gamma = {res['gamma']:.4g} (-)")  # fmt: skip
+    if pred.saturation_note:
+        console.print(f"[yellow]warning: {escape(pred.saturation_note)}[/yellow]")
     table = Table(title="Predicted margins (loop at a time for several inputs)")
     for col in ("quantity", "adaptive loop", "nominal loop alone"):
         table.add_column(col)

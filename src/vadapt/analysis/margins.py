@@ -42,6 +42,17 @@ identity, so ``Delta_u = 0`` to first order, ``e_Delta`` stays 0 and ``lambda_ha
 Gamma_lambda diag(Delta_u) s`` is of second order: the linearised TSH loop is the loop above.
 An operating point on a limit has no linearisation of this kind (it is refused).
 
+Which actuator commands the asymptote has: ``e = 0`` and ``x' = 0`` need only ``B Lambda Theta~
+omega_mc = 0`` (``Theta~ = Theta - Theta*``), so ``u_eq = u* + nu`` with ``u* = K_x x_mc + K_r r_c +
+Theta* omega_mc`` and ``nu`` in the null space of ``B Lambda``. With ``rank(B Lambda) = m`` (every
+input reaches the plant independently) ``nu = 0`` and ``Theta*`` alone fixes ``u_eq``. Otherwise
+(redundant actuators, a locked or dead one) the ideal gains are not unique, ``nu`` is whatever the
+adaptive law integrated along the transient, and the saturation check needs the gains the loop
+converged to (``theta_eq``, for example the end of a simulation of the constant command:
+:func:`free_inputs` names the inputs concerned). Without them only the other inputs are checked,
+and the result says which were not (``saturation_note``). The linearised loop itself is the same
+on every point of that family: ``B Lambda nu = 0``.
+
 The time-delay margin: with an input delay ``tau`` the characteristic equation is
 ``det(I + L(s) e^{-s tau}) = 0``; at a gain crossover ``w_c`` of a SISO loop with phase margin
 ``PM`` a pair reaches the imaginary axis at ``s = +/- j w_c`` when ``w_c tau = PM`` (mod 2 pi),
@@ -55,6 +66,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import null_space
 
 from vadapt.control.commands import Constant
 from vadapt.errors import ModelError
@@ -163,6 +175,9 @@ class Margins:
 
     ``r_c`` (command units), ``theta_xc`` (m x n, gain units) and ``gamma`` (-) say where the loop
     was linearised; ``loop`` and ``nominal_loop`` are the python-control loop transfers ``L``.
+    ``operating_input`` is the actuator command on that asymptote (input units) whose limits were
+    checked, ``theta_eq`` the converged gains it came from (``None``: ``Theta*``), and
+    ``saturation_note`` says which inputs could not be checked and why (``""``: all were).
     """
 
     adaptive: LoopMargins
@@ -172,38 +187,100 @@ class Margins:
     gamma: float
     loop: object = field(repr=False)
     nominal_loop: object = field(repr=False)
+    operating_input: Array = field(default_factory=lambda: np.zeros(0))
+    theta_eq: Array | None = None
+    saturation_note: str = ""
 
     def as_dict(self) -> dict:
         """JSON-ready: the adaptive loop's margins at the top level, ``nominal`` beside them."""
         out = self.adaptive.as_dict()
         out["nominal"] = self.nominal.as_dict()
+        extra = {
+            "operating_input": self.operating_input.tolist(),
+            "saturation_check": self.saturation_note or "every input's limits checked at the operating input",
+        }
         return {"delta_c": self.r_c.tolist(), "theta_xc": self.theta_xc.ravel().tolist(), "gamma": self.gamma,
-                **out}  # fmt: skip
+                **out, **extra}  # fmt: skip
 
 
-def operating_input(case: FailureCase, r_c: Array) -> Array:
-    """The actuator command on the asymptote, ``u_eq = K_x x_mc + K_r r_c + Theta* omega_mc`` (input units)."""
+#: A row of the orthonormal null-space basis of ``B Lambda`` longer than this makes its input free.
+NULL_TOL = 1e-9
+
+
+def free_inputs(case: FailureCase) -> tuple[int, ...]:
+    """The inputs whose command on the asymptote the matching conditions do not fix (0-based).
+
+    ``u_eq = u* + nu`` with ``nu`` in the null space of the final plant's ``B Lambda`` (module
+    docstring): input ``i`` is free where that null space has a component along it (a row of its
+    orthonormal basis longer than :data:`NULL_TOL`). None is with ``rank(B Lambda) = m``.
+    """
+    p = case.final_plant
+    basis = null_space(p.B * p.Lambda)
+    return tuple(int(i) for i in np.flatnonzero(np.linalg.norm(basis, axis=1) > NULL_TOL))
+
+
+def operating_input(case: FailureCase, r_c: Array, theta_eq: Array | None = None) -> Array:
+    """The actuator command on the asymptote of the constant command ``r_c`` (input units).
+
+    Without ``theta_eq``, ``u* = K_x x_mc + K_r r_c + Theta* omega_mc``: the asymptote's command when
+    ``rank(B Lambda) = m``, and the minimum-norm one otherwise. With ``theta_eq`` (m x p, the gains
+    the loop converged to, e.g. at the end of a simulation of ``r_c``), ``u* + nu`` with ``nu`` the
+    projection of ``K_x x_mc + K_r r_c + theta_eq omega_mc - u*`` on the null space of ``B Lambda``
+    (the part of an unsettled run that still reaches the plant dropped; module docstring).
+    """
     law = case.loop.law
     n = law.n
     w = case.omega_mc(r_c)
-    return law.nominal.K_x @ w[:n] + law.nominal.K_r @ np.atleast_1d(r_c) + case.theta_star @ w
+    fixed = law.nominal.K_x @ w[:n] + law.nominal.K_r @ np.atleast_1d(r_c)
+    u_star = fixed + case.theta_star @ w
+    if theta_eq is None:
+        return u_star
+    p = case.final_plant
+    basis = null_space(p.B * p.Lambda)
+    th = np.asarray(theta_eq, dtype=float).reshape(law.m, law.p)
+    return u_star + basis @ (basis.T @ (fixed + th @ w - u_star))
 
 
-def _check_unsaturated(case: FailureCase, r_c: Array) -> None:
-    sat = case.loop.law.saturation
+def _check_unsaturated(case: FailureCase, r_c: Array, theta_eq: Array | None = None) -> tuple[Array, str]:
+    """The operating input (:func:`operating_input`) after checking it inside the limits (a one-line
+    :class:`ModelError` when not), and a note naming the inputs that could not be checked (free
+    inputs without ``theta_eq``; ``""`` when every one was)."""
+    law = case.loop.law
+    sat = law.saturation
     if sat.rate_limited:
         raise ModelError("margins are predicted for magnitude limits only; the scenario's actuators are rate "
                          "limited (their relay has no linearisation): remove saturation.rate_max")  # fmt: skip
-    u = operating_input(case, r_c)
     names = case.loop.plant.input_names
+    if law.gains.modification.kind == "sigma":  # the leak fixes the asymptote, free inputs included
+        from vadapt.analysis.rlas import leakage_las
+
+        las = leakage_las(case, r_c)
+        w = np.r_[las.x_eq, np.atleast_1d(r_c), 1.0]
+        u, free = law.nominal.K_x @ las.x_eq + law.nominal.K_r @ np.atleast_1d(r_c) + las.theta_eq @ w, ()
+    else:
+        u = operating_input(case, r_c, theta_eq)
+        free = free_inputs(case) if theta_eq is None else ()
+    note = ""
+    if free:
+        p = case.final_plant
+        rank = int(np.linalg.matrix_rank(p.B * p.Lambda))
+        note = (f"rank(B Lambda) = {rank} < m = {law.m}: the ideal gains are not unique, so the asymptote's command "
+                f"of {', '.join(names[i] for i in free)} is set by the transient, not by Theta*, and their limits "
+                "were not checked; give the converged gains (theta_eq), e.g. from a simulation of the constant "
+                "command (vadapt margins without theta_xc reads them from the fig 2-1 run)")  # fmt: skip
     if sat.kind == "rectangular":
-        for i in np.flatnonzero((u <= sat.u_min) | (u >= sat.u_max)):
+        checked = np.setdiff1d(np.arange(law.m), free)
+        for i in checked[(u[checked] <= sat.u_min[checked]) | (u[checked] >= sat.u_max[checked])]:
             raise ModelError(f"the operating point at delta_c = {r_c.tolist()} saturates input {names[i]} "
                              f"(u = {u[i]:.4g}, limits [{sat.u_min[i]:.4g}, {sat.u_max[i]:.4g}]): choose a "
                              "smaller command; margins are linear and need the limits inactive")  # fmt: skip
-    elif sat.kind == "elliptical" and float(np.sum((u / sat.u_max) ** 2)) >= 1.0:
-        raise ModelError(f"the operating point at delta_c = {r_c.tolist()} lies on the elliptical limit: choose a "
-                         "smaller command; margins are linear and need the limits inactive")  # fmt: skip
+    elif sat.kind == "elliptical":
+        if free:  # one limit couples every input: none can be checked without the free ones
+            note = note.replace("their limits were not checked", "the elliptical limit was not checked")
+        elif float(np.sum((u / sat.u_max) ** 2)) >= 1.0:
+            raise ModelError(f"the operating point at delta_c = {r_c.tolist()} lies on the elliptical limit: choose "
+                             "a smaller command; margins are linear and need the limits inactive")  # fmt: skip
+    return u, note
 
 
 def _check_modification(case: FailureCase, r_c: Array, theta_xc: Array) -> None:
@@ -390,7 +467,8 @@ def uniform_delay_margin(L, omega: Array) -> float:
     return best
 
 
-def predicted_margins(case: FailureCase, r_c: float | Sequence[float], theta_xc: Array | None = None) -> Margins:
+def predicted_margins(case: FailureCase, r_c: float | Sequence[float], theta_xc: Array | None = None, *,
+                      theta_eq: Array | None = None) -> Margins:  # fmt: skip
     """Predicted stability margins of the adaptive loop at the plant input, and of the nominal loop alone.
 
     The loop is linearised about the RLAS operating point of the constant command ``r_c``
@@ -406,6 +484,10 @@ def predicted_margins(case: FailureCase, r_c: float | Sequence[float], theta_xc:
     theta_xc : array_like, optional
         The limit of the state-feedback gain error (m x n, gain units; default 0), for example
         :func:`~vadapt.analysis.rlas.estimate_theta_xc`'s.
+    theta_eq : array_like, optional
+        The gains the loop converged to (m x p, gain units), for example at the end of the fig 2-1
+        run: the saturation check's operating input when ``rank(B Lambda) < m`` (module docstring).
+        Without them the limits of the :func:`free_inputs` are not checked (``saturation_note``).
 
     Returns
     -------
@@ -440,7 +522,7 @@ def predicted_margins(case: FailureCase, r_c: float | Sequence[float], theta_xc:
         raise ModelError(f"theta_xc needs {law.m * law.n} finite values (m x n = {law.m} x {law.n}), "
                          f"got {th.size}")  # fmt: skip
     th = th.reshape(law.m, law.n)
-    _check_unsaturated(case, r)
+    u_eq, note = _check_unsaturated(case, r, theta_eq)
     _check_modification(case, r, th)
     if law.gains.modification.kind == "sigma":  # the leak fixes the asymptote: theta_c is its gain error
         from vadapt.analysis.rlas import leakage_las
@@ -450,7 +532,9 @@ def predicted_margins(case: FailureCase, r_c: float | Sequence[float], theta_xc:
     L_nom = loop_transfer(case, r, adaptive=False)
     w = case.omega_mc(r)
     gamma = float(w @ law.gains.Gamma_omega @ w)
-    return Margins(loop_margins(L, "adaptive"), loop_margins(L_nom, "nominal"), r, th, gamma, L, L_nom)
+    th_eq = None if theta_eq is None else np.asarray(theta_eq, dtype=float).reshape(law.m, law.p)
+    return Margins(loop_margins(L, "adaptive"), loop_margins(L_nom, "nominal"), r, th, gamma, L, L_nom, u_eq, th_eq,
+                   note)  # fmt: skip
 
 
 # --- simulated time-delay margins: the delay line of the simulator, bisected in batches ---
@@ -532,12 +616,14 @@ def _bisect(passes, dt: float, hi_steps: int, max_steps: int, test: str) -> Simu
     return SimulatedDelayMargin(float(lo * dt), dt, float(hi_steps * dt), runs, test)
 
 
-def equilibrium_state(case: FailureCase, r_c: float | Sequence[float], theta_xc: Array | None = None) -> Array:
+def equilibrium_state(case: FailureCase, r_c: float | Sequence[float], theta_xc: Array | None = None,
+                      theta_eq: Array | None = None) -> Array:  # fmt: skip
     """The closed-loop state on the undelayed asymptote of the constant command ``r_c``: ``x = x_m = x_mc``,
-    ``e_Delta = 0``, ``Theta = Theta* + Theta_c`` with ``Theta_c = [theta_xc, 0, -theta_xc x_mc]``
-    (so ``Theta_c omega_mc = 0``), ``lambda_hat`` at its initial value (module docstring). With
+    ``e_Delta = 0``, ``Theta = Theta* + Theta_c`` with ``Theta_c = [theta_xc, 0, -theta_xc x_mc + nu]``
+    (so ``Theta_c omega_mc = nu``: 0 without ``theta_eq``, else the null-space part of its operating
+    input, :func:`operating_input`), ``lambda_hat`` at its initial value (module docstring). With
     sigma-modification the leak's own equilibrium (:func:`~vadapt.analysis.rlas.leakage_las`:
-    ``x = x_eq``, ``Theta = Theta_eq``; ``theta_xc`` unused)."""
+    ``x = x_eq``, ``Theta = Theta_eq``; ``theta_xc`` and ``theta_eq`` unused)."""
     loop = case.loop
     law, lay = loop.law, loop.layout
     n, m = law.n, law.m
@@ -556,6 +642,8 @@ def equilibrium_state(case: FailureCase, r_c: float | Sequence[float], theta_xc:
     theta_c = np.zeros((m, law.p))
     theta_c[:, :n] = th
     theta_c[:, -1] = -th @ w[:n]
+    if theta_eq is not None:
+        theta_c[:, -1] += operating_input(case, r, theta_eq) - operating_input(case, r)
     y[lay.x] = w[:n]
     y[lay.theta] = (case.theta_star + theta_c).ravel()
     return y
@@ -563,7 +651,8 @@ def equilibrium_state(case: FailureCase, r_c: float | Sequence[float], theta_xc:
 
 def local_delay_margin(case: FailureCase, r_c: float | Sequence[float], theta_xc: Array | None = None, *,
                        dt: float, tau_guess: float | None = None, horizon: float = 60.0,
-                       perturbation: float = 1e-4, resolution: float = 0.005) -> SimulatedDelayMargin:  # fmt: skip
+                       perturbation: float = 1e-4, resolution: float = 0.005,
+                       theta_eq: Array | None = None) -> SimulatedDelayMargin:  # fmt: skip
     """The simulated time-delay margin about the asymptote: does the linearisation hold?
 
     Each run starts on the undelayed asymptote (:func:`equilibrium_state`, plant state ``x_eq``,
@@ -576,7 +665,8 @@ def local_delay_margin(case: FailureCase, r_c: float | Sequence[float], theta_xc
 
     Parameters
     ----------
-    case, r_c, theta_xc : as :func:`predicted_margins` (the same operating point).
+    case, r_c, theta_xc, theta_eq : as :func:`predicted_margins` (the same operating point; with
+        ``theta_eq`` the free inputs' commands are its asymptote's, :func:`equilibrium_state`).
     dt : float
         The scenario's step (s); the search step is :func:`margin_step` of it and ``tau_guess``.
     tau_guess : float, optional
@@ -584,12 +674,12 @@ def local_delay_margin(case: FailureCase, r_c: float | Sequence[float], theta_xc
         it, :func:`margin_step`) and the first round's reach (2x).
     """
     r = np.atleast_1d(np.asarray(r_c, dtype=float))
-    _check_unsaturated(case, r)
+    _check_unsaturated(case, r, theta_eq)
     th = None if theta_xc is None else np.asarray(theta_xc, dtype=float).reshape(case.loop.law.m, -1)
     _check_modification(case, r, np.zeros((case.loop.law.m, case.loop.law.n)) if th is None else th)
     loop = ClosedLoop(case.final_plant, case.loop.law)  # every failure in force from t = 0
     law, lay = loop.law, loop.layout
-    y0 = equilibrium_state(case, r, theta_xc)
+    y0 = equilibrium_state(case, r, theta_xc, theta_eq)
     x_eq = y0[lay.x].copy()
     omega = np.r_[x_eq, r, 1.0]
     u_eq = law.nominal.K_x @ x_eq + law.nominal.K_r @ r + y0[lay.theta].reshape(law.m, law.p) @ omega
@@ -661,7 +751,7 @@ def simulated_margins(sc, r_c: float | Sequence[float], theta_xc: Array | None, 
     relative gap of the local margin to the predicted one for the same delay at every input
     (``local_vs_predicted``, -; ``delay_margin_all_inputs_s``)."""
     tau = predicted.adaptive.delay_margin_all_inputs_s if predicted.adaptive.stable else None
-    loc = local_delay_margin(sc.case, r_c, theta_xc, dt=sc.dt, tau_guess=tau)
+    loc = local_delay_margin(sc.case, r_c, theta_xc, dt=sc.dt, tau_guess=tau, theta_eq=predicted.theta_eq)
     rest = from_rest_delay_margin(sc, tau_guess=tau)
 
     def num(v: float) -> float | None:

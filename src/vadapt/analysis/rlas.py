@@ -236,7 +236,9 @@ class ThetaXcEstimate:
     ``reason`` says, when ``converged`` is false, in one sentence with units what did not converge,
     over which runs, and what to change. ``saturated`` names the inputs clipped at the end of the
     last run: at such an operating point the RLAS (2.15), which assumes inactive limits, does not
-    describe the loop.
+    describe the loop. ``theta_end`` are the adaptive gains at the end of the last run (m x p, gain
+    units): where ``rank(B Lambda) < m`` they, not ``Theta*``, fix the asymptote's actuator commands
+    (:func:`vadapt.analysis.margins.operating_input`).
     """
 
     theta_xc: Array
@@ -245,6 +247,7 @@ class ThetaXcEstimate:
     sensitivity: list[dict] = field(default_factory=list)
     reason: str = ""
     saturated: tuple[str, ...] = ()
+    theta_end: Array | None = None
 
 
 SETTLING_TIME_CONSTANTS = 5.0
@@ -346,6 +349,7 @@ def estimate_theta_xc(
              "saturated_inputs": list(est.saturated)}
         )  # fmt: skip
         est.theta_xc = current
+        est.theta_end = ds.theta.isel(scenario=0, time=-1).values
         scale = max(1e-6 / rtol, float(np.abs(current).max()))
         if k > 0 and change <= rtol * scale:
             est.converged = True
@@ -391,7 +395,8 @@ def choose_theta_xc(
     iterated, ``iterations``, ``converged``, ``diverged`` (a simulation of the iteration diverged),
     ``runs`` (each run's horizon ``t_final_s``, the estimate's ``change``, the RLAS's
     ``slowest_tau_s`` and the ``saturated_inputs`` at its end), ``saturated_inputs`` (of the last
-    run), ``sensitivity`` and, when not converged, the ``reason`` (:class:`ThetaXcEstimate`).
+    run), ``theta_end`` (its gains at the end, m x p flattened, gain units), ``sensitivity`` and,
+    when not converged, the ``reason`` (:class:`ThetaXcEstimate`).
     """
     law = case.loop.law
     if given is not None:
@@ -401,6 +406,7 @@ def choose_theta_xc(
     runs = [{k: h.get(k) for k in ("t_final_s", "change", "slowest_tau_s", "saturated_inputs")} for h in est.history]
     info = {"theta_xc_source": "iterated (fig 2-1)", "iterations": len(est.history), "converged": est.converged,
             "diverged": diverged, "runs": runs, "saturated_inputs": list(est.saturated),
+            "theta_end": None if est.theta_end is None else est.theta_end.ravel().tolist(),
             "sensitivity": est.sensitivity}  # fmt: skip
     return est.theta_xc, info | ({"reason": est.reason} if est.reason else {})
 

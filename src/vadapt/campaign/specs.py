@@ -514,14 +514,16 @@ class DelayMargin(Spec):
             if info.get("converged") is False:  # a margin about an unconverged theta_xc proves nothing
                 return Evaluation(math.nan, "no predicted margin: the theta_xc estimate (fig 2-1) did not converge"
                                   + (" (the simulation diverged)" if info["diverged"] else ""))  # fmt: skip
-            mg = predicted_margins(sc.case, dc, theta).adaptive
+            th_end = info.get("theta_end")  # the fig 2-1 run's gains: the asymptote's commands (rank B Lambda < m)
+            pred = predicted_margins(sc.case, dc, theta, theta_eq=None if th_end is None else np.array(th_end))
         except VadaptError as exc:
             return Evaluation(math.nan, f"no predicted margin: {exc}")
+        mg, note = pred.adaptive, (f"; {pred.saturation_note}" if pred.saturation_note else "")
         if not mg.stable:
-            return Evaluation(-self.required_s, "undelayed loop unstable (margin 0 s)")
+            return Evaluation(-self.required_s, "undelayed loop unstable (margin 0 s)" + note)
         return Evaluation(float(mg.delay_margin_s) - self.required_s,
                           f"delay margin {mg.delay_margin_s:.4g} s at {mg.crossover_rad_s:.4g} rad/s, "
-                          f"phase margin {mg.phase_margin_deg:.4g} deg")  # fmt: skip
+                          f"phase margin {mg.phase_margin_deg:.4g} deg" + note)  # fmt: skip
 
     def describe(self) -> str:
         """One line."""
