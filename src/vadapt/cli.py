@@ -259,7 +259,7 @@ def _rlas_result(
                 | ({"reason": verdict["reason"]} if "reason" in verdict else {}),
         "units": {"delta_c": _shown(per_element_unit(ref.command_names, ref.command_units)), "gamma": "dimensionless",
                   "theta_xc": theta_units, "eigenvalues": "1/s", "zeta": "dimensionless", "omega_n": "rad/s",
-                  "tau": "s"},
+                  "tau": "s", "theta_end": "gains of Theta = [Theta_x, Theta_r, k_f] (m x p, row by row)"},
         **info,
     }  # fmt: skip
 

@@ -264,9 +264,10 @@ def _check_unsaturated(case: FailureCase, r_c: Array, theta_eq: Array | None = N
     if free:
         p = case.final_plant
         rank = int(np.linalg.matrix_rank(p.B * p.Lambda))
+        unchecked = "the elliptical limit was" if sat.kind == "elliptical" else "their limits were"  # it couples all
         note = (f"rank(B Lambda) = {rank} < m = {law.m}: the ideal gains are not unique, so the asymptote's command "
-                f"of {', '.join(names[i] for i in free)} is set by the transient, not by Theta*, and their limits "
-                "were not checked; give the converged gains (theta_eq), e.g. from a simulation of the constant "
+                f"of {', '.join(names[i] for i in free)} is set by the transient, not by Theta*, and {unchecked} "
+                "not checked; give the converged gains (theta_eq), e.g. from a simulation of the constant "
                 "command (vadapt margins without theta_xc reads them from the fig 2-1 run)")  # fmt: skip
     if sat.kind == "rectangular":
         checked = np.setdiff1d(np.arange(law.m), free)
@@ -274,12 +275,9 @@ def _check_unsaturated(case: FailureCase, r_c: Array, theta_eq: Array | None = N
             raise ModelError(f"the operating point at delta_c = {r_c.tolist()} saturates input {names[i]} "
                              f"(u = {u[i]:.4g}, limits [{sat.u_min[i]:.4g}, {sat.u_max[i]:.4g}]): choose a "
                              "smaller command; margins are linear and need the limits inactive")  # fmt: skip
-    elif sat.kind == "elliptical":
-        if free:  # one limit couples every input: none can be checked without the free ones
-            note = note.replace("their limits were not checked", "the elliptical limit was not checked")
-        elif float(np.sum((u / sat.u_max) ** 2)) >= 1.0:
-            raise ModelError(f"the operating point at delta_c = {r_c.tolist()} lies on the elliptical limit: choose "
-                             "a smaller command; margins are linear and need the limits inactive")  # fmt: skip
+    elif sat.kind == "elliptical" and not free and float(np.sum((u / sat.u_max) ** 2)) >= 1.0:
+        raise ModelError(f"the operating point at delta_c = {r_c.tolist()} lies on the elliptical limit: choose a "
+                         "smaller command; margins are linear and need the limits inactive")  # fmt: skip
     return u, note
 
 
