@@ -286,3 +286,11 @@ def test_window_with_one_state_at_rounding_keeps_the_other():
     assert w.at_rounding.tolist() == [True, False]
     assert np.isnan(w.skill[0]) and w.skill[1] == pytest.approx(1.0 - 2.5 / 5.0, rel=1e-15)
     assert w.relative_mismatch == pytest.approx(np.sqrt(0.25 + 0.25 + 2.5**2) / np.hypot(5.0, 1e-17), rel=1e-12)
+
+
+def test_figure_caveat_of_a_window_at_rounding():
+    """A zoom's caveat names a window where x = x_m to rounding instead of printing 'nan%'."""
+    from vadapt.experiments.chapter3 import rlas_caveat
+
+    assert rlas_caveat(float("nan")) == "x = x_m to rounding here: no error for the RLAS to predict"
+    assert rlas_caveat(0.2) == "" and "60%" in rlas_caveat(0.6)

@@ -80,7 +80,10 @@ def response_figure(t: np.ndarray, adaptive: np.ndarray, reference: np.ndarray, 
 def rlas_caveat(mismatch: float, limit: float = 0.5) -> str:
     """What a figure of the RLAS over a window says when the RLAS does not describe that window:
     Theorem 2.2 is asymptotic, so right after a command change or a failure the gains are still
-    far from their limit (``mismatch``: ``||e_sim - e_rlas|| / ||e_sim||``, above ``limit``)."""
+    far from their limit (``mismatch``: ``||e_sim - e_rlas|| / ||e_sim||``, above ``limit``; NaN where
+    ``x = x_m`` to rounding, :data:`~vadapt.analysis.rlas.AT_ROUNDING`)."""
+    if not np.isfinite(mismatch):
+        return "x = x_m to rounding here: no error for the RLAS to predict"
     if mismatch <= limit:
         return ""
     return f"the RLAS does not yet hold here (mismatch {mismatch:.0%} of ||e||; Theorem 2.2 is asymptotic)"
