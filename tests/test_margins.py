@@ -303,3 +303,24 @@ def test_saturation_check_of_redundant_actuators_follows_the_simulation():
     np.testing.assert_allclose(mg.operating_input, np.array([0.8, 0.8e-3]) / 1.001, rtol=1e-6)
     assert mg.saturation_note == ""
     assert "of u1, u2 is set by the transient" in predicted_margins(case, 0.8, est.theta_xc).saturation_note
+
+
+def test_elliptical_limit_with_a_free_input():
+    """The elliptical limit couples every input, so with input 2 free and no converged gains it is not
+    checked at all (the note says so); with the gains of the closed form above (row 2 = 3 x row 1,
+    row 1 = Theta*_1 = [-1, 2, 0]) the command [0.5, 1.5] lies outside the unit ellipse and is refused."""
+    from vadapt.control.saturation import saturation
+
+    plant = va.linear_plant([[-1.0]], [[1.0, 1.0]])
+    gains = va.adaptive_gains(B_s=plant.B, n_commands=1, Q=1.0, Gamma=[10.0, 10.0, 10.0], Gamma_u=[1.0, 3.0])
+    law = va.adaptive_law(va.ReferenceModel([[-2.0]], [[2.0]]), gains, None,
+                          saturation("elliptical", 2, u_max=[1.0, 1.0]))  # fmt: skip
+    case = va.FailureCase(va.closed_loop(plant, law), [va.ParameterChange(0.0, Lambda=[1.0, 0.0])])
+    np.testing.assert_allclose(case.theta_star, [[-1.0, 2.0, 0.0], [0.0, 0.0, 0.0]], atol=1e-12)
+    note = predicted_margins(case, 0.5).saturation_note
+    assert "of u2 is set by the transient" in note and "the elliptical limit was not checked" in note
+    theta_eq = np.array([[-1.0, 2.0, 0.0], [-3.0, 6.0, 0.0]])
+    np.testing.assert_allclose(operating_input(case, np.array([0.5]), theta_eq), [0.5, 1.5], rtol=1e-12)
+    with pytest.raises(ModelError, match="lies on the elliptical limit"):
+        predicted_margins(case, 0.5, theta_eq=theta_eq)
+    assert predicted_margins(case, 0.2, theta_eq=theta_eq).saturation_note == ""  # [0.2, 0.6]: inside

@@ -294,6 +294,12 @@ def test_sigma_asymptote_and_its_las():
     ds = simulate(loop, Constant(0.1), sc.failures, t_final=600.0, dt=0.005, save="full", save_every=1000)
     np.testing.assert_allclose(ds.x[0, -1].values, las.x_eq, atol=1e-9)
     np.testing.assert_allclose(ds.theta[0, -1].values, las.theta_eq, atol=1e-9)
+    # the margins' saturation check reads the actuator command there, not Theta*'s (x_mc, Theta*)
+    from vadapt.analysis.margins import operating_input
+
+    u_end = ds.u_c[0, -1].values
+    np.testing.assert_allclose(predicted_margins(case, 0.1).operating_input, u_end, atol=1e-9)
+    assert np.abs(operating_input(case, np.array([0.1])) - u_end).max() > 1e-6
     law, pl = loop.law, case.final_plant
     x_m = law.reference.steady_state(np.array([0.1]))
 
