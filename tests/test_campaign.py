@@ -571,3 +571,38 @@ def test_report_draws_category_labels_as_plain_text(tmp_path):
     run_campaign(campaign, store)
     page = render_report(store.root, tmp_path / "report.html").read_text()
     assert "cost $1" in page and page.count("<img ") == 2 + 1 + 1  # maps 2-d and parallel, distributions, peak
+
+
+def test_operating_point_specs_of_a_chunk_equal_each_scenario_alone():
+    """The ``rlas`` and ``margin`` specs iterate theta_xc (fig 2-1) for a whole chunk together: on a
+    chunk of failures and commands where the iteration converges for some scenarios, diverges for
+    others (an elevator offset d_trm = 1e3 rad) and the step check refuses a command (delta_c =
+    1e4 rad), every row equals the spec evaluated on its scenario alone (its own simulations); the
+    refused scenario's margin row says why, and the rlas spec stops with the same error as alone."""
+    from vadapt.campaign.execute import simulate_params
+    from vadapt.errors import StepSizeError
+
+    base = tomllib.loads(Path(example_path()).read_text())
+    doc = {"name": "operating points", "scenario": "x", "set": {"simulation.t_final": 10.0, "failures.0.time": 1.0},
+           "space": {"failures.0.lambda_alpha": {"grid": [-1.0, 30.0]}, "failures.0.d_trm": {"grid": [0.1, 1e3]},
+                     "rlas.delta_c": {"grid": [0.1, 1e4, 0.3]}},
+           "specs": {"fq": {"kind": "rlas"}, "dm": {"kind": "margin", "required_s": 0.05}},
+           "run": {"chunk": 12}}  # fmt: skip
+    campaign = parse_campaign(doc, base)
+    runs = simulate_params(campaign, campaign.parameters, [f"s{i}" for i in range(campaign.size)])
+    refused = [i for i, p in enumerate(campaign.parameters) if p["rlas.delta_c"] == 1e4]
+    fq, dm = campaign.specs
+    for spec, chunk in ((dm, runs), (fq, [t for i, t in enumerate(runs) if i not in refused])):
+        together = spec.evaluate_many(chunk)
+        alone = [spec.evaluate(t) for t in chunk]
+        np.testing.assert_array_equal([e.robustness for e in together], [e.robustness for e in alone])
+        assert [e.detail for e in together] == [e.detail for e in alone]
+    details = [e.detail for e in spec.evaluate_many(chunk)]
+    assert any('"theta_xc_converged": false' in d for d in details) and any("converged" not in d for d in details)
+    margins = dm.evaluate_many(runs)
+    for i in refused:
+        assert np.isnan(margins[i].robustness) and margins[i].detail.startswith("no predicted margin: dt = 0.005 s")
+    with pytest.raises(StepSizeError) as alone:
+        fq.evaluate(runs[refused[0]])
+    with pytest.raises(StepSizeError, match=re.escape(str(alone.value))):
+        fq.evaluate_many(runs)

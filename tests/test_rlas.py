@@ -189,9 +189,9 @@ def test_rlas_skill_on_the_design_model_is_the_closed_form():
         assert sampled == pytest.approx(np.sqrt(z0 @ W @ z0), rel=0.01)
 
 
-def _last_theta(case, t_final: float, dt: float = 0.05) -> np.ndarray:
-    """Theta (m x p) at the last saved sample of a constant unit command, saved as the iteration saves."""
-    ds = simulate(case.loop, Constant(1.0), [], t_final=t_final, dt=dt, save_every=max(1, round(t_final / dt / 200)))
+def _last_theta(case, t_final: float, dt: float = 0.05, r_c: float = 1.0) -> np.ndarray:
+    """Theta (m x p) at the last saved sample of a constant command, saved as the iteration saves."""
+    ds = simulate(case.loop, Constant(r_c), [], t_final=t_final, dt=dt, save_every=max(1, round(t_final / dt / 200)))
     return ds.theta.isel(scenario=0, time=-1).values
 
 
@@ -294,3 +294,71 @@ def test_figure_caveat_of_a_window_at_rounding():
 
     assert rlas_caveat(float("nan")) == "x = x_m to rounding here: no error for the RLAS to predict"
     assert rlas_caveat(0.2) == "" and "60%" in rlas_caveat(0.6)
+
+
+def _one_state_case(gamma: float):
+    """x_dot = -x + u following x_m_dot = -2 x_m + 2 r, Q = 2 (P = 1/2), Gamma = gamma I."""
+    import vadapt as va
+    from vadapt.sim.case import FailureCase
+
+    ref = va.ReferenceModel([[-2.0]], [[2.0]])
+    law = va.adaptive_law(ref, va.adaptive_gains(B_s=[[1.0]], n_commands=1, Q=2.0, Gamma=gamma * np.eye(3)))
+    return FailureCase(va.closed_loop(va.linear_plant([[-1.0]], [[1.0]]), law))
+
+
+def test_theta_xc_batch_is_each_case_alone(monkeypatch):
+    """fig 2-1 for a batch of one-state loops with slow and fast adaptation and several commands:
+    two converge, two do not within 3 runs (their second runs have other horizons), one diverges
+    (x_m = r_c = 1500 is past the divergence bound of 1e3) and one the step check refuses (its
+    RLAS at r_c = 1e4 is too fast for dt). Each run of the iteration is one batched simulation per
+    horizon, a refused batch again case by case; each case gets what it gets alone (bit for bit:
+    the lanes of the batched kernel equal the one-lane kernel), and each run's estimate is
+    Theta - Theta* at the end of a simulation of that case alone, with the RLAS's slow time
+    constant in closed form (roots of s^2 - a s + gamma/2, a = -2 + theta_xc, gamma = Gamma (2 r_c^2 + 1))."""
+    from vadapt.analysis import rlas as rlas_module
+    from vadapt.analysis.rlas import estimate_theta_xc_batch
+    from vadapt.errors import StepSizeError
+
+    slow, fast = _one_state_case(1e-3), _one_state_case(1.0)
+    mixed = [(slow, 1.0, 1e-3), (fast, 1.0, 1.0), (fast, 0.5, 1.0), (slow, 1500.0, 1e-3), (slow, 2.0, 1e-3)]
+    calls = []
+
+    def counted(*args, **kw):
+        calls.append((kw["t_final"], len(args[0])))
+        return simulate(*args, **kw)
+
+    monkeypatch.setattr(rlas_module, "simulate", counted)
+    batch = estimate_theta_xc_batch([c for c, _, _ in mixed], [r for _, r, _ in mixed], dt=0.05, max_iter=3)
+    monkeypatch.undo()
+    # run 1 of all five together; run 2: the two fast ones (120 s) together, each slow one alone; run 3: the slow
+    assert [n for _, n in calls] == [5, 1, 2, 1, 1, 1] and calls[2][0] == 120.0
+    assert [e.converged for e in batch] == [False, True, True, False, False]
+    assert "diverged (run 1, 60 s)" in batch[3].reason and batch[3].sensitivity == []
+    for (case, r_c, gamma), got in zip(mixed, batch, strict=True):
+        alone = estimate_theta_xc(case, r_c, dt=0.05, max_iter=3)
+        assert (got.converged, got.reason, got.history, got.saturated) == (
+            alone.converged, alone.reason, alone.history, alone.saturated)  # fmt: skip
+        np.testing.assert_array_equal(got.theta_xc, alone.theta_xc)
+        np.testing.assert_array_equal(got.theta_end, alone.theta_end)
+        assert got.sensitivity == alone.sensitivity
+        for run in got.history:
+            if run.get("diverged"):
+                continue
+            theta_c = _last_theta(case, run["t_final_s"], r_c=r_c) - case.theta_star
+            assert run["theta_xc"] == theta_c[:, :1].ravel().tolist()
+            a = -2.0 + run["theta_xc"][0]
+            slowest = min(-np.roots([1.0, -a, gamma * (2 * r_c**2 + 1) / 2]).real)
+            assert run["slowest_tau_s"] == pytest.approx(1.0 / slowest, rel=1e-9)
+    # the refused case in a batch: its error (as alone), the others' estimates unchanged
+    calls.clear()
+    monkeypatch.setattr(rlas_module, "simulate", counted)
+    refused = estimate_theta_xc_batch([fast, *(c for c, _, _ in mixed)], [1e4, *(r for _, r, _ in mixed)], dt=0.05,
+                                      max_iter=3)  # fmt: skip
+    monkeypatch.undo()
+    assert [n for _, n in calls[:7]] == [6, 1, 1, 1, 1, 1, 1]  # run 1 refused together: again case by case
+    with pytest.raises(StepSizeError) as alone:
+        estimate_theta_xc(fast, 1e4, dt=0.05, max_iter=3)
+    assert isinstance(refused[0], StepSizeError) and str(refused[0]) == str(alone.value)
+    for got, want in zip(refused[1:], batch, strict=True):
+        assert (got.history, got.reason, got.sensitivity) == (want.history, want.reason, want.sensitivity)
+        np.testing.assert_array_equal(got.theta_xc, want.theta_xc)

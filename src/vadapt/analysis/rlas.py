@@ -23,7 +23,7 @@ from scipy.linalg import expm
 
 from vadapt.analysis.modes import Mode, modal_table
 from vadapt.control.commands import Constant
-from vadapt.errors import ModelError, VerdictError
+from vadapt.errors import ModelError, VadaptError, VerdictError
 from vadapt.models.plant import LinearPlant
 from vadapt.models.validation import Array
 from vadapt.sim.case import FailureCase
@@ -249,6 +249,21 @@ class ThetaXcEstimate:
     saturated: tuple[str, ...] = ()
     theta_end: Array | None = None
 
+    def info(self) -> dict:
+        """JSON-ready: ``theta_xc_source`` (``"iterated (fig 2-1)"``), ``iterations``, ``converged``,
+        ``diverged`` (a simulation of the iteration diverged), ``runs`` (each run's horizon
+        ``t_final_s``, the estimate's ``change``, the RLAS's ``slowest_tau_s`` and the
+        ``saturated_inputs`` at its end), ``saturated_inputs`` (of the last run), ``theta_end`` (its
+        gains at the end, m x p flattened, gain units), ``sensitivity`` and, when not converged,
+        the ``reason``."""
+        keys = ("t_final_s", "change", "slowest_tau_s", "saturated_inputs")
+        info = {"theta_xc_source": "iterated (fig 2-1)", "iterations": len(self.history), "converged": self.converged,
+                "diverged": any(h.get("diverged", False) for h in self.history),
+                "runs": [{k: h.get(k) for k in keys} for h in self.history], "saturated_inputs": list(self.saturated),
+                "theta_end": None if self.theta_end is None else self.theta_end.ravel().tolist(),
+                "sensitivity": self.sensitivity}  # fmt: skip
+        return info | ({"reason": self.reason} if self.reason else {})
+
 
 SETTLING_TIME_CONSTANTS = 5.0
 """A run of the theta_xc iteration lasts at least this many of the slowest RLAS time constants
@@ -289,7 +304,7 @@ def estimate_theta_xc(
     least :data:`SETTLING_TIME_CONSTANTS` times the slowest time constant of the RLAS just built
     (a loop with a mode of hours settles in hours, not in the doubling's minutes), within the step
     limit (:mod:`vadapt.limits`). Also returns the sensitivity of each RLAS mode to each element of
-    ``theta_xc`` (central differences).
+    ``theta_xc`` (central differences). This is :func:`estimate_theta_xc_batch` of one case.
 
     Parameters
     ----------
@@ -313,6 +328,11 @@ def estimate_theta_xc(
         ``history`` of the iterations (each run's ``t_final_s``, estimate, change and the RLAS's
         ``slowest_tau_s``) and the mode ``sensitivity``.
 
+    Raises
+    ------
+    VadaptError
+        What the simulator refuses (a step outside the solver's stability region, a limit).
+
     Examples
     --------
     >>> import vadapt as va
@@ -321,26 +341,127 @@ def estimate_theta_xc(
     >>> est.converged, est.theta_xc.shape
     (True, (1, 2))
     """
+    (est,) = estimate_theta_xc_batch([case], [r_c], dt=dt, t_settle=t_settle, rtol=rtol, max_iter=max_iter)
+    if isinstance(est, VadaptError):
+        raise est
+    return est
+
+
+def estimate_theta_xc_batch(
+    cases: Sequence[FailureCase],
+    r_c: Sequence[float | Sequence[float]],
+    *,
+    dt: float | Sequence[float],
+    t_settle: float = 60.0,
+    rtol: float = 1e-3,
+    max_iter: int = 6,
+    sensitivity: bool = True,
+) -> list[ThetaXcEstimate | VadaptError]:
+    """:func:`estimate_theta_xc` of several cases, each iteration one batched simulation.
+
+    Iteration ``k`` of every case still iterating runs in one :func:`~vadapt.sim.simulate.simulate`
+    call per step ``dt`` and horizon (the horizons of later runs depend on each case's RLAS, so
+    the cases that share one run together); a case that has converged, diverged or stopped drops
+    out. Each case's estimate is the one it gets alone: the lanes of the batched kernel are
+    independent, and bitwise equal to the one-lane kernel of a single scenario. A batch the
+    simulator refuses runs again case by case, so only the cases it refuses alone get its error.
+
+    Parameters
+    ----------
+    cases : sequence of FailureCase
+        The adaptive loops under their failures.
+    r_c : sequence of (float or sequence of float)
+        The constant command of each case (command units).
+    dt : float or sequence of float
+        Simulation step (s): one, or one per case.
+    t_settle, rtol, max_iter : as for :func:`estimate_theta_xc`.
+    sensitivity : bool, default True
+        Compute the mode sensitivities (``ThetaXcEstimate.sensitivity``; empty when false).
+
+    Returns
+    -------
+    list of ThetaXcEstimate or VadaptError
+        Per case, in order: its estimate, or the error that :func:`estimate_theta_xc` raises for it.
+    """
     from vadapt import limits
 
-    loop, plant = case.loop, case.final_plant
-    n = loop.law.n
-    prev = np.zeros((loop.law.m, n))
-    est = ThetaXcEstimate(prev, False)
-    longest = limits.current().max_steps * dt  # the longest run the step limit allows (s)
-    horizon = min(t_settle + case.t_last, longest)
+    if len(r_c) != len(cases):
+        raise ModelError(f"r_c has {len(r_c)} commands for {len(cases)} cases; give one per case")
+    steps = np.broadcast_to(np.asarray(dt, dtype=float), (len(cases),)).tolist()
+    runs = [_Iteration(case, r, step, limits.current().max_steps * step, t_settle)
+            for case, r, step in zip(cases, r_c, steps, strict=True)]  # fmt: skip
+    out: list[ThetaXcEstimate | VadaptError] = [run.est for run in runs]
+    active = list(range(len(cases)))
     for k in range(max_iter):
-        ds = simulate(loop, Constant(r_c), list(case.failures), t_final=horizon, dt=dt, save="full",
-                      save_every=max(1, round(horizon / dt / 200)))  # fmt: skip
-        if int(ds.diverged[0]):
+        groups: dict[tuple[float, float], list[int]] = {}
+        for i in active:
+            groups.setdefault((runs[i].dt, runs[i].horizon), []).append(i)
+        going = []
+        for (step, horizon), idx in groups.items():
+            ends = _constant_runs([runs[i].case for i in idx], [runs[i].r_c for i in idx], horizon, step)
+            for i, end in zip(idx, ends, strict=True):
+                try:
+                    if isinstance(end, VadaptError):
+                        raise end
+                    if runs[i].advance(k, end, rtol, k == max_iter - 1):
+                        going.append(i)
+                except VadaptError as exc:
+                    out[i] = exc
+        active = sorted(going)
+    for i, run in enumerate(runs):
+        if not sensitivity or run.diverged or isinstance(out[i], VadaptError):
+            continue
+        try:
+            run.est.sensitivity = mode_sensitivity(run.case.loop, run.r_c, run.case.final_plant, run.est.theta_xc)
+        except VadaptError as exc:
+            out[i] = exc
+    return out
+
+
+def _constant_runs(cases: Sequence[FailureCase], r_c: Sequence, horizon: float,
+                   dt: float) -> list[tuple[bool, Array, Array, Array] | VadaptError]:  # fmt: skip
+    """One run of fig 2-1 for each case (the constant command under the case's failures, to
+    ``horizon`` s), in one batched simulation: whether it diverged, and ``Theta``, ``u_c`` and
+    ``u`` at its last sample; or the simulator's error. A refused batch runs again case by case."""
+    try:
+        ds = simulate([c.loop for c in cases], [Constant(r) for r in r_c], [list(c.failures) for c in cases],
+                      t_final=horizon, dt=dt, save="full", save_every=max(1, round(horizon / dt / 200)))  # fmt: skip
+    except VadaptError as exc:
+        if len(cases) == 1:
+            return [exc]
+        return [end for c, r in zip(cases, r_c, strict=True) for end in _constant_runs([c], [r], horizon, dt)]
+    diverged = ds["diverged"].values
+    theta, u_c, u = (ds[v].values[:, -1] for v in ("theta", "u_c", "u"))  # (scenario, time, ...): the last sample
+    return [(bool(diverged[j]), theta[j], u_c[j], u[j]) for j in range(len(cases))]
+
+
+class _Iteration:
+    """One case's fig 2-1 iteration in progress (:func:`estimate_theta_xc_batch`): its next run's
+    ``horizon`` (s) and the estimate so far."""
+
+    def __init__(self, case: FailureCase, r_c, dt: float, longest: float, t_settle: float) -> None:
+        self.case, self.r_c, self.dt = case, r_c, dt
+        self.longest = longest  # the longest run the step limit allows (s)
+        self.horizon = min(t_settle + case.t_last, longest)
+        self.prev = np.zeros((case.loop.law.m, case.loop.law.n))
+        self.est = ThetaXcEstimate(self.prev, False)
+        self.diverged = False  # a run diverged (the estimate then has no sensitivities)
+
+    def advance(self, k: int, end: tuple[bool, Array, Array, Array], rtol: float, last: bool) -> bool:
+        """Take the end of run ``k`` (:func:`_constant_runs`); true while another run is needed
+        (``horizon`` is then its length)."""
+        case, est, horizon = self.case, self.est, self.horizon
+        loop = case.loop
+        diverged, theta, u_c, u = end
+        if diverged:
+            self.diverged = True
             est.history.append({"iteration": k + 1, "t_final_s": horizon, "diverged": True})
             est.reason = f"the simulation of the constant command diverged (run {k + 1}, {horizon:.6g} s)"
-            return est
-        current = theta_xc_readout(case, ds)[:, :n]
-        modes = rlas(case, r_c, theta_xc=current).modes
+            return False
+        current = (theta - case.theta_star)[:, : loop.law.n]  # theta_xc_readout at the last sample
+        modes = rlas(case, self.r_c, theta_xc=current).modes
         tau = slowest_time_constant(modes)
-        change = float(np.abs(current - prev).max())
-        u_c, u = (ds[v].isel(scenario=0, time=-1).values for v in ("u_c", "u"))
+        change = float(np.abs(current - self.prev).max())
         clipped = np.abs(u_c - u) > 1e-9 * (1.0 + np.abs(u_c))
         est.saturated = tuple(name for name, c in zip(loop.plant.input_names, clipped, strict=True) if c)
         est.history.append(
@@ -349,19 +470,18 @@ def estimate_theta_xc(
              "saturated_inputs": list(est.saturated)}
         )  # fmt: skip
         est.theta_xc = current
-        est.theta_end = ds.theta.isel(scenario=0, time=-1).values
+        est.theta_end = np.array(theta)  # the gains at the end of the run (m x p)
         scale = max(1e-6 / rtol, float(np.abs(current).max()))
         if k > 0 and change <= rtol * scale:
             est.converged = True
-            break
-        prev = current
+            return False
+        self.prev = current
         wanted = max(2 * horizon, case.t_last + SETTLING_TIME_CONSTANTS * tau)
-        if horizon >= longest or k == max_iter - 1:
-            est.reason = _unconverged_reason(est.history, case.t_last, rtol * scale, wanted > longest)
-            break
-        horizon = min(wanted, longest)
-    est.sensitivity = mode_sensitivity(loop, r_c, plant, est.theta_xc)
-    return est
+        if horizon >= self.longest or last:
+            est.reason = _unconverged_reason(est.history, case.t_last, rtol * scale, wanted > self.longest)
+            return False
+        self.horizon = min(wanted, self.longest)
+        return True
 
 
 def _unconverged_reason(history: list[dict], t_last: float, tolerance: float, step_limited: bool) -> str:
@@ -392,23 +512,13 @@ def choose_theta_xc(
     ``given`` (from the command line, the scenario's ``[rlas] theta_xc`` or zero) is taken as it
     is and ``source`` names it; without it ``theta_xc`` is iterated by fig 2-1
     (:func:`estimate_theta_xc`). The second value is JSON-ready: ``theta_xc_source`` and, when
-    iterated, ``iterations``, ``converged``, ``diverged`` (a simulation of the iteration diverged),
-    ``runs`` (each run's horizon ``t_final_s``, the estimate's ``change``, the RLAS's
-    ``slowest_tau_s`` and the ``saturated_inputs`` at its end), ``saturated_inputs`` (of the last
-    run), ``theta_end`` (its gains at the end, m x p flattened, gain units), ``sensitivity`` and,
-    when not converged, the ``reason`` (:class:`ThetaXcEstimate`).
+    iterated, the rest of :meth:`ThetaXcEstimate.info`.
     """
     law = case.loop.law
     if given is not None:
         return np.asarray(given, dtype=float).reshape(law.m, law.n), {"theta_xc_source": source}
     est = estimate_theta_xc(case, r_c, dt=dt)
-    diverged = any(h.get("diverged", False) for h in est.history)
-    runs = [{k: h.get(k) for k in ("t_final_s", "change", "slowest_tau_s", "saturated_inputs")} for h in est.history]
-    info = {"theta_xc_source": "iterated (fig 2-1)", "iterations": len(est.history), "converged": est.converged,
-            "diverged": diverged, "runs": runs, "saturated_inputs": list(est.saturated),
-            "theta_end": None if est.theta_end is None else est.theta_end.ravel().tolist(),
-            "sensitivity": est.sensitivity}  # fmt: skip
-    return est.theta_xc, info | ({"reason": est.reason} if est.reason else {})
+    return est.theta_xc, est.info()
 
 
 def mode_sensitivity(loop: ClosedLoop, r_c, plant: LinearPlant, theta_xc: Array, h: float = 1e-4) -> list[dict]:

@@ -37,7 +37,7 @@ import xarray as xr
 
 from vadapt.analysis.flying_qualities import get_spec, select_modes, spec_for
 from vadapt.analysis.reconvergence import next_command_change, reconvergence
-from vadapt.analysis.rlas import choose_theta_xc, rlas
+from vadapt.analysis.rlas import choose_theta_xc, estimate_theta_xc_batch, rlas
 from vadapt.campaign import CampaignError, Table
 from vadapt.errors import VadaptError
 from vadapt.scenario import Scenario
@@ -429,8 +429,17 @@ class RlasModes(Spec):
         The detail is the modal table; each mode's row carries its smallest margin (``None``: no
         limit of the spec applies to it).
         """
-        sc = trace.scenario
-        dc, theta, info = _operating_point(sc, self.delta_c, self.theta_xc)
+        return self.evaluate_many([trace])[0]
+
+    def evaluate_many(self, traces: Sequence[Trace]) -> list[Evaluation]:
+        """:meth:`evaluate` of every trace, the operating points iterated together (:func:`_operating_points`)."""
+        points = _operating_points([t.scenario for t in traces], self.delta_c, self.theta_xc)
+        return [self._judge(t.scenario, point) for t, point in zip(traces, points, strict=True)]
+
+    def _judge(self, sc: Scenario, point: OperatingPoint | VadaptError) -> Evaluation:
+        if isinstance(point, VadaptError):
+            raise point
+        dc, theta, info = point
         try:
             limits = spec_for(self.spec or sc.rlas.spec, sc.loop.plant.state_names, n_alpha=sc.rlas.n_alpha,
                               tau_max=sc.rlas.tau_max)  # fmt: skip
@@ -461,18 +470,39 @@ class RlasModes(Spec):
         return f"RLAS modes meet {self.spec or 'the scenario spec'} (theta_xc: {self.theta_xc})"
 
 
-def _operating_point(sc, delta_c: float | None, theta_xc: str) -> tuple[list[float], np.ndarray, dict]:
-    """The RLAS operating point of the ``rlas`` and ``margin`` specs: the constant command (one
-    value per channel; a single ``delta_c`` for one channel, else the scenario's) and theta_xc
-    (``"zero"``, or the scenario's ``rlas.theta_xc`` else iterated, fig 2-1), with
-    :func:`~vadapt.analysis.rlas.choose_theta_xc`'s information."""
-    dc = [delta_c] if delta_c is not None else list(sc.rlas.delta_c)
-    if theta_xc == "zero":
-        given, source = np.zeros((sc.loop.law.m, sc.loop.law.n)), "zero"
-    else:
-        given, source = sc.rlas.theta_xc, "scenario file"
-    theta, info = choose_theta_xc(sc.case, dc, dt=sc.dt, given=given, source=source)
-    return dc, theta, info
+OperatingPoint = tuple[list[float], np.ndarray, dict]  # delta_c (command units), theta_xc (m x n), information
+
+
+def _operating_points(scenarios: Sequence[Scenario], delta_c: float | None,
+                      theta_xc: str) -> list[OperatingPoint | VadaptError]:  # fmt: skip
+    """The RLAS operating point of the ``rlas`` and ``margin`` specs for each scenario, or the
+    error that finding it raised: the constant command (one value per channel; a single
+    ``delta_c`` for one channel, else the scenario's) and theta_xc (``"zero"``, or the scenario's
+    ``rlas.theta_xc`` else iterated, fig 2-1), with :func:`~vadapt.analysis.rlas.choose_theta_xc`'s
+    information. The iterated ones run fig 2-1 together (one batched simulation per run:
+    :func:`~vadapt.analysis.rlas.estimate_theta_xc_batch`, without the mode sensitivities, which
+    no spec reads)."""
+    out: list[OperatingPoint | VadaptError] = []
+    iterate: list[int] = []
+    for i, sc in enumerate(scenarios):
+        dc = [delta_c] if delta_c is not None else list(sc.rlas.delta_c)
+        if theta_xc == "zero":
+            given, source = np.zeros((sc.loop.law.m, sc.loop.law.n)), "zero"
+        else:
+            given, source = sc.rlas.theta_xc, "scenario file"
+        if given is None:
+            iterate.append(i)
+            out.append((dc, np.zeros(0), {}))
+            continue
+        try:
+            out.append((dc, *choose_theta_xc(sc.case, dc, dt=sc.dt, given=given, source=source)))
+        except VadaptError as exc:
+            out.append(exc)
+    estimates = estimate_theta_xc_batch([scenarios[i].case for i in iterate], [out[i][0] for i in iterate],
+                                        dt=[scenarios[i].dt for i in iterate], sensitivity=False)  # fmt: skip
+    for i, est in zip(iterate, estimates, strict=True):
+        out[i] = est if isinstance(est, VadaptError) else (out[i][0], est.theta_xc, est.info())
+    return out
 
 
 @dataclass(frozen=True)
@@ -506,11 +536,20 @@ class DelayMargin(Spec):
 
     def evaluate(self, trace: Trace) -> Evaluation:
         """``delay margin - required_s`` (s); detail: the margin, its crossover and the phase margin."""
+        return self.evaluate_many([trace])[0]
+
+    def evaluate_many(self, traces: Sequence[Trace]) -> list[Evaluation]:
+        """:meth:`evaluate` of every trace, the operating points iterated together (:func:`_operating_points`)."""
+        points = _operating_points([t.scenario for t in traces], self.delta_c, self.theta_xc)
+        return [self._judge(t.scenario, point) for t, point in zip(traces, points, strict=True)]
+
+    def _judge(self, sc: Scenario, point: OperatingPoint | VadaptError) -> Evaluation:
         from vadapt.analysis.margins import predicted_margins
 
-        sc = trace.scenario
         try:
-            dc, theta, info = _operating_point(sc, self.delta_c, self.theta_xc)
+            if isinstance(point, VadaptError):
+                raise point
+            dc, theta, info = point
             if info.get("converged") is False:  # a margin about an unconverged theta_xc proves nothing
                 return Evaluation(math.nan, "no predicted margin: the theta_xc estimate (fig 2-1) did not converge"
                                   + (" (the simulation diverged)" if info["diverged"] else ""))  # fmt: skip
