@@ -573,13 +573,15 @@ def test_report_draws_category_labels_as_plain_text(tmp_path):
     assert "cost $1" in page and page.count("<img ") == 2 + 1 + 1  # maps 2-d and parallel, distributions, peak
 
 
-def test_operating_point_specs_of_a_chunk_equal_each_scenario_alone():
+def test_operating_point_specs_of_a_chunk_equal_each_scenario_alone(monkeypatch):
     """The ``rlas`` and ``margin`` specs iterate theta_xc (fig 2-1) for a whole chunk together: on a
     chunk of failures and commands where the iteration converges for some scenarios, diverges for
     others (an elevator offset d_trm = 1e3 rad) and the step check refuses a command (delta_c =
     1e4 rad), every row equals the spec evaluated on its scenario alone (its own simulations); the
-    refused scenario's margin row says why, and the rlas spec stops with the same error as alone."""
-    from vadapt.campaign.execute import simulate_params
+    refused scenario's margin row says why, and the rlas spec stops with the same error as alone.
+    A chunk's rows with both specs come from one iteration."""
+    from vadapt.campaign import specs as specs_module
+    from vadapt.campaign.execute import evaluate, simulate_params
     from vadapt.errors import StepSizeError
 
     base = tomllib.loads(Path(example_path()).read_text())
@@ -592,11 +594,22 @@ def test_operating_point_specs_of_a_chunk_equal_each_scenario_alone():
     runs = simulate_params(campaign, campaign.parameters, [f"s{i}" for i in range(campaign.size)])
     refused = [i for i, p in enumerate(campaign.parameters) if p["rlas.delta_c"] == 1e4]
     fq, dm = campaign.specs
-    for spec, chunk in ((dm, runs), (fq, [t for i, t in enumerate(runs) if i not in refused])):
+    kept = [i for i in range(campaign.size) if i not in refused]
+    alone = {}
+    for spec, chunk in ((dm, runs), (fq, [runs[i] for i in kept])):
         together = spec.evaluate_many(chunk)
-        alone = [spec.evaluate(t) for t in chunk]
-        np.testing.assert_array_equal([e.robustness for e in together], [e.robustness for e in alone])
-        assert [e.detail for e in together] == [e.detail for e in alone]
+        alone[spec.name] = [spec.evaluate(t) for t in chunk]
+        np.testing.assert_array_equal([e.robustness for e in together], [e.robustness for e in alone[spec.name]])
+        assert [e.detail for e in together] == [e.detail for e in alone[spec.name]]
+    calls, real = [], specs_module.estimate_theta_xc_batch
+    monkeypatch.setattr(
+        specs_module, "estimate_theta_xc_batch", lambda c, *a, **k: calls.append(len(c)) or real(c, *a, **k)
+    )
+    cols = evaluate(campaign, [campaign.parameters[i] for i in kept])
+    assert calls == [len(kept)]  # both specs: one iteration of the chunk's scenarios
+    np.testing.assert_array_equal(cols["robustness.fq"], [e.robustness for e in alone["fq"]])
+    np.testing.assert_array_equal(cols["robustness.dm"], [alone["dm"][i].robustness for i in kept])
+    assert list(cols["detail.dm"]) == [alone["dm"][i].detail for i in kept]
     details = [e.detail for e in spec.evaluate_many(chunk)]
     assert any('"theta_xc_converged": false' in d for d in details) and any("converged" not in d for d in details)
     margins = dm.evaluate_many(runs)

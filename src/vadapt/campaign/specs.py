@@ -389,8 +389,26 @@ class Divergence(Spec):
         return "no divergence (||x|| stays below the scenario's divergence bound)"
 
 
+class AtOperatingPoint(Spec):
+    """Base of the specs judged at the RLAS operating point of each scenario (``rlas``, ``margin``;
+    fields ``delta_c`` and ``theta_xc``): the operating points of a batch of traces are found
+    together (:func:`_operating_points`), then each trace is judged at its own."""
+
+    delta_c: float | None
+    theta_xc: str
+
+    def evaluate_many(self, traces: Sequence[Trace]) -> list[Evaluation]:
+        """:meth:`evaluate` of every trace, the operating points iterated together."""
+        points = _operating_points([t.scenario for t in traces], self.delta_c, self.theta_xc)
+        return [self._judge(t.scenario, point) for t, point in zip(traces, points, strict=True)]
+
+    def _judge(self, sc: Scenario, point: OperatingPoint | VadaptError) -> Evaluation:
+        """The evaluation of scenario ``sc`` at its operating ``point`` (or the error finding it raised)."""
+        raise NotImplementedError
+
+
 @dataclass(frozen=True)
-class RlasModes(Spec):
+class RlasModes(AtOperatingPoint):
     """The RLAS (2.15) of the failed plant meets a flying-qualities spec.
 
     ``spec``, ``delta_c`` default to the scenario's ``[rlas]``; ``theta_xc = "auto"`` takes the
@@ -430,11 +448,6 @@ class RlasModes(Spec):
         limit of the spec applies to it).
         """
         return self.evaluate_many([trace])[0]
-
-    def evaluate_many(self, traces: Sequence[Trace]) -> list[Evaluation]:
-        """:meth:`evaluate` of every trace, the operating points iterated together (:func:`_operating_points`)."""
-        points = _operating_points([t.scenario for t in traces], self.delta_c, self.theta_xc)
-        return [self._judge(t.scenario, point) for t, point in zip(traces, points, strict=True)]
 
     def _judge(self, sc: Scenario, point: OperatingPoint | VadaptError) -> Evaluation:
         if isinstance(point, VadaptError):
@@ -481,7 +494,15 @@ def _operating_points(scenarios: Sequence[Scenario], delta_c: float | None,
     ``rlas.theta_xc`` else iterated, fig 2-1), with :func:`~vadapt.analysis.rlas.choose_theta_xc`'s
     information. The iterated ones run fig 2-1 together (one batched simulation per run:
     :func:`~vadapt.analysis.rlas.estimate_theta_xc_batch`, without the mode sensitivities, which
-    no spec reads)."""
+    no spec reads). The points of the last batch are kept (per thread) for the next spec that asks
+    for the same scenarios (the same objects, held meanwhile), ``delta_c``, ``theta_xc`` and limits: a
+    chunk with both an ``rlas`` and a ``margin`` spec iterates once."""
+    from vadapt.limits import current
+
+    key = (tuple(map(id, scenarios)), delta_c, theta_xc, current())
+    last = getattr(_last_points, "value", None)
+    if last is not None and last[0] == key:
+        return last[2]
     out: list[OperatingPoint | VadaptError] = []
     iterate: list[int] = []
     for i, sc in enumerate(scenarios):
@@ -502,11 +523,15 @@ def _operating_points(scenarios: Sequence[Scenario], delta_c: float | None,
                                         dt=[scenarios[i].dt for i in iterate], sensitivity=False)  # fmt: skip
     for i, est in zip(iterate, estimates, strict=True):
         out[i] = est if isinstance(est, VadaptError) else (out[i][0], est.theta_xc, est.info())
+    _last_points.value = (key, list(scenarios), out)  # the scenarios held: their ids stay theirs
     return out
 
 
+_last_points = threading.local()  # _operating_points' last batch, per thread (a Dask worker may run several)
+
+
 @dataclass(frozen=True)
-class DelayMargin(Spec):
+class DelayMargin(AtOperatingPoint):
     """The predicted time-delay margin of the adaptive loop at the plant input is at least ``required_s``.
 
     Robustness: ``delay margin - required_s`` (s), the margin of
@@ -537,11 +562,6 @@ class DelayMargin(Spec):
     def evaluate(self, trace: Trace) -> Evaluation:
         """``delay margin - required_s`` (s); detail: the margin, its crossover and the phase margin."""
         return self.evaluate_many([trace])[0]
-
-    def evaluate_many(self, traces: Sequence[Trace]) -> list[Evaluation]:
-        """:meth:`evaluate` of every trace, the operating points iterated together (:func:`_operating_points`)."""
-        points = _operating_points([t.scenario for t in traces], self.delta_c, self.theta_xc)
-        return [self._judge(t.scenario, point) for t, point in zip(traces, points, strict=True)]
 
     def _judge(self, sc: Scenario, point: OperatingPoint | VadaptError) -> Evaluation:
         from vadapt.analysis.margins import predicted_margins
