@@ -18,7 +18,7 @@ from vadapt.errors import (
     ShapeError,
     StepSizeError,
 )
-from vadapt.models.gains import adaptive_gains
+from vadapt.models.gains import NominalGains, adaptive_gains
 from vadapt.models.plant import ReferenceModel, linear_plant
 from vadapt.plants.short_period import ShortPeriodUncertainty
 from vadapt.sim.closed_loop import closed_loop
@@ -139,3 +139,158 @@ def test_dimension_mismatch_in_closed_loop():
     good = closed_loop(linear_plant(np.diag([-1.0, -2.0]), [0.0, 1.0]), law)
     with pytest.raises(ModelError, match="command has 2 values for 1 channels"):
         simulate(good, Constant([1.0, 2.0]), t_final=1.0, dt=0.01)
+
+
+def test_a_law_is_immutable_and_its_fingerprint_follows_every_field(sp):
+    """Every array of a law is read-only and its own (a user's writable array is copied, not
+    frozen), also after pickling; the fingerprint, computed once, is that of a fresh walk of the
+    law, and a change of any field gives another."""
+    import dataclasses
+    import pickle
+
+    from vadapt.codegen import fingerprint
+    from vadapt.models.gains import Modification
+
+    law = sp.loop.law
+    mask = np.ones(law.p, bool)
+    mine = adaptive_law(law.reference, dataclasses.replace(law.gains, adapted=mask), law.nominal, law.saturation)
+    assert mask.flags.writeable and mine.gains.adapted is not mask  # the user's array stays the user's
+
+    def arrays(obj):
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            if isinstance(v, np.ndarray):
+                yield f.name, v
+            elif dataclasses.is_dataclass(v):
+                yield from arrays(v)
+
+    for copy in (law, pickle.loads(pickle.dumps(law))):
+        found = list(arrays(copy))
+        assert len(found) >= 15
+        for name, arr in found:
+            assert not arr.flags.writeable and arr.flags.owndata, name
+        with pytest.raises(ValueError, match="read-only"):
+            copy.gains.Gamma_u[0, 0] = 2.0
+    assert law.fingerprint == fingerprint(law)
+    g, ref, nom = law.gains, law.reference, law.nominal
+    changed = [
+        dataclasses.replace(law, reference=ReferenceModel(ref.A_m * 1.01, ref.B_m)),
+        dataclasses.replace(law, gains=dataclasses.replace(g, Gamma_u=g.Gamma_u * 2.0)),
+        dataclasses.replace(law, gains=dataclasses.replace(g, tsh=not g.tsh)),
+        dataclasses.replace(law, gains=dataclasses.replace(g, modification=Modification("sigma", sigma=0.1))),
+        dataclasses.replace(law, nominal=dataclasses.replace(nom, K_x=nom.K_x + 0.1)),
+        dataclasses.replace(law, saturation=saturation("rectangular", law.m, u_max=np.full(law.m, 0.3))),
+        dataclasses.replace(law, P=law.P * 1.5),
+    ]
+    keys = {law.fingerprint}
+    for other in changed:
+        assert other.fingerprint == fingerprint(other)
+        keys.add(other.fingerprint)
+    assert len(keys) == len(changed) + 1
+
+
+def test_rk4_is_stable_on_its_half_disk():
+    """RK4's ``half_disk``: |R(z)| <= 1 on the left half-disk of that radius (R a polynomial: its
+    modulus is largest on the boundary, the half-circle and the imaginary segment)."""
+    from vadapt.sim.solver import RK4
+
+    r = RK4.half_disk
+    z = np.r_[r * np.exp(1j * np.linspace(np.pi / 2, 3 * np.pi / 2, 100_001)), 1j * np.linspace(-r, r, 100_001)]
+    R = 1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24
+    assert np.abs(R).max() <= 1.0 + 1e-12
+    w = 2.7 * np.exp(1j * np.linspace(np.pi / 2, 3 * np.pi / 2, 10_001))  # a little larger: it leaves the region
+    assert np.abs(1 + w + w**2 / 2 + w**3 / 6 + w**4 / 24).max() > 1.0
+
+
+def test_step_check_by_norm_gives_the_eigenvalues_verdict():
+    """A check passed by its matrix's norm is one the eigenvalues pass: over loops whose modes
+    span the stability limit (dt from far inside to outside), ``simulate``'s check raises exactly
+    where RK4's amplification at the eigenvalues of A_m, the nominal loop and the RLAS (2.15)
+    exceeds 1."""
+    from vadapt.control.commands import Step
+    from vadapt.plants.failures import ParameterChange
+    from vadapt.sim import simulate as sim
+    from vadapt.sim.closed_loop import rlas_matrices
+    from vadapt.sim.solver import RK4
+
+    rng = np.random.default_rng(4)
+    verdicts = set()
+    for trial in range(40):
+        n, m = int(rng.integers(1, 4)), int(rng.integers(1, 4))
+        A_m = -np.diag(rng.uniform(1.0, 20.0, n)) + np.triu(rng.normal(0.0, 3.0, (n, n)), 1)
+        ref = ReferenceModel(A_m, rng.normal(size=(n, 1)))
+        B = rng.normal(size=(n, m))
+        g = adaptive_gains(B_s=B, n_commands=1, Q=1.0, Gamma_u=float(rng.uniform(1.0, 100.0)))
+        plant = linear_plant(rng.normal(0.0, 3.0, (n, n)) - 5.0 * np.eye(n), B)
+        loop = closed_loop(plant, adaptive_law(ref, g))
+        fail = [ParameterChange(0.5, Lambda=rng.uniform(0.2, 1.0, m))]
+        cmd = Step(0.2, float(rng.uniform(0.1, 3.0)))
+        failed = fail[0].apply(plant)
+        r = cmd.to_schedule(1.0, 1).largest()
+        rlas = np.linalg.eigvals(rlas_matrices(loop, r, [plant, failed])[0])  # no nominal gains: A alone
+        eigs = np.concatenate([np.linalg.eigvals(A_m), np.linalg.eigvals(plant.A), np.linalg.eigvals(failed.A),
+                               rlas.ravel()])  # fmt: skip
+        stable = eigs[eigs.real < -1e-12 * np.maximum(1.0, np.abs(eigs))]
+        fastest = np.abs(stable).max()
+        for dt in 2.9 / fastest * np.array([0.01, 0.5, 0.9, 1.1, 2.0]):
+            sim._PASSED.clear()
+            refuse = bool(np.any(RK4.amplification(stable * dt) > 1.0 + 1e-9))
+            try:
+                sim.check_loop_step(loop, r, fail, dt)
+                raised = False
+            except StepSizeError:
+                raised = True
+            assert raised == refuse, (trial, dt)
+            verdicts.add(raised)
+    assert verdicts == {True, False}
+
+
+def test_norm_bound_covers_every_eigenvalue():
+    """The norm that passes a check bounds the modulus of each eigenvalue of its matrix (the
+    nominal loop, the RLAS at the command's gamma)."""
+    from vadapt.sim import simulate as sim
+    from vadapt.sim.closed_loop import rlas_gamma, rlas_matrices
+
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        n, m = int(rng.integers(1, 5)), int(rng.integers(1, 12))
+        ref = ReferenceModel(-np.diag(rng.uniform(1.0, 9.0, n)), rng.normal(size=(n, 2)))
+        B = rng.normal(size=(n, m))
+        g = adaptive_gains(B_s=B, n_commands=2, Q=1.0, Gamma_u=float(rng.uniform(0.1, 50.0)))
+        K = rng.normal(size=(m, n))
+        law = adaptive_law(ref, g, NominalGains(K, np.zeros((m, 2))))
+        plant = linear_plant(rng.normal(size=(n, n)), B, Lambda=rng.uniform(0.0, 1.0, m), n_commands=2)
+        loop = closed_loop(plant, law)
+        r = rng.normal(0.0, 3.0, 2)
+        rho = np.abs(np.linalg.eigvals(rlas_matrices(loop, r, [plant])[0][0])).max()
+        assert rho <= sim._norm_bound(loop, "rlas", plant, rlas_gamma(loop, r)) * (1 + 1e-12)
+        rho = np.abs(np.linalg.eigvals(plant.A + (plant.B * plant.Lambda) @ K)).max()
+        assert rho <= sim._norm_bound(loop, "nominal", plant, 0.0) * (1 + 1e-12)
+
+
+def test_step_check_memo_is_refused_by_a_change_of_each_input(sp):
+    """After a check passed and was remembered, a change of any input a check reads (``dt``, the
+    law, a segment's ``A`` or ``B Lambda``, the command through gamma) that makes the loop too
+    fast for the step is refused, as with nothing remembered."""
+    import dataclasses
+
+    from vadapt.control.commands import Step
+    from vadapt.sim import simulate as sim
+
+    fail = sp.failures[0]
+    law = sp.loop.law
+    fast = dataclasses.replace(law, gains=dataclasses.replace(law.gains, Gamma_u=law.gains.Gamma_u * 100.0))
+    changes = {  # (loop, failures, dt, command amplitude): what the memo keys on, one at a time
+        "dt": (sp.loop, [fail], 0.3, 1.0),
+        "law": (closed_loop(sp.loop.plant, fast), [fail], 0.05, 1.0),
+        "A": (sp.loop, [dataclasses.replace(fail, A=fail.A * 20.0)], 0.05, 1.0),
+        "B Lambda": (sp.loop, [dataclasses.replace(fail, Lambda=fail.Lambda * 40.0)], 0.05, 1.0),
+        "command": (sp.loop, [fail], 0.05, 10.0),
+    }
+    for loop, failures, dt, amp in changes.values():
+        for fresh in (False, True):
+            if fresh:
+                sim._PASSED.clear()
+            simulate(sp.loop, Step(1.0, 1.0), [fail], t_final=0.5, dt=0.05, save="metrics")  # passes
+            with pytest.raises(StepSizeError, match="too coarse"):
+                simulate(loop, Step(1.0, amp), failures, t_final=0.5, dt=dt, save="metrics")

@@ -50,6 +50,8 @@ def test_cli_reports_the_first_compile_and_the_design_generations(tmp_path):
     first = subprocess.run([str(exe), "simulate", scenario], capture_output=True, text=True, env=env)
     assert first.returncode == 0, first.stderr
     assert "compiling the" in first.stderr and str(tmp_path / "kernels") in first.stderr
+    # the line names what is compiled: a campaign's chunk kernel and its one-lane kernel differ
+    assert "(1 state, 1 input, 1 command, no saturation; 1 lane)" in first.stderr
     again = subprocess.run([str(exe), "simulate", scenario], capture_output=True, text=True, env=env)
     assert "compiling" not in again.stderr  # cached
     env["VADAPT_KERNEL_CACHE"] = os.environ.get("VADAPT_KERNEL_CACHE", str(tmp_path / "kernels"))

@@ -9,10 +9,12 @@ import control
 import matplotlib
 import numpy as np
 import pytest
+import xarray as xr
 from scipy.linalg import expm
 
 import vadapt as va
 from vadapt.errors import ModelError, NotHurwitzError
+from vadapt.sim.result import filled
 
 matplotlib.use("Agg")
 
@@ -199,12 +201,20 @@ def test_trajectories_of_one_structure_share_nothing_a_user_can_change():
     np.testing.assert_allclose(b.r.values[0, -1], [0.2])  # each its own command samples
     a.attrs["note"] = "mine"
     a.x.attrs["units"] = "changed"
+    a.time.attrs["units"] = "ms"  # a coordinate's attributes too
+    a.input_units.attrs["note"] = "mine"
+    assert b.time.attrs["units"] == "s" and "note" not in b.input_units.attrs
     a.x.values[0, 0, 0] = 123.0
     assert "note" not in b.attrs and b.x.attrs["units"] == "alpha: rad, q: rad/s" and b.x.values[0, 0, 0] != 123.0
     with pytest.raises(ValueError, match="read-only"):
         a.state_units.values[0] = "deg"
     a["state_units"] = ("state", ["deg", "deg/s"])  # replacing a coordinate is the way, and stays local
     assert list(b.state_units.values) == ["rad", "rad/s"]
+    for ds in (a, b):  # what filled() builds is what xarray's copy of the template gives
+        data = {k: v.values for k, v in ds.data_vars.items()}
+        template = ds.drop_vars(list(data)).assign({k: (v.dims, np.zeros(v.shape, v.dtype), v.attrs)
+                                                    for k, v in ds.data_vars.items()})  # fmt: skip
+        xr.testing.assert_identical(filled(template, data), template.copy(deep=False, data=data))
     for units in (["m/s"], ["ft/s"]):
         plant = va.linear_plant([[-1.0]], [[1.0]], state_names=["v"], state_units=units, input_units=["N"])
         ref = va.ReferenceModel([[-2.0]], [[2.0]], command_units=tuple(units))

@@ -438,3 +438,23 @@ def test_kernel_memo_is_keyed_on_what_the_generator_reads():
     a = simulate(_loop(True), Constant(0.3), t_final=2.0, dt=0.01, save="metrics")
     b = simulate(_loop(True, Gamma=(5.0, 5.0, 7.0, 1.0)), Constant(0.3), t_final=2.0, dt=0.01, save="metrics")
     assert float(a.error_rms[0]) != float(b.error_rms[0])
+    # each other input of the key (the plant's B and E, the lanes, the pattern of A) gets what a
+    # fresh generation gives, and not the first loop's kernel
+    base = _loop(True)
+    variants = [
+        (closed_loop(linear_plant(A, 2.0 * B, Lambda=0.8, f=0.05), base.law), 8, None),
+        (closed_loop(linear_plant(A, B, Lambda=0.8, f=0.05, E=[[0.0], [0.5]]), base.law), 8, None),
+        (base, 1, None),
+        (base, 8, np.array([[True, False], [True, True]])),
+    ]
+    for loop, lanes, pattern in variants:
+        got = kernel.compile_batch(loop, lanes, pattern)
+        assert got[0] is not fn1 or not np.array_equal(got[1], par1)
+        memo = dict(kernel._SOURCES)
+        kernel._SOURCES.clear()
+        try:
+            fresh = kernel.compile_batch(loop, lanes, pattern)
+        finally:
+            kernel._SOURCES.clear()
+            kernel._SOURCES.update(memo)
+        assert got[0] is fresh[0] and np.array_equal(got[1], fresh[1])

@@ -357,11 +357,18 @@ def _python(fn: object) -> object:
     return inner if inner is not None else sys.modules[fn.__module__]
 
 
-def compile_source(prefix: str, source: str, depends: tuple = ()) -> ModuleType:
+def count(k: int, noun: str) -> str:
+    """``"1 lane"``, ``"8 lanes"``: for the first-compile line."""
+    return f"{k} {noun}{'' if k == 1 else 's'}"
+
+
+def compile_source(prefix: str, source: str, depends: tuple = (), what: str = "") -> ModuleType:
     """Import generated ``source`` as a module (written once to the cache folder, by content hash).
 
     ``depends`` are the compiled functions the source calls: their source goes into the hash (as a
-    comment in the module), since numba's cache does not notice when a callee changes.
+    comment in the module), since numba's cache does not notice when a callee changes. ``what``
+    names the structure compiled in the first-compile line (its dimensions, lanes, saturation),
+    so two kernels of one run print two different lines.
     """
     if (prefix, source) in _LOADED:
         return _LOADED[prefix, source]
@@ -371,14 +378,15 @@ def compile_source(prefix: str, source: str, depends: tuple = ()) -> ModuleType:
     path = cache_dir() / f"{name}.py"
     if not path.exists() or path.read_text() != text:
         lines = text.count("\n")
+        of = f" ({what})" if what else ""
         if lines > LONG_SOURCE:  # compiling takes seconds to minutes: say so, once per structure
-            print(f"vadapt: compiling a {prefix} kernel of {lines} generated lines for this model structure "
+            print(f"vadapt: compiling a {prefix} kernel of {lines} generated lines for this model structure{of} "
                   f"(once; cached in {cache_dir()})", file=sys.stderr, flush=True)  # fmt: skip
         else:
             from vadapt.progress import message
 
-            message(f"compiling the {prefix} kernel for this loop structure with numba (first use, a few seconds; "
-                    f"cached in {path.parent} for later runs)")  # fmt: skip
+            message(f"compiling the {prefix} kernel for this loop structure{of} with numba (first use, a few "
+                    f"seconds; cached in {path.parent} for later runs)")  # fmt: skip
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_text(text)
         os.replace(tmp, path)  # atomic: concurrent processes never see half a file

@@ -21,13 +21,13 @@ and sparsity; the batched simulator (:mod:`vadapt.sim.kernel`) and :meth:`Adapti
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, is_dataclass
 from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from vadapt.codegen import Packed, compile_source, dot, plus
+from vadapt.codegen import Packed, compile_source, count, dot, fingerprint, plus
 from vadapt.control.saturation import Saturation, clip, ellipse_scale
 from vadapt.errors import ModelError
 from vadapt.models.gains import AdaptiveGains, NominalGains
@@ -287,7 +287,9 @@ class AdaptiveLaw:
 
     Build with :func:`adaptive_law`. :meth:`evaluate` is compiled from the same
     :class:`LawSource` as the batched simulator's kernel, for plants stepped one step at a time
-    from Python.
+    from Python. The law is immutable: its dataclasses are frozen and every array in them is
+    made read-only (a writable array or a view is replaced by a read-only copy of its own), so
+    what is derived from it once (:attr:`fingerprint`, the compiled law) stays true.
     """
 
     reference: ReferenceModel
@@ -295,6 +297,19 @@ class AdaptiveLaw:
     nominal: NominalGains
     saturation: Saturation
     P: Array
+
+    def __post_init__(self) -> None:
+        _freeze(self)
+
+    def __setstate__(self, state: dict) -> None:  # unpickled (a Dask worker's copy): read-only again
+        self.__dict__.update(state)
+        _freeze(self)
+
+    @cached_property
+    def fingerprint(self) -> str:
+        """:func:`~vadapt.codegen.fingerprint` of the law (every field, values included), computed
+        once: a memo key for what is built from the law (the kernel, the step-size check)."""
+        return fingerprint(self)
 
     @property
     def n(self) -> int:
@@ -359,7 +374,10 @@ class AdaptiveLaw:
             *("    " + line for line in body),
             "",
         ])  # fmt: skip
-        return compile_source("law", source, (clip, ellipse_scale)).evaluate, pack.values
+        kind = self.saturation.kind
+        what = f"{count(n, 'state')}, {count(m, 'input')}, {count(self.l, 'command')}, "
+        what += f"{'no' if kind == 'none' else kind} saturation; the one-lane law"
+        return compile_source("law", source, (clip, ellipse_scale), what).evaluate, pack.values
 
     def evaluate(self, x: ArrayLike, r: ArrayLike, state: Array) -> tuple[Array, Array, Array]:
         """Return ``(u, u_c, d state/dt)`` for plant state ``x``, command ``r``, law ``state``.
@@ -380,6 +398,20 @@ class AdaptiveLaw:
     def BsTP(self) -> Array:
         """``B_s^T P`` (m x n), the map from ``e_u`` to ``s``."""
         return self.gains.B_s.T @ self.P
+
+
+def _freeze(obj: object) -> None:
+    """Make every array in the dataclass ``obj`` and the dataclasses in its fields read-only and
+    its own: a writable array, or a view (whose base could be written), becomes a read-only copy."""
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        if isinstance(value, np.ndarray):
+            if value.flags.writeable or not value.flags.owndata:
+                value = value.copy()
+                value.setflags(write=False)
+                object.__setattr__(obj, f.name, value)
+        elif is_dataclass(value) and not isinstance(value, type):
+            _freeze(value)
 
 
 def adaptive_law(

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -26,9 +27,9 @@ class ClosedLoop:
     plant: LinearPlant
     law: AdaptiveLaw
 
-    @property
+    @cached_property
     def layout(self) -> StateLayout:
-        """Closed-loop state layout."""
+        """Closed-loop state layout (computed once: the plant and the law are immutable)."""
         return StateLayout(self.plant.n, self.plant.m, self.law.l, self.law.saturation.rate_limited)
 
     def initial_state(self) -> Array:
@@ -84,7 +85,7 @@ def omega_mc(loop: ClosedLoop, r_c: ArrayLike) -> Array:
     """``omega_mc = [x_mc; r_c; 1]``, ``x_mc = -A_m^{-1} B_m r_c``: the regressor at the equilibrium of a
     constant command ``r_c`` (proof of Theorem 2.2)."""
     r = np.asarray(r_c, dtype=float).reshape(-1)
-    return np.r_[loop.law.reference.steady_state(r), r, 1.0]
+    return np.concatenate((loop.law.reference.steady_state(r), r, (1.0,)))
 
 
 def las_matrix(
@@ -137,7 +138,7 @@ def rlas_matrices(
     law = loop.law
     n, m = law.n, law.m
     w_mc = omega_mc(loop, r_c)
-    gamma = float(w_mc @ law.gains.Gamma_omega @ w_mc)
+    gamma = rlas_gamma(loop, r_c, w_mc)
     th = np.zeros((m, n)) if theta_xc is None else np.asarray(theta_xc, dtype=float).reshape(m, n)
     BL = np.stack([plant.B * plant.Lambda for plant in plants])
     out = np.zeros((len(plants), n + m, n + m))
@@ -145,3 +146,10 @@ def rlas_matrices(
     out[:, :n, n:] = BL
     out[:, n:, :n] = -gamma * law.gains.Gamma_u @ law.BsTP
     return out, gamma, w_mc
+
+
+def rlas_gamma(loop: ClosedLoop, r_c: ArrayLike, w_mc: Array | None = None) -> float:
+    """``gamma = omega_mc^T Gamma_omega omega_mc`` at the constant command ``r_c``: the only way the
+    command enters the RLAS (2.15) (ERRATA 2). ``w_mc``: :func:`omega_mc` at ``r_c``, if known."""
+    w = omega_mc(loop, r_c) if w_mc is None else w_mc
+    return float(w @ loop.law.gains.Gamma_omega @ w)

@@ -35,6 +35,7 @@ from vadapt.codegen import (
     Packed,
     array_noalias_works,
     compile_source,
+    count,
     dot,
     fingerprint,
     pairwise_sum,
@@ -303,35 +304,49 @@ def out_rows(m: int, nd: int = 0) -> dict[str, int]:
 
 
 def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, delay: bool = False,
-                  solver: Solver = RK4, law_key: str | None = None) -> tuple[Callable, np.ndarray]:  # fmt: skip
+                  solver: Solver = RK4) -> tuple[Callable, np.ndarray]:  # fmt: skip
     """:func:`rk4_batch` compiled around the step of :func:`step_source` for ``loop``, and the
     packed parameters. Both live in one generated module, so numba caches them on disk.
     ``delay`` and ``solver`` are :func:`step_source`'s.
 
     Generating the source takes milliseconds (a regex pass over ~2,000 lines for chapter 5), so
-    it is memoised per process, keyed on a :func:`~vadapt.codegen.fingerprint` of exactly what
-    :func:`step_source` is given: the law (every field, values included), the plant's ``B`` and
-    ``E``, the state size, ``lanes``, ``a_pattern``, the vector width, ``delay`` and the solver.
-    ``law_key``: the law's :func:`~vadapt.codegen.fingerprint`, if the caller has it (computed
-    otherwise)."""
+    it is memoised per process, keyed on exactly what :func:`step_source` is given: the law (its
+    :attr:`~vadapt.control.law.AdaptiveLaw.fingerprint`: every field, values included), the
+    plant's ``B`` and ``E`` (bytes and shapes), the state size, ``lanes``, ``a_pattern``, the
+    vector width, ``delay`` and the solver."""
     width = vector_target().width
     a_nz = None if a_pattern is None else np.asarray(a_pattern, dtype=bool)
     plant = loop.plant
-    key = fingerprint(law_key or fingerprint(loop.law), plant.B, plant.E, loop.layout.size, int(lanes), a_nz, width)
-    if delay or solver is not RK4:  # the keys of the undelayed RK4 kernels as they were
-        key = fingerprint(key, bool(delay), solver.name, dict(solver.c), dict(solver.b))
+    key = (loop.law.fingerprint, plant.B.tobytes(), plant.B.shape, plant.E.tobytes(), plant.E.shape,
+           loop.layout.size, int(lanes), None if a_nz is None else (a_nz.tobytes(), a_nz.shape), width)  # fmt: skip
+    if delay or solver is not RK4:
+        key += (fingerprint(bool(delay), solver.name, dict(solver.c), dict(solver.b)),)
     if key not in _SOURCES:
         source, pk = step_source(loop, lanes, a_nz, width, bool(delay), solver)
         imports = "from vadapt.sim.kernel import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM"
         module = f"{source}\n{imports}\n\n\n@nb.njit(parallel=True, cache=True)\n{_driver_source()}"
-        fn = compile_source("batch", module, (clip, ellipse_scale, rate_limit, wide_kernel)).rk4_batch
+        what = f"{structure(loop)}; {count(int(lanes), 'lane')}" + (", input delay" if delay else "")
+        fn = compile_source("batch", module, (clip, ellipse_scale, rate_limit, wide_kernel), what).rk4_batch
         if len(_SOURCES) >= 64:  # bounded: a long search over many gain values
             _SOURCES.pop(next(iter(_SOURCES)))
         _SOURCES[key] = (fn, pk.values)
     return _SOURCES[key]
 
 
-_SOURCES: dict[str, tuple[Callable, np.ndarray]] = {}  # compile_batch's memo, by fingerprint
+_SOURCES: dict[tuple, tuple[Callable, np.ndarray]] = {}  # compile_batch's memo
+
+
+def structure(loop) -> str:
+    """The loop's structure in words, for the first-compile line: states, inputs, commands,
+    saturation (and rate limits)."""
+    law = loop.law
+    sat = law.saturation
+    text = f"{count(law.n, 'state')}, {count(law.m, 'input')}, {count(law.l, 'command')}, {_saturation(sat.kind)}"
+    return text + (" with rate limits" if sat.rate_limited else "")
+
+
+def _saturation(kind: str) -> str:
+    return "no saturation" if kind == "none" else f"{kind} saturation"
 
 
 @functools.cache

@@ -103,7 +103,7 @@ def trajectory_dataset(
     plant = loop0.plant
     labels = (tuple(plant.state_names), tuple(plant.input_names), tuple(loop0.command_names),
               tuple(plant.state_units), tuple(plant.input_units), tuple(loop0.law.reference.command_units))  # fmt: skip
-    ds = _template(labels, met.shape[0], n_save, float(dt), int(save_every)).copy(deep=False, data=data)
+    ds = filled(_template(labels, met.shape[0], n_save, float(dt), int(save_every)), data)
     ds.attrs |= {
         "dt_s": dt,
         "t_final_s": nsteps * dt,
@@ -157,6 +157,27 @@ def _template(labels: tuple[tuple[str, ...], ...], size: int, n_save: int, dt: f
         if name not in ds.xindexes:
             var.data.setflags(write=False)
     return ds
+
+
+def filled(template: xr.Dataset, data: dict[str, np.ndarray]) -> xr.Dataset:
+    """``template.copy(deep=False, data=data)`` (``data``: an array for every data variable, of
+    its shape), built without rebuilding the template's indexes.
+
+    Each variable is a new one with its own attributes (the data variables with ``data``, the
+    coordinates sharing the template's read-only arrays); the name indexes, immutable, are
+    shared. xarray's copy rebuilds every index and re-checks every array: 3-4x the time, most
+    of a single scenario's Dataset. This uses xarray internals (``Dataset._replace``,
+    ``Variable(..., fastpath=True)``); where an xarray without them raises, the copy is taken.
+    """
+    try:
+        variables = {}
+        for name, var in template._variables.items():
+            new = data.get(name)
+            attrs = dict(var._attrs) if var._attrs else None
+            variables[name] = type(var)(var.dims, var._data if new is None else new, attrs, fastpath=True)
+        return template._replace(variables, attrs=dict(template._attrs) if template._attrs else None)
+    except (AttributeError, TypeError):
+        return template.copy(deep=False, data=data)
 
 
 def command_samples(schedules: Sequence[Schedule], t: Array, t_end: float) -> Array:

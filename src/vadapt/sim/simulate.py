@@ -18,6 +18,7 @@ in the state come from :class:`vadapt.models.layout.StateLayout`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Literal
 
@@ -27,7 +28,6 @@ import xarray as xr
 from numpy.typing import ArrayLike
 
 from vadapt import limits
-from vadapt.codegen import fingerprint
 from vadapt.control.commands import Command, Schedule
 from vadapt.errors import ModelError, StepSizeError
 from vadapt.models.plant import LinearPlant
@@ -35,7 +35,7 @@ from vadapt.models.validation import Array
 from vadapt.plants.failures import ParameterChange
 from vadapt.sim import kernel
 from vadapt.sim.case import FailureCase
-from vadapt.sim.closed_loop import ClosedLoop, rlas_matrices
+from vadapt.sim.closed_loop import ClosedLoop, rlas_gamma, rlas_matrices
 from vadapt.sim.result import allocate, trajectory_dataset, with_input_path
 from vadapt.sim.solver import Solver, get_solver
 from vadapt.sim.stepsize import check_step
@@ -67,18 +67,17 @@ def _broadcast(name: str, items: list, size: int) -> list:
 
 
 def check_loop_step(loop: ClosedLoop, r_big: Array, failures: Sequence[ParameterChange], dt: float,
-                    law_key: str | None = None, solver: Solver | None = None) -> None:  # fmt: skip
+                    solver: Solver | None = None) -> None:  # fmt: skip
     """Check ``dt`` against A_m, every plant segment under its nominal loop, and the adaptive modes.
 
     The adaptive modes are the RLAS's (2.15) (the LAS's nonzero ones) at the command ``r_big``
     (the largest the loop sees, where adaptation is fastest) for every plant segment. Checks
     passed are remembered for the process, per law, ``dt`` and what each check reads: ``A_m``
     (nothing more), a plant segment under its nominal loop (its ``A`` and ``B Lambda``), the RLAS
-    (the segment's ``B Lambda`` and the command). ``law_key``: the law's
-    :func:`~vadapt.codegen.fingerprint`, if the caller has it; ``solver`` (default RK4) gives the
-    stability region.
+    (the segment's ``B Lambda`` and ``gamma = omega_mc^T Gamma_omega omega_mc``, through which
+    alone the command enters it). ``solver`` (default RK4) gives the stability region.
     """
-    check_segments_step(loop, r_big, FailureCase(loop, tuple(failures)).segments, dt, law_key, solver)
+    check_segments_step(loop, r_big, FailureCase(loop, tuple(failures)).segments, dt, solver)
 
 
 _WHAT = {"nominal": "plant with its nominal loop from t = {:g} s",
@@ -86,31 +85,38 @@ _WHAT = {"nominal": "plant with its nominal loop from t = {:g} s",
 
 
 def check_segments_step(loop: ClosedLoop, r_big: Array, segments: Sequence[tuple[float, LinearPlant]], dt: float,
-                        law_key: str | None = None, solver: Solver | None = None) -> None:  # fmt: skip
+                        solver: Solver | None = None) -> None:  # fmt: skip
     """:func:`check_loop_step` for the plant ``segments`` (``(t_start, plant)``) of a batch's scenarios.
 
-    The eigenvalues of every check not passed before are computed in stacked calls and tested
-    together; where one fails, the checks are tested in the segments' order, so the error names
-    the first, as one by one.
+    A check whose matrix has a norm (the smaller of its 1- and inf-norms, which bound every
+    eigenvalue's modulus) within the solver's :attr:`~vadapt.sim.solver.Solver.half_disk` over
+    ``dt`` passes without its eigenvalues: every stable one lies where the step is stable, so
+    the eigenvalue test would pass too. The eigenvalues of the others are computed in stacked
+    calls and tested together; where one fails, the checks are tested in the segments' order, so
+    the error names the first, as one by one.
     """
     law = loop.law
     solver = get_solver(solver or "rk4")
-    base = fingerprint(law_key or fingerprint(law), float(dt), solver.name)
+    base = (law.fingerprint, float(dt), solver.name)
     if base not in _PASSED:
         check_step(dt, np.linalg.eigvals(law.reference.A_m), "reference model A_m", solver)
         if law.saturation.rate_limited and np.isfinite(law.saturation.rate_bandwidth):
             check_step(dt, np.array([-law.saturation.rate_bandwidth]), "actuator rate filter", solver)
         _passed(base)
-    r_big = np.asarray(r_big, dtype=float)
-    at_r = fingerprint(base, r_big)  # the RLAS reads the command
+    gamma = rlas_gamma(loop, r_big) if law.gains.adaptive else 0.0
     todo: dict[tuple, tuple[float, str, LinearPlant]] = {}  # checks not passed before: key -> (t0, kind, plant)
     for t0, plant in segments:
         bl = (plant.B * plant.Lambda).tobytes()
         keys = [(("nominal", base, plant.A.tobytes(), bl), "nominal")]
-        keys += [(("rlas", at_r, bl), "rlas")] if law.gains.adaptive else []
+        keys += [(("rlas", base, gamma, bl), "rlas")] if law.gains.adaptive else []
         for key, kind in keys:
             if key not in _PASSED and key not in todo:
                 todo[key] = (t0, kind, plant)
+    radius = getattr(solver, "half_disk", 0.0) / dt
+    for key, (_, kind, plant) in list(todo.items()):
+        if _norm_bound(loop, kind, plant, gamma) <= radius:
+            _passed(key)
+            del todo[key]
     if not todo:
         return
     eigs: dict[str, np.ndarray] = {}
@@ -138,6 +144,35 @@ def check_segments_step(loop: ClosedLoop, r_big: Array, segments: Sequence[tuple
         _passed(key)
 
 
+def _norm_bound(loop: ClosedLoop, kind: str, plant: LinearPlant, gamma: float) -> float:
+    """The smaller of the 1- and inf-norms of a check's matrix: ``A + B Lambda K_x`` (``nominal``)
+    or the RLAS ``[[A_m, B Lambda], [-gamma S, 0]]`` (``S = Gamma_u B_s^T P``; :func:`rlas_matrices`
+    with ``theta_xc = 0``), from its blocks; ``inf`` for a ``gamma`` that is not finite (the
+    eigenvalues' path then refuses the command)."""
+    law = loop.law
+    if kind == "nominal":
+        a = np.abs(plant.A + (plant.B * plant.Lambda) @ law.nominal.K_x)
+        return float(min(a.sum(axis=0).max(), a.sum(axis=1).max()))
+    if not math.isfinite(gamma):
+        return math.inf
+    bl = np.abs(plant.B * plant.Lambda)
+    a, s = _rlas_abs(law)
+    rows = max((a.sum(axis=1) + bl.sum(axis=1)).max(), abs(gamma) * s.sum(axis=1).max())
+    cols = max((a.sum(axis=0) + abs(gamma) * s.sum(axis=0)).max(), bl.sum(axis=0).max())
+    return float(min(rows, cols))
+
+
+def _rlas_abs(law) -> tuple[Array, Array]:
+    """``|A_m|`` and ``|Gamma_u B_s^T P|`` (elementwise), once per law."""
+    key = law.fingerprint
+    if key not in _RLAS_ABS:
+        if len(_RLAS_ABS) >= 64:
+            _RLAS_ABS.pop(next(iter(_RLAS_ABS)))
+        _RLAS_ABS[key] = (np.abs(law.reference.A_m), np.abs(law.gains.Gamma_u @ law.BsTP))
+    return _RLAS_ABS[key]
+
+
+_RLAS_ABS: dict[str, tuple[Array, Array]] = {}
 _PASSED: set = set()  # step-size checks passed in this process (check_loop_step)
 
 
@@ -263,10 +298,6 @@ def simulate(
         path["y0"] = np.broadcast_to(y0.reshape(-1, lay.size), (size, lay.size))
     schedules = [c.to_schedule(t_final, lay.l) for c in commands]
     segments = _segments(loops, fails)
-    law_keys: dict[int, str] = {}  # each law fingerprinted once per call (step check and kernel memo)
-    for lp in loops:
-        if id(lp.law) not in law_keys:
-            law_keys[id(lp.law)] = fingerprint(lp.law)
     if check_dt:
         biggest: dict[int, tuple[float, Array]] = {}  # per loop: the largest command and its norm
         for lp, sch in zip(loops, schedules, strict=True):
@@ -278,7 +309,7 @@ def simulate(
         for lp, sg in zip(loops, segments, strict=True):
             todo.setdefault(id(lp), [lp]).extend(sg)
         for lp, *sg in todo.values():
-            check_segments_step(lp, biggest[id(lp)][1], sg, dt, law_keys[id(lp.law)], method)
+            check_segments_step(lp, biggest[id(lp)][1], sg, dt, method)
     if metrics_from is None:
         t_metric = np.array([min((f.time for f in fl), default=0.0) for fl in fails])
     else:
@@ -292,7 +323,7 @@ def simulate(
         _run_chunk(
             loops[start:stop], schedules[start:stop], segments[start:stop], t_metric[start:stop],
             dt, nsteps, save_every, divergence_bound, {k: v[start:stop] for k, v in out.items()}, lanes,
-            {k: v[start:stop] for k, v in path.items()}, method, law_keys,
+            {k: v[start:stop] for k, v in path.items()}, method,
         )  # fmt: skip
     ds = trajectory_dataset(loops[0], out, schedules, fails, t_metric, dt, nsteps, save_every)
     return with_input_path(ds, path["delay"] * dt, path["gain"])
@@ -312,9 +343,9 @@ def input_path(size: int, m: int, dt: float, delay, gain, hold) -> dict[str, np.
     tau = np.asarray(delay, dtype=float)
     if tau.ndim > 1 or (tau.ndim == 1 and tau.size not in (1, size)):
         raise ModelError(f"input_delay has {tau.size} values for a batch of {size}; give 1 or {size} (s)")
-    tau = np.broadcast_to(tau.reshape(-1), (size,))
+    tau = tau.reshape(-1)
     steps = np.rint(tau / dt)
-    for t, d in zip(tau, steps, strict=True):
+    for t, d in zip(tau.tolist(), steps.tolist(), strict=True):  # each value given, once
         if not (np.isfinite(t) and t >= 0.0):
             raise ModelError(f"input delay {t:g} s must be a finite time >= 0 s")
         if abs(t - d * dt) > 1e-9 * max(dt, t):
@@ -322,8 +353,11 @@ def input_path(size: int, m: int, dt: float, delay, gain, hold) -> dict[str, np.
             nearest = f"{lo * dt:.10g} s ({lo:.0f} steps) and {hi * dt:.10g} s ({hi:.0f} steps)"
             raise ModelError(f"input delay {t:g} s is not a whole number of steps of dt = {dt:g} s; the nearest "
                              f"are {nearest}")  # fmt: skip
-    out = {"delay": steps.astype(np.int64)}
+    out = {"delay": np.broadcast_to(steps.astype(np.int64), (size,)).copy()}  # the kernel's: contiguous
     for name, value in (("gain", gain), ("hold", hold)):
+        if isinstance(value, float | int) and math.isfinite(value):  # the usual scalar: no array checks
+            out[name] = np.full((size, m), float(value))
+            continue
         v = np.asarray(value, dtype=float)
         rows = v.ndim == 2 and v.shape[1] == m and v.shape[0] in (1, size)
         ok = v.ndim == 0 or (v.ndim == 1 and v.size == m) or rows
@@ -358,8 +392,8 @@ def _law_key(loop: ClosedLoop) -> tuple:
     return (*flags, *(a.tobytes() for a in arrays))
 
 
-def _run_chunk(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver,
-               law_keys) -> None:  # fmt: skip
+def _run_chunk(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path,
+               solver) -> None:  # fmt: skip
     groups: dict[tuple, list[int]] = {}
     keys: dict[int, tuple] = {}
     for i, lp in enumerate(loops):
@@ -367,20 +401,19 @@ def _run_chunk(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, 
             keys[id(lp)] = _law_key(lp)
         groups.setdefault(keys[id(lp)], []).append(i)
     if len(groups) == 1:  # the usual case: write straight into the outputs, no copies
-        _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver,
-                   law_keys)  # fmt: skip
+        _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver)
         return
     for idx in groups.values():
         part = {k: v[idx] for k, v in out.items()}
         _run_group([loops[i] for i in idx], [schedules[i] for i in idx], [segs[i] for i in idx],
                    t_metric[idx], dt, nsteps, save_every, bound, part, lanes,
-                   {k: v[idx] for k, v in path.items()}, solver, law_keys)  # fmt: skip
+                   {k: v[idx] for k, v in path.items()}, solver)  # fmt: skip
         for k, v in part.items():
             out[k][idx] = v
 
 
-def _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver,
-               law_keys) -> None:  # fmt: skip
+def _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path,
+               solver) -> None:  # fmt: skip
     lay = loops[0].layout
     n, m, l = lay.n, lay.m, lay.l
     S = max(len(s) for s in segs)
@@ -405,7 +438,7 @@ def _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, 
         cmd_v[b, : sch.times.size] = sch.values
     a_part = seg_q[:, :, rows["A"] : rows["lam"]]
     a_nz = np.any(a_part != 0.0, axis=(0, 1)).reshape(n, n)
-    rk4, par = kernel.compile_batch(loops[0], lanes, a_nz, delayed, solver, law_keys[id(loops[0].law)])
+    rk4, par = kernel.compile_batch(loops[0], lanes, a_nz, delayed, solver)
     if "y0" in path:
         y0 = np.ascontiguousarray(path["y0"], dtype=float)
     else:

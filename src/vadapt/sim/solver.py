@@ -33,6 +33,9 @@ class Solver(Protocol):
     c: Mapping[int, float]
     #: weight of ``k_s`` (1..S) in the step
     b: Mapping[int, float]
+    #: a radius ``r`` with ``|R(z)| <= 1`` on the whole closed left half-disk ``|z| <= r`` (0: none
+    #: known); the step-size check passes a matrix whose norm bounds its eigenvalues within it
+    half_disk: float
 
     def step(self, f: Callable[[Array], Array], y: Array, h: float, k1: Array | None = None) -> Array: ...
 
@@ -45,6 +48,10 @@ class RK4:
     name = "rk4"
     c = MappingProxyType({2: 0.5, 3: 0.5, 4: 1.0})
     b = MappingProxyType({1: 1.0 / 6.0, 2: 1.0 / 3.0, 3: 1.0 / 3.0, 4: 1.0 / 6.0})
+    # |R| of a polynomial is largest on the half-disk's boundary (maximum modulus): on the
+    # imaginary axis |R(iy)|^2 = 1 - y^6/72 + y^8/576 <= 1 for |y| <= 2 sqrt(2), and on the
+    # half-circle of radius 2.5 |R| <= 0.873 (tests/test_simulator.py samples both)
+    half_disk = 2.5
 
     @staticmethod
     def step(f: Callable[[Array], Array], y: Array, h: float, k1: Array | None = None) -> Array:
