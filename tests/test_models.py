@@ -263,9 +263,9 @@ def test_norm_bound_covers_every_eigenvalue():
         loop = closed_loop(plant, law)
         r = rng.normal(0.0, 3.0, 2)
         rho = np.abs(np.linalg.eigvals(rlas_matrices(loop, r, [plant])[0][0])).max()
-        assert rho <= sim._norm_bound(loop, "rlas", plant, rlas_gamma(loop, r)) * (1 + 1e-12)
+        assert rho <= sim._norm_bounds(loop, "rlas", [plant], rlas_gamma(loop, r))[0] * (1 + 1e-12)
         rho = np.abs(np.linalg.eigvals(plant.A + (plant.B * plant.Lambda) @ K)).max()
-        assert rho <= sim._norm_bound(loop, "nominal", plant, 0.0) * (1 + 1e-12)
+        assert rho <= sim._norm_bounds(loop, "nominal", [plant], 0.0)[0] * (1 + 1e-12)
 
 
 def test_step_check_memo_is_refused_by_a_change_of_each_input(sp):

@@ -113,10 +113,14 @@ def check_segments_step(loop: ClosedLoop, r_big: Array, segments: Sequence[tuple
             if key not in _PASSED and key not in todo:
                 todo[key] = (t0, kind, plant)
     radius = getattr(solver, "half_disk", 0.0) / dt
-    for key, (_, kind, plant) in list(todo.items()):
-        if _norm_bound(loop, kind, plant, gamma) <= radius:
-            _passed(key)
-            del todo[key]
+    for kind in ("nominal", "rlas"):
+        keys = [key for key, (_, k, _) in todo.items() if k == kind]
+        if keys:
+            bounds = _norm_bounds(loop, kind, [todo[key][2] for key in keys], gamma)
+            for key, bound in zip(keys, bounds.tolist(), strict=True):
+                if bound <= radius:
+                    _passed(key)
+                    del todo[key]
     if not todo:
         return
     eigs: dict[str, np.ndarray] = {}
@@ -144,22 +148,24 @@ def check_segments_step(loop: ClosedLoop, r_big: Array, segments: Sequence[tuple
         _passed(key)
 
 
-def _norm_bound(loop: ClosedLoop, kind: str, plant: LinearPlant, gamma: float) -> float:
-    """The smaller of the 1- and inf-norms of a check's matrix: ``A + B Lambda K_x`` (``nominal``)
-    or the RLAS ``[[A_m, B Lambda], [-gamma S, 0]]`` (``S = Gamma_u B_s^T P``; :func:`rlas_matrices`
-    with ``theta_xc = 0``), from its blocks; ``inf`` for a ``gamma`` that is not finite (the
-    eigenvalues' path then refuses the command)."""
+def _norm_bounds(loop: ClosedLoop, kind: str, plants: Sequence[LinearPlant], gamma: float) -> Array:
+    """Per plant, the smaller of the 1- and inf-norms of a check's matrix: ``A + B Lambda K_x``
+    (``nominal``) or the RLAS ``[[A_m, B Lambda], [-gamma S, 0]]`` (``S = Gamma_u B_s^T P``;
+    :func:`rlas_matrices` with ``theta_xc = 0``), from its blocks; ``inf`` for a ``gamma`` that is
+    not finite (the eigenvalues' path then refuses the command)."""
     law = loop.law
+    bl = np.stack([plant.B * plant.Lambda for plant in plants])
     if kind == "nominal":
-        a = np.abs(plant.A + (plant.B * plant.Lambda) @ law.nominal.K_x)
-        return float(min(a.sum(axis=0).max(), a.sum(axis=1).max()))
+        a = np.abs(np.stack([plant.A for plant in plants]) + bl @ law.nominal.K_x)
+        return np.minimum(a.sum(axis=1).max(axis=1), a.sum(axis=2).max(axis=1))
     if not math.isfinite(gamma):
-        return math.inf
-    bl = np.abs(plant.B * plant.Lambda)
+        return np.full(len(plants), np.inf)
+    bl = np.abs(bl)
     a, s = _rlas_abs(law)
-    rows = max((a.sum(axis=1) + bl.sum(axis=1)).max(), abs(gamma) * s.sum(axis=1).max())
-    cols = max((a.sum(axis=0) + abs(gamma) * s.sum(axis=0)).max(), bl.sum(axis=0).max())
-    return float(min(rows, cols))
+    g = abs(gamma)
+    rows = np.maximum((a.sum(axis=1) + bl.sum(axis=2)).max(axis=1), g * s.sum(axis=1).max())
+    cols = np.maximum((a.sum(axis=0) + g * s.sum(axis=0)).max(), bl.sum(axis=1).max(axis=1))
+    return np.minimum(rows, cols)
 
 
 def _rlas_abs(law) -> tuple[Array, Array]:
