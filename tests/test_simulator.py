@@ -458,3 +458,44 @@ def test_kernel_memo_is_keyed_on_what_the_generator_reads():
             kernel._SOURCES.clear()
             kernel._SOURCES.update(memo)
         assert got[0] is fresh[0] and np.array_equal(got[1], fresh[1])
+
+
+def test_scheduled_statements_compute_what_the_source_order_computes():
+    """codegen.schedule reorders the step's statements (for fewer spills; the benchmark measures
+    it): run in plain Python (no contraction into fused multiply-adds), the chapter-5 step must
+    give bitwise the same buffer in either order; and a body that reassigns a name and reads a
+    cell after storing it keeps its meaning (values worked out by hand)."""
+    import re
+
+    from vadapt import codegen
+    from vadapt.benchmark import cases
+    from vadapt.control.saturation import clip, ellipse_scale, rate_limit
+    from vadapt.sim import kernel
+
+    body = ["a = buf[0 + b]", "c = buf[0 + b]*2.0", "buf[0 + b] = 5.0", "acc = a", "f = acc*10.0",
+            "acc = acc + c", "buf[8 + b] = f + acc", "buf[16 + b] = buf[0 + b] + acc"]  # fmt: skip
+    env = {"buf": [3.0] * 24, "b": 0}
+    exec("\n".join(codegen.schedule(body)), env)
+    assert env["buf"][0:17:8] == [5.0, 39.0, 14.0]  # a = 3, c = 6, f = 30, acc = 9
+
+    loop, _ = cases(1)
+    orders = {}
+    for name, fn in (("source", lambda lines: lines), ("scheduled", codegen.schedule)):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(kernel, "schedule", fn)
+            src, pk = kernel.step_source(loop, lanes=2)
+        lines = src.split("\n")
+        start = lines.index("def step(buf, par, h):")  # the step's body, less its LLVM attributes
+        body_ = [t[4:] for t in lines[start + 1 :] if t.startswith("    ") and "wide_kernel" not in t]
+        orders[name] = (body_, pk.values)
+    (src_body, par), (sched_body, par2) = orders["source"], orders["scheduled"]
+    assert src_body != sched_body and len(src_body) == len(sched_body)
+    n_rows = 2 + max(int(k) for t in src_body for k in re.findall(r"buf\[(\d+) \+ b\]", t))  # 2 lanes
+    buf0 = np.random.default_rng(5).uniform(-0.5, 0.5, n_rows)
+    out = []
+    for body_, par_ in ((src_body, par), (sched_body, par2)):
+        env = {"buf": buf0.copy(), "par": par_, "h": 0.01, "np": np}
+        env |= {f.__name__: f.py_func for f in (clip, ellipse_scale, rate_limit)}
+        exec(compile("\n".join(body_), "step", "exec"), env)
+        out.append(env["buf"])
+    assert np.array_equal(out[0], out[1]) and not np.array_equal(out[0], buf0)

@@ -11,8 +11,10 @@ code between processes. The folder is ``$VADAPT_KERNEL_CACHE`` or ``~/.cache/vad
 
 from __future__ import annotations
 
+import collections
 import functools
 import hashlib
+import heapq
 import importlib.util
 import inspect
 import logging
@@ -95,6 +97,106 @@ def pairwise_sum(terms: list[str]) -> str:
     while len(terms) > 1:
         terms = [f"({a} + {b})" for a, b in zip(terms[::2], terms[1::2], strict=False)] + terms[len(terms) // 2 * 2 :]
     return terms[0] if terms else "0.0"
+
+
+_TOKEN = re.compile(r"\b[A-Za-z_]\w*\[\d+(?: \+ b)?\]|\b[A-Za-z_]\w*\b")
+
+
+def schedule(lines: list[str], memory: str = "buf") -> list[str]:
+    """Straight-line statements ``name = expression`` reordered so that LLVM spills fewer values.
+
+    LLVM emits the instructions of a long block close to the order of its source (x86 schedules
+    the selection DAG in source order; the machine scheduler then moves instructions only
+    locally), and a value live across many statements is spilled to the stack and read back. This
+    is a greedy list schedule: of the statements whose operands are computed, it takes the one
+    that ends the most values (it is their last reader) less the one it starts, the earliest in
+    ``lines`` among equals; so stores and sums follow soon after the values they take. (It is a
+    heuristic, measured on the compiled step: docs/performance.md.) A name assigned more than
+    once gets a new name for each later assignment, which its later readers read. Loads and
+    stores of a cell ``memory[k + b]`` or ``memory[k]`` keep their order; ``par[k]`` and names
+    not assigned in ``lines`` are inputs. Every statement computes what it computed before, from
+    the same values, so the results are bitwise the same.
+    """
+    n = len(lines)
+    names: dict[str, str] = {}  # source name -> current (renamed) name
+    defined_at: dict[str, int] = {}
+    stored_at: dict[str, int] = {}  # memory cell -> statement that last stored it
+    loads_since: dict[str, list[int]] = {}  # memory cell -> statements that read it since
+    deps: list[set[int]] = [set() for _ in range(n)]
+    uses: list[list[str]] = []
+    text: list[tuple[str, str]] = []
+    cell = f"{memory}["
+    for i, line in enumerate(lines):
+        lhs, rhs = line.split(" = ", 1)
+        used = []
+        dep = deps[i]
+        tokens = _TOKEN.findall(rhs)
+        for t in tokens:
+            if t.startswith(cell):
+                if t in stored_at:
+                    dep.add(stored_at[t])
+                loads_since.setdefault(t, []).append(i)
+            elif t in names:
+                used.append(names[t])
+                dep.add(defined_at[names[t]])
+        if any(t in names and names[t] != t for t in tokens):  # reads a renamed value
+            rhs = _TOKEN.sub(lambda mt: names.get(mt[0], mt[0]), rhs)
+        if lhs.startswith(cell):
+            dep.update(j for j in loads_since.pop(lhs, []) if j != i)
+            if lhs in stored_at:
+                dep.add(stored_at[lhs])
+            stored_at[lhs] = i
+        else:
+            new = lhs if lhs not in names else f"{lhs}_{i}"
+            names[lhs] = new
+            defined_at[new] = i
+            lhs = new
+        uses.append(used)
+        text.append((lhs, rhs))
+    counts = [collections.Counter(used) for used in uses]
+    users: collections.Counter[str] = collections.Counter()  # statements not yet placed that read a value
+    readers: dict[str, list[int]] = {}
+    most: dict[str, int] = {}  # the most times one statement reads a value
+    for i, c in enumerate(counts):
+        users.update(c)
+        for u, k in c.items():
+            readers.setdefault(u, []).append(i)
+            most[u] = max(most.get(u, 0), k)
+    succ: list[list[int]] = [[] for _ in range(n)]
+    waiting = [len(d) for d in deps]
+    for i, d in enumerate(deps):
+        for j in d:
+            succ[j].append(i)
+    starts = [1 if users[lhs] else 0 for lhs, _ in text]  # 1: the statement starts a value read later
+
+    def score(i: int) -> int:  # values it ends less the one it starts
+        return sum(1 for u, c in counts[i].items() if users[u] == c) - starts[i]
+
+    current = [score(i) for i in range(n)]
+    heap = [(-current[i], i) for i in range(n) if not waiting[i]]
+    heapq.heapify(heap)
+    placed = [False] * n
+    order = []
+    while heap:
+        neg, i = heapq.heappop(heap)
+        if placed[i] or -neg != current[i]:
+            continue
+        placed[i] = True
+        order.append(i)
+        for u, c in counts[i].items():
+            users[u] -= c
+            if 0 < users[u] <= most[u]:  # a reader may now be the last one
+                for j in readers[u]:
+                    if not placed[j] and not waiting[j] and counts[j][u] == users[u]:
+                        current[j] = score(j)
+                        heapq.heappush(heap, (-current[j], j))
+        for j in succ[i]:
+            waiting[j] -= 1
+            if not waiting[j]:
+                current[j] = score(j)
+                heapq.heappush(heap, (-current[j], j))
+    assert len(order) == n, "schedule: a cycle among the statements"
+    return [f"{text[i][0]} = {text[i][1]}" for i in order]
 
 
 # x86 CPU names (LLVM's) with AVX-512; a NUMBA_CPU_NAME not among them is given the host's

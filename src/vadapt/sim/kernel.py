@@ -40,6 +40,7 @@ from vadapt.codegen import (
     fingerprint,
     pairwise_sum,
     plus,
+    schedule,
     vector_target,
     wide_kernel,
 )
@@ -206,12 +207,16 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
                 else:  # one multiply-add per stage
                     upd = [f"a{s}_{i}*w{s}_{j}" for s in range(1, S + 1)]
                 body += [f"th_{k} = {' - '.join([f'y[{k}, b]', *upd])}", f"out[{k}, b] = th_{k}"]
-    # divergence: |x_{n+1}|^2, and a sum that is NaN when a new state is not finite (a balanced
-    # sum: a chain of 125 additions would be the step's longest dependency). Theta must be in it:
-    # an overflowed Theta gives u_c = inf, which a magnitude limit turns back into a finite u
+            body.append(f"fth_{i} = {pairwise_sum([f'th_{o_th + i * p + j}' for j in range(p)])}")
+    # divergence: |x_{n+1}|^2, and 0 times a sum of the new states, NaN when one of them is not
+    # finite (a sum with a NaN term is NaN; with an infinite one, infinite or NaN, and 0 * inf is
+    # NaN; in any order of the additions). Theta must be in it: an overflowed Theta gives
+    # u_c = inf, which a magnitude limit turns back into a finite u. The sums are balanced (a
+    # chain of 125 additions would be the step's longest dependency) and each row of Theta is
+    # summed where it is written (fth_i), so that its entries need not stay live to the end
     body.append(f"out[{rep['x2']}, b] = {' + '.join(f'acc_x_{j}**2' for j in range(n))}")
     new = [f"acc_{name}_{j}" for name, _, size in blocks for j in range(size)]
-    new += [f"th_{o_th + k}" for k in range(m * p)] if g.adaptive and not explicit else []
+    new += [f"fth_{i}" for i in range(m)] if g.adaptive and not explicit else []
     new += [f"acc_th_{i * p + j}" for i, j in theta_rk4]
     body.append(f"out[{rep['fin']}, b] = 0.0 * {pairwise_sum(new)}")
     # rows of lanes: array[row, b] is array[row * lanes + b] of the flat arrays the step takes
@@ -221,6 +226,7 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         return f"buf[{base[mt[1]] + int(mt[2]) * lanes} + b]"
 
     body = [re.sub(r"\b(y|out|q)\[(\d+), b\]", flat, line) for line in body]
+    body = schedule(body)  # an order LLVM compiles with fewer spills (bitwise the same results)
     # the gains: where arithmetic takes a broadcast operand from memory (AVX-512), each use reads
     # its own entry of par (the load folds into the instruction: no broadcast held in a register
     # across the step, none spilled); elsewhere each is read once, into a scalar before the loop
@@ -446,7 +452,7 @@ def rk4_batch(
                         t_event = min(t_event, seg_t[b, s + 1])
                     if r + 1 < ncmd:  # cmd_t is compared with the mid-step time tm
                         t_event = min(t_event, cmd_t[b, r + 1] - 0.5 * dt)
-            saving = k % save_every == 0 and isave < T
+            saving = isave < T and k % save_every == 0  # no division when nothing is saved
             if saving:
                 for lane in range(L):
                     for j in range(N):
