@@ -85,7 +85,8 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     the copies); elsewhere the gains are read into scalars before the loop. ``a_pattern`` (n, n)
     marks the entries of the lanes' ``A`` that may be nonzero (default all). ``width`` (bits) is
     the vector width LLVM is asked to use (default :func:`~vadapt.codegen.vector_target`'s).
-    ``solver`` gives the tableau (:mod:`vadapt.sim.solver`).
+    ``solver`` gives the tableau (:mod:`vadapt.sim.solver`). The statements are emitted in the
+    order of :func:`~vadapt.codegen.schedule` (fewer spills; the same results, bitwise).
 
     ``delay``: the plant reads a delayed input (an exact delay of ``d`` whole steps, per lane).
     With ``tau = d h`` the stage times of step ``k`` minus ``tau`` are those of step ``k - d``,
