@@ -250,3 +250,27 @@ def test_error_terms_with_tsh_match_the_simulated_derivatives():
     residual = theta_dot - terms["theta_linear"] - terms["g"] - moving
     scale = np.abs(theta_dot[rows]).max()
     assert np.abs(residual[rows]).max() < 1e-3 * scale
+
+
+def test_design_verification_row_of_a_window_before_the_failure(tmp_path):
+    """The design example's verification cells print a window where x = x_m to rounding (before a
+    late failure: the verify JSON writes its mismatch as null) as n/a and why, not a TypeError; a
+    window after the failure as its mismatch in %, here recomputed from the window's samples."""
+    import re
+
+    from vadapt.experiments.beyond import mismatch_cells
+    from vadapt.experiments.chapter3 import example_path
+    from vadapt.scenario import load_scenario
+
+    path = tmp_path / "late.toml"
+    path.write_text(example_path().read_text().replace("time = 0.0", "time = 12.0"))
+    sc = load_scenario(path)
+    res = verify(sc.case, 0.1, t1=[0.0, 15.0], window=5.0, dt=sc.dt, theta_xc=[[-2.262, 0.0829]])
+    windows = strict_json.loads(json.dumps(res.as_dict()))["windows"]  # as verify --json writes them
+    assert windows[0]["relative_mismatch"] is None
+    text = mismatch_cells(windows)
+    assert text.startswith("n/a (x = x_m to rounding) at t1 = 0 s, ")
+    late = res.windows[1]
+    mismatch = np.linalg.norm(late.e_sim - late.e_rlas) / np.linalg.norm(late.e_sim)
+    shown = re.fullmatch(r".*, (\S+) % at t1 = 15 s", text)
+    assert shown is not None and float(shown.group(1)) == pytest.approx(100 * mismatch, rel=5e-3)

@@ -362,3 +362,19 @@ def test_theta_xc_batch_is_each_case_alone(monkeypatch):
     for got, want in zip(refused[1:], batch, strict=True):
         assert (got.history, got.reason, got.sensitivity) == (want.history, want.reason, want.sensitivity)
         np.testing.assert_array_equal(got.theta_xc, want.theta_xc)
+
+
+def test_mismatch_text_of_an_undefined_mismatch():
+    """A mismatch undefined because x = x_m to rounding (NaN; None as the verify JSON writes it) prints
+    as n/a with the reason in every format the summary uses, not 'nan %' or a TypeError; a defined one
+    by hand: 0.012345 is 1.23 % (3 significant digits), 1.2 % (2), 1.2% ('.1%')."""
+    from vadapt.analysis.rlas import UNDEFINED_MISMATCH, mismatch_text
+
+    x_m = np.ones((3, 1))
+    undefined = _window(np.zeros((3, 1)), np.full((3, 1), 0.1), x_m).relative_mismatch  # x = x_m exactly
+    for value in (undefined, None):
+        assert mismatch_text(value) == mismatch_text(value, ".3g", percent=True) == UNDEFINED_MISMATCH
+    assert UNDEFINED_MISMATCH == "n/a (x = x_m to rounding)"
+    assert mismatch_text(0.012345, ".3g", percent=True) == "1.23 %"
+    assert mismatch_text(0.012345, ".2g", percent=True) == "1.2 %"
+    assert mismatch_text(0.012345) == "1.2%" and mismatch_text(0.5, ".0%") == "50%"

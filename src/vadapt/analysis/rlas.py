@@ -562,6 +562,19 @@ def skill_text(value: float) -> str:
     return f"{value:+.2f}" if np.isfinite(value) else "n/a"
 
 
+#: A relative mismatch that is undefined (:data:`AT_ROUNDING`), as printed.
+UNDEFINED_MISMATCH = "n/a (x = x_m to rounding)"
+
+
+def mismatch_text(value: float | None, spec: str = ".1%", *, percent: bool = False) -> str:
+    """A relative mismatch (:attr:`WindowPrediction.relative_mismatch`, -) as printed: ``format(value, spec)``,
+    or with ``percent`` ``format(100 value, spec)`` followed by `` %``; :data:`UNDEFINED_MISMATCH` where it
+    is undefined (NaN, or ``None`` as JSON writes it: ``x = x_m`` to rounding)."""
+    if value is None or not np.isfinite(value):
+        return UNDEFINED_MISMATCH
+    return f"{format(100 * value, spec)} %" if percent else format(value, spec)
+
+
 @dataclass(frozen=True)
 class WindowPrediction:
     """The RLAS started from a simulated adaptive state: samples of ``e_a = x - x_m`` over a window.
@@ -732,8 +745,7 @@ class VerificationResult:
             ax.plot(pred.time, pred.e_rlas[:, j], "--", color=line.get_color(), label=f"e_{name} RLAS")
         ax.set_xlabel(f"time {unit_label(ds.time)}")
         ax.set_ylabel("e = x - x_m (state units in the legend)")
-        mismatch = pred.relative_mismatch
-        shown = f"{mismatch:.1%}" if np.isfinite(mismatch) else "n/a (x = x_m to rounding)"
+        shown = mismatch_text(pred.relative_mismatch)
         ax.set_title(f"RLAS vs simulation from t1 = {pred.time[0]:g} s: mismatch {shown}", fontsize=9)
         ax.legend(fontsize=7)
         return fig

@@ -37,7 +37,7 @@ from vadapt.analysis.frequency import (
     transient_spectrum,
 )
 from vadapt.analysis.geometry import geometry
-from vadapt.analysis.rlas import estimate_theta_xc, las_eigenvalues, rlas, verify
+from vadapt.analysis.rlas import estimate_theta_xc, las_eigenvalues, mismatch_text, rlas, verify
 from vadapt.analysis.theta_bounds import admissible_set, compare_with_iterated, worst_modes
 from vadapt.control.commands import Constant, Schedule
 from vadapt.experiments.chapter3 import load_example
@@ -85,6 +85,14 @@ def severe_family(values: dict[str, float]) -> ParameterChange:
     return short_period_failure(0.0, unc)
 
 
+def mismatch_cells(windows: list[dict]) -> str:
+    """Verification windows (``windows`` of :meth:`~vadapt.analysis.rlas.VerificationResult.as_dict`) as
+    the summary prints them: each start's relative mismatch in % (3 significant digits), or n/a and
+    why where it is undefined (JSON null: ``x = x_m`` to rounding, e.g. before a failure)."""
+    return ", ".join(f"{mismatch_text(w['relative_mismatch'], '.3g', percent=True)} at t1 = {w['t1']:g} s"
+                     for w in windows)  # fmt: skip
+
+
 def design_example(sc: Scenario, out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
     """Synthesis over the box, verified on the worst corner."""
     spec = get_spec("thesis-3.10", tau_max=TAU_MAX)
@@ -112,7 +120,7 @@ def design_example(sc: Scenario, out_dir: Path) -> tuple[list[SummaryRow], list[
                    + _modes(rlas(c.case(design.loop), c.r_c, theta_xc=design.theta_xc[design.worst]).modes)),
         SummaryRow(SECTION, "verification on the worst corner (2.6): RLAS mismatch vs window start",
                    "a few % after a few s (ERRATA 11)",
-                   ", ".join(f"{100 * w['relative_mismatch']:.3g} % at t1 = {w['t1']:g} s" for w in check["windows"]),
+                   mismatch_cells(check["windows"]),
                    "window 5 s, constant command, 2-norm over samples"),
         SummaryRow(SECTION, "dominant mode: RLAS vs measured in simulation (worst corner)", NOT_DONE,
                    f"predicted {_mode_text(check['predicted_dominant'])}, "
@@ -334,10 +342,11 @@ def multi_input_example(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
     sat = float(res.trajectory.saturated_fraction.max())
     rows = [
         SummaryRow(SECTION, "multi-input RLAS (transport, failure 1): mismatch vs window start", "single input only",
-                   ", ".join(f"{100 * m:.2g} % at {t:g} s" for m, t in zip(mis, TRANSPORT_T1, strict=True)),
+                   ", ".join(f"{mismatch_text(m, '.2g', percent=True)} at {t:g} s"
+                             for m, t in zip(mis, TRANSPORT_T1, strict=True)),
                    f"r = {_fmt(TRANSPORT_COMMAND, 3)} (T, E, A, R; rad), failure at {case.t_fail:g} s, window 5 s, "
                    f"'corrected' data (ERRATA 15-16), TSH on, saturated fraction {sat:.2g}; theta_xc = 0 gives "
-                   + ", ".join(f"{100 * m:.2g} %" for m in mis0)),
+                   + ", ".join(mismatch_text(m, ".2g", percent=True) for m in mis0)),
         SummaryRow(SECTION, "multi-input RLAS vs LAS eigenvalues", "n + 1 stable = LAS's nonzero (2.15)",
                    f"{nz_rlas.size} nonzero of {eig.size} (RLAS) = {nz_las.size} nonzero of {las.size} (LAS), "
                    f"max difference {agree:.1e} 1/s",

@@ -16,6 +16,7 @@ from vadapt.analysis.flying_qualities import spec_for
 from vadapt.analysis.lyapunov import lyapunov
 from vadapt.analysis.rlas import (
     estimate_theta_xc,
+    mismatch_text,
     predict_window,
     rlas,
     root_locus_gamma,
@@ -185,9 +186,9 @@ def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
     rows.append(SummaryRow(SECTION, "Theorem 2.2: RLAS vs simulation, relative RMS mismatch of e "
                            f"over {sc.rlas.verify_window:g} s windows",
                            "RLAS tracks the adaptive system after the transient",
-                           ", ".join(f"t1={k:g} s: {v:.1%}" for k, v in mis.items()),
+                           ", ".join(f"t1={k:g} s: {mismatch_text(v)}" for k, v in mis.items()),
                            "with theta_xc = 0 instead: "
-                           + ", ".join(f"t1={k:g} s: {v:.1%}" for k, v in mis0.items())))  # fmt: skip
+                           + ", ".join(f"t1={k:g} s: {mismatch_text(v)}" for k, v in mis0.items())))  # fmt: skip
     fig, ax = figure()
     ax = ax[0, 0]
     ax.semilogy(list(mis), list(mis.values()), "o-", label="iterated theta_xc")

@@ -29,7 +29,14 @@ import xarray as xr
 from vadapt.analysis.aircraft import longitudinal_modes, modes_json, short_period_modes
 from vadapt.analysis.flying_qualities import get_spec
 from vadapt.analysis.modes import Mode, modal_table
-from vadapt.analysis.rlas import estimate_theta_xc, predict_window, rlas, skill_text, theta_xc_readout
+from vadapt.analysis.rlas import (
+    estimate_theta_xc,
+    mismatch_text,
+    predict_window,
+    rlas,
+    skill_text,
+    theta_xc_readout,
+)
 from vadapt.control.commands import Constant, Doublets, SquareWave
 from vadapt.control.law import adaptive_law
 from vadapt.errors import ModelError
@@ -159,8 +166,8 @@ def _prediction(design: FlightDesign, ds: xr.Dataset, failure: ParameterChange, 
 def _mismatch(design: FlightDesign, ds: xr.Dataset, failure: ParameterChange, theta_xc: Array, t1: float) -> str:
     """Section 2.6 / :func:`vadapt.analysis.rlas.verify` on one window: relative and RMS mismatch of ``e``."""
     pred = _prediction(design, ds, failure, theta_xc, t1)[1]
-    miss = pred.e_sim - pred.e_rlas
-    return f"t1 = {t1:g} s: {pred.relative_mismatch:.0%} ({np.sqrt(np.mean(np.sum(miss**2, axis=1))):.1e})"
+    rms = np.sqrt(np.mean(np.sum((pred.e_sim - pred.e_rlas) ** 2, axis=1)))
+    return f"t1 = {t1:g} s: {mismatch_text(pred.relative_mismatch, '.0%')} ({rms:.1e})"
 
 
 def _plot(out_dir: Path, name: str, title: str, ylabel: str, lines: list[tuple]) -> Path:
