@@ -324,3 +324,94 @@ def test_elliptical_limit_with_a_free_input():
     with pytest.raises(ModelError, match="lies on the elliptical limit"):
         predicted_margins(case, 0.5, theta_eq=theta_eq)
     assert predicted_margins(case, 0.2, theta_eq=theta_eq).saturation_note == ""  # [0.2, 0.6]: inside
+
+
+DEAD_ACTUATOR = """name = "x' = -x + [1, 1] Lambda u, actuator 2 dead"
+[plant]
+model = "linear"
+A = [[-1.0]]
+B = [[1.0, 1.0]]
+state_units = ["1"]
+input_units = ["1", "1"]
+saturation = "rectangular"
+u_max = [1.0, 1.0]
+[reference]
+A_m = [[-2.0]]
+B_m = [[2.0]]
+command_names = ["r"]
+command_units = ["1"]
+[adaptive]
+Q = 1.0
+Gamma = 10.0
+Gamma_u = [1.0, 3.0]
+[command]
+kind = "constant"
+value = 0.3
+[simulation]
+t_final = 20.0
+dt = 0.01
+[[failures]]
+time = 0.0
+Lambda = [1.0, 0.0]
+"""
+
+
+def test_cli_with_given_theta_xc_checks_the_free_inputs(tmp_path):
+    """The dead-actuator case above as a scenario file, theta_xc given (--theta-xc 0,0, no fig 2-1
+    iteration for it): u2's command on the asymptote is 3 u1 = 3 r (closed form above), which the
+    fig 2-1 run's converged gains give. At r = 0.5 (u2 = 1.5 > 1) margins refuse the operating point
+    (exit 2; Theta* alone said u2 = 0, inside), at r = 0.3 they check u = [0.3, 0.9] and say so."""
+    from typer.testing import CliRunner
+
+    from vadapt.cli import app
+
+    path = tmp_path / "dead.toml"
+    path.write_text(DEAD_ACTUATOR)
+
+    def run(*args: str):
+        return CliRunner().invoke(app, ["margins", str(path), "--theta-xc", "0,0", "--no-simulated", *args])
+
+    res = run("--json", "--delta-c", "0.5")
+    assert res.exit_code == 2 and "saturates input u2 (u = 1.5, limits [-1, 1])" in res.output
+    res = run("--json", "--delta-c", "0.3")
+    assert res.exit_code == 0, res.output
+    out = strict_json.loads(res.stdout)
+    np.testing.assert_allclose(out["operating_input"], [0.3, 0.9], rtol=1e-6)
+    assert out["saturation_check"] == "every input's limits checked at the operating input"
+    assert out["theta_xc"] == [0.0, 0.0] and out["theta_xc_source"] == "--theta-xc"
+    assert out["theta_eq_source"] == (
+        "end of the fig 2-1 run (for the saturation check only; theta_xc from --theta-xc)"
+    )
+    res = run("--delta-c", "0.3")
+    assert res.exit_code == 0 and "warning" not in res.output
+    # rank(B Lambda) = m (the short period): Theta* fixes the command, no run for the gains, no theta_eq
+    res = CliRunner().invoke(app, ["margins", str(va.example("short_period_severe")), "--theta-xc", "-2.262,0.0829",
+                                   "--no-simulated", "--json"])  # fmt: skip
+    assert res.exit_code == 0 and strict_json.loads(res.stdout)["theta_eq_source"] is None
+
+
+def test_transport_row_checks_every_input_at_the_converged_gains():
+    """The summary's transport row: failure 1 (rank(B Lambda) = 5 < 10, every input free), delta_c =
+    0.01 on E. Its converged gains give an asymptote command that a simulation of the constant command
+    twice as long as the fig 2-1 run ends at (within 1e-3, against at least 0.2 to any limit), unclipped,
+    so every input's limits are checked; the margins are theta_xc = 0's as without them (the linearised
+    loop is the same on every point of the family, B Lambda nu = 0)."""
+    from vadapt.analysis.margins import converged_gains
+    from vadapt.analysis.rlas import estimate_theta_xc
+
+    tp = va.load_scenario(va.example("transport_failure1"))
+    dc = [0.0, 0.01, 0.0, 0.0]
+    theta_eq, why = converged_gains(tp.case, dc, dt=tp.dt)
+    assert why == "" and theta_eq.shape == (10, 10)
+    mg = predicted_margins(tp.case, dc, theta_eq=theta_eq)
+    assert mg.saturation_note == "" and mg.as_dict()["saturation_check"].startswith("every input's limits checked")
+    horizon = 2.0 * estimate_theta_xc(tp.case, dc, dt=tp.dt).history[-1]["t_final_s"]
+    ds = va.simulate(tp.loop, va.Constant(dc), list(tp.case.failures), t_final=horizon, dt=tp.dt).isel(scenario=0)
+    u_c = ds.u_c.isel(time=-1).values
+    np.testing.assert_allclose(u_c, mg.operating_input, rtol=0, atol=1e-3)
+    assert np.array_equal(ds.u.isel(time=-1).values, u_c)  # not clipped
+    sat = tp.loop.law.saturation
+    assert np.all(u_c - sat.u_min > 0.2) and np.all(sat.u_max - u_c > 0.2)
+    blind = predicted_margins(tp.case, dc)
+    assert "were not checked" in blind.saturation_note
+    assert mg.adaptive.delay_margin_s == pytest.approx(blind.adaptive.delay_margin_s, rel=1e-12)

@@ -388,8 +388,10 @@ def margins(
     ] = True,
 ) -> None:
     """Stability margins at the plant input (gain, phase, time delay, disk), adaptive and nominal, predicted
-    from the linearised loop; time-delay margins also simulated (about the asymptote, and from rest)."""
-    from vadapt.analysis.margins import SIMULATED_NOTE, predicted_margins, simulated_margins
+    from the linearised loop; time-delay margins also simulated (about the asymptote, and from rest). With
+    rank(B Lambda) < m the actuator limits are checked at the gains of the fig 2-1 run, run for them where
+    theta_xc is given."""
+    from vadapt.analysis.margins import SIMULATED_NOTE, converged_gains, predicted_margins, simulated_margins
     from vadapt.scenario import load_scenario
 
     try:
@@ -397,9 +399,17 @@ def margins(
         dc, th, info = _operating_point(sc, theta_xc, delta_c)
         if "theta_xc_unusable" in info:
             raise VerdictError(f"{sc.name}: {info['theta_xc_unusable']}; give rlas.theta_xc or --theta-xc for margins")
-        th_end = info.get("theta_end")  # the fig 2-1 run's converged gains: the asymptote's commands
+        th_end, why = info.get("theta_end"), ""  # the fig 2-1 run's converged gains: the asymptote's commands
+        if th_end is None:  # theta_xc given: where free inputs need them, the fig 2-1 run for the gains alone
+            th_end, why = converged_gains(sc.case, dc, dt=sc.dt)
         pred = predicted_margins(sc.case, dc, th, theta_eq=None if th_end is None else np.array(th_end))
         res = {"scenario": sc.name, **pred.as_dict(), "theta_xc_source": info["theta_xc_source"], "model": sc.model}
+        src = info["theta_xc_source"]
+        only = "" if "theta_end" in info else f" (for the saturation check only; theta_xc from {src})"
+        res["theta_eq_source"] = None if pred.theta_eq is None else f"end of the fig 2-1 run{only}"
+        note = "; ".join(part for part in (pred.saturation_note, why) if part)
+        if note:
+            res["saturation_check"] = note
         if sc.batched and simulated:
             res["simulated"] = simulated_margins(sc, dc, th, pred)
         else:
@@ -413,8 +423,8 @@ def margins(
     console.print(f"[bold]{res['scenario']}[/bold]: loop broken at the plant input, linearised at delta_c = "
                   f"{res['delta_c']} (command units), theta_xc = {np.round(res['theta_xc'], 4).tolist()} "
                   f"(gain units, {res['theta_xc_source']}), gamma = {res['gamma']:.4g} (-)")  # fmt: skip
-    if pred.saturation_note:
-        console.print(f"[yellow]warning: {escape(pred.saturation_note)}[/yellow]")
+    if note:
+        console.print(f"[yellow]warning: {escape(note)}[/yellow]")
     table = Table(title="Predicted margins (loop at a time for several inputs)")
     for col in ("quantity", "adaptive loop", "nominal loop alone"):
         table.add_column(col)
@@ -610,6 +620,8 @@ def design(
 
 def _print_design(res: dict) -> None:
     """``vadapt design`` without ``--json``: gains, passes, worst corner, verification, verdict."""
+    from vadapt.analysis.rlas import UNDEFINED_MISMATCH
+
     d, v = res["design"], res["verification"]
     f = lambda x: "-" if x is None else f"{x:.4g}"  # noqa: E731
     console.print(f"[bold]{res['scenario']}[/bold]: design for spec {d['spec']}")
@@ -640,7 +652,7 @@ def _print_design(res: dict) -> None:
     ver.add_column("relative RMS mismatch of e [%]")
     for row in v["windows"]:
         mismatch = row["relative_mismatch"]
-        ver.add_row(f"{row['t1']:g}", "n/a (x = x_m to rounding)" if mismatch is None else f"{100 * mismatch:.2f}")
+        ver.add_row(f"{row['t1']:g}", UNDEFINED_MISMATCH if mismatch is None else f"{100 * mismatch:.2f}")
     console.print(ver)
     dom = Table(title=f"Dominant mode, RLAS vs simulation (fit over {v['fit_window_s']} s)")
     for col in ("", "zeta [-]", "omega_n [rad/s]", "tau [s]", "spec margin [-]"):

@@ -219,6 +219,33 @@ def free_inputs(case: FailureCase) -> tuple[int, ...]:
     return tuple(int(i) for i in np.flatnonzero(np.linalg.norm(basis, axis=1) > NULL_TOL))
 
 
+def converged_gains(case: FailureCase, r_c: float | Sequence[float], *, dt: float) -> tuple[Array | None, str]:
+    """The gains the loop converges to under the constant command ``r_c``, for the saturation check.
+
+    Only needed where the matching conditions leave inputs free (:func:`free_inputs`) and no leak
+    fixes the asymptote (sigma-modification): there they are the gains at the end of the fig 2-1
+    run (:func:`~vadapt.analysis.rlas.estimate_theta_xc`'s ``theta_end``, m x p, gain units), the
+    simulation of ``r_c`` under the case's failures repeated with longer horizons until its
+    ``theta_xc`` settles. The asymptote's command depends on them through ``nu`` only, not on the
+    ``theta_xc`` a margin is linearised with (module docstring), so they serve any ``theta_xc``.
+
+    Returns
+    -------
+    theta_eq : ndarray or None
+        The converged gains; ``None`` where none are needed or the iteration did not converge.
+    why : str
+        Where ``theta_eq`` is ``None`` although needed, why (one sentence); else ``""``.
+    """
+    if not free_inputs(case) or case.loop.law.gains.modification.kind == "sigma":
+        return None, ""
+    from vadapt.analysis.rlas import estimate_theta_xc
+
+    est = estimate_theta_xc(case, r_c, dt=dt)
+    if not est.converged:
+        return None, f"the fig 2-1 run that gives the converged gains did not converge ({est.reason})"
+    return est.theta_end, ""
+
+
 def operating_input(case: FailureCase, r_c: Array, theta_eq: Array | None = None) -> Array:
     """The actuator command on the asymptote of the constant command ``r_c`` (input units).
 
@@ -267,8 +294,8 @@ def _check_unsaturated(case: FailureCase, r_c: Array, theta_eq: Array | None = N
         unchecked = "the elliptical limit was" if sat.kind == "elliptical" else "their limits were"  # it couples all
         note = (f"rank(B Lambda) = {rank} < m = {law.m}: the ideal gains are not unique, so the asymptote's command "
                 f"of {', '.join(names[i] for i in free)} is set by the transient, not by Theta*, and {unchecked} "
-                "not checked; give the converged gains (theta_eq), e.g. from a simulation of the constant "
-                "command (vadapt margins without theta_xc reads them from the fig 2-1 run)")  # fmt: skip
+                "not checked; give the converged gains (theta_eq), e.g. converged_gains' end of the fig 2-1 run of "
+                "the constant command, as vadapt margins does")  # fmt: skip
     if sat.kind == "rectangular":
         checked = np.setdiff1d(np.arange(law.m), free)
         for i in checked[(u[checked] <= sat.u_min[checked]) | (u[checked] >= sat.u_max[checked])]:

@@ -17,6 +17,7 @@ import control as ct
 import numpy as np
 
 from vadapt.analysis.margins import (
+    converged_gains,
     from_rest_delay_margin,
     local_delay_margin,
     loop_margins,
@@ -209,7 +210,16 @@ def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
     # --- chapter 5: the transport after failure 1, loop at a time and disk margin ---
     tp = load_scenario(example("transport_failure1"))
     dc5 = [0.0, 0.01, 0.0, 0.0]
-    m5 = predicted_margins(tp.case, dc5)
+    theta_eq5, why5 = converged_gains(tp.case, dc5, dt=tp.dt)  # rank(B Lambda) < m: Theta* leaves inputs free
+    m5 = predicted_margins(tp.case, dc5, theta_eq=theta_eq5)
+    sat5 = tp.loop.law.saturation
+    u5 = m5.operating_input
+    used5 = np.where(u5 >= 0.0, u5 / sat5.u_max, u5 / sat5.u_min)  # the fraction of the limit on its side
+    nearest5 = tp.loop.plant.input_names[int(np.argmax(used5))]
+    checked5 = "; ".join(part for part in (m5.saturation_note, why5) if part) or (
+        "every input's limits checked at the command of the converged gains of the fig 2-1 run (Theta* does not fix "
+        f"it): at most {used5.max():.0%} of a limit ({nearest5})"
+    )
     a5, disk = m5.adaptive, m5.adaptive.disk
     worst = min(a5.crossovers, key=lambda c: c.delay_margin_s)
     nom5 = m5.nominal
@@ -223,5 +233,5 @@ def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
         f"{disk['frequency_rad_s']:.3f} rad/s; nominal: "
         + ("unstable" if not nom5.stable else f"{nom5.delay_margin_s:.4f} s, disk alpha {nom5.disk['alpha']:.3f}"),
         "delta_c = 0.01 on E (0.1 saturates the throttles at the operating point), theta_xc = 0; the "
-        "RLAS's 5 zero modes (rank B Lambda = 5 < 10) removed by minreal"))  # fmt: skip
+        f"RLAS's 5 zero modes (rank B Lambda = 5 < 10) removed by minreal; {checked5}"))  # fmt: skip
     return rows, figs
