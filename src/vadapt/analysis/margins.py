@@ -294,8 +294,8 @@ def _check_unsaturated(case: FailureCase, r_c: Array, theta_eq: Array | None = N
         unchecked = "the elliptical limit was" if sat.kind == "elliptical" else "their limits were"  # it couples all
         note = (f"rank(B Lambda) = {rank} < m = {law.m}: the ideal gains are not unique, so the asymptote's command "
                 f"of {', '.join(names[i] for i in free)} is set by the transient, not by Theta*, and {unchecked} "
-                "not checked; give the converged gains (theta_eq), e.g. converged_gains' end of the fig 2-1 run of "
-                "the constant command, as vadapt margins does")  # fmt: skip
+                "not checked; give the converged gains (theta_eq: converged_gains reads them at the end of the "
+                "fig 2-1 run of the constant command, as vadapt margins does)")  # fmt: skip
     if sat.kind == "rectangular":
         checked = np.setdiff1d(np.arange(law.m), free)
         for i in checked[(u[checked] <= sat.u_min[checked]) | (u[checked] >= sat.u_max[checked])]:
