@@ -101,6 +101,20 @@ def test_divergence_is_flagged_and_batch_continues():
     assert np.isfinite(ds.x[0, -1]).all()
 
 
+def test_divergence_bound_must_be_positive_and_inf_stops_only_on_overflow():
+    """The driver compares |x|^2 with bound^2: a negative bound would act as its absolute value,
+    NaN would stop every run at once; both are refused. With inf only a non-finite state stops a
+    run, at the same step as with a bound of 1e200 that never trips (the test below)."""
+    stable, unstable = _loop(False), _loop(False, K_x=((3.0, 3.0),))
+    for bad in (-100.0, 0.0, float("nan")):
+        with pytest.raises(ModelError, match=r"divergence_bound = .* must be a positive norm"):
+            simulate(stable, Constant(0.1), t_final=1.0, dt=0.01, divergence_bound=bad)
+    runs = [simulate([stable, unstable], Constant(0.1), t_final=400.0, dt=0.01, save="metrics", divergence_bound=b)
+            for b in (float("inf"), 1e200)]  # fmt: skip
+    assert runs[0].diverged.values.tolist() == [0, 1]
+    np.testing.assert_array_equal(runs[0].t_diverged.values, runs[1].t_diverged.values)
+
+
 def test_overflow_is_flagged_when_the_bound_never_trips():
     """|x| (or Theta) grows past the largest double (the squared bound is inf): the first step whose
     new state is not finite ends the lane; its neighbours in the chunk run on untouched."""

@@ -56,7 +56,7 @@ from vadapt.plants.jsbsim_effectors import EffectorFailure, JSBSimEffectorPlant
 from vadapt.plants.jsbsim_plant import FT, JSBSimPlant
 from vadapt.plants.short_period import ShortPeriodUncertainty
 from vadapt.sim.closed_loop import ClosedLoop
-from vadapt.sim.kernel import lane_rows, out_rows, step_source
+from vadapt.sim.kernel import divergence_bound_checked, lane_rows, out_rows, step_source
 from vadapt.sim.result import (
     ERR_COUNT,
     ERR_FINAL,
@@ -325,7 +325,8 @@ def run_jsbsim(
     ------
     ModelError
         A law that does not fit the plant (:func:`wiring`), a plant already flown, effector
-        failures without a :class:`JSBSimEffectorPlant`, a delay that is no whole number of steps.
+        failures without a :class:`JSBSimEffectorPlant`, a delay that is no whole number of steps,
+        a divergence bound that is not positive.
     FlightError
         When JSBSim stops or refuses the flight.
     """
@@ -333,6 +334,7 @@ def run_jsbsim(
         raise ModelError(f"the plant has already flown {plant.time:g} s; give a freshly trimmed JSBSimPlant")
     if effector_failures and not isinstance(plant, JSBSimEffectorPlant):
         raise ModelError("effector failures need a JSBSimEffectorPlant (every effector driven and failable)")
+    divergence_bound = divergence_bound_checked(divergence_bound)
     lay, model = loop.layout, loop.plant
     w = wiring(plant, model)
     dt = plant.dt

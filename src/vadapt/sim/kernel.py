@@ -46,6 +46,7 @@ from vadapt.codegen import (
 )
 from vadapt.control.law import LawSource
 from vadapt.control.saturation import clip, ellipse_scale, rate_limit
+from vadapt.errors import ModelError
 from vadapt.sim.result import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM
 from vadapt.sim.solver import RK4, Solver
 
@@ -293,6 +294,18 @@ def lane_rows(n: int, m: int, l: int, nd: int = 0) -> dict[str, int]:
     if nd:
         out |= {"dl": d + n + 1, "ud": d + n + 2, "size": d + n + 2 + nd}
     return out
+
+
+def divergence_bound_checked(bound: float) -> float:
+    """``bound`` (plant-state units), the norm ``|x|`` above which the driver stops a run as
+    diverged, after checking it is positive: it is compared as ``|x|^2 <= bound^2``, so a
+    negative bound would act as its absolute value and NaN would stop every run at its first
+    step. ``inf`` is allowed: only a non-finite state stops the run then."""
+    b = float(bound)
+    if not b > 0:
+        raise ModelError(f"divergence_bound = {bound} must be a positive norm of the plant state (plant-state units; "
+                         "inf: stop only on a non-finite state)")  # fmt: skip
+    return b
 
 
 def out_rows(m: int, nd: int = 0) -> dict[str, int]:

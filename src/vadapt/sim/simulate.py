@@ -216,8 +216,8 @@ def simulate(
     t_final, dt : horizon and step (s). ``t_final`` is rounded to a whole number of steps.
     save : ``"full"`` keeps trajectories (every ``save_every``-th step), ``"metrics"`` only the
         per-scenario metrics (for large batches).
-    divergence_bound : a scenario whose plant-state norm exceeds this (or turns non-finite) stops
-        and is flagged ``diverged``.
+    divergence_bound : a scenario whose plant-state norm exceeds this (plant-state units, > 0;
+        ``inf``: never) or whose state turns non-finite stops and is flagged ``diverged``.
     metrics_from : start time (s) of the error metrics; default the first failure's time (0 if
         none).
     chunk : scenarios per kernel call (bounds memory).
@@ -252,10 +252,10 @@ def simulate(
     Raises
     ------
     ModelError
-        On a bad horizon, batch, loop, solver or input path (a negative delay, or one that is not
-        a whole number of steps: the message names the nearest); :class:`~vadapt.errors.StepSizeError`
-        when ``dt`` is outside the solver's stability region for the fastest mode (unless
-        ``check_dt=False``).
+        On a bad horizon, batch, loop, solver, divergence bound or input path (a negative delay,
+        or one that is not a whole number of steps: the message names the nearest);
+        :class:`~vadapt.errors.StepSizeError` when ``dt`` is outside the solver's stability
+        region for the fastest mode (unless ``check_dt=False``).
 
     Examples
     --------
@@ -273,6 +273,7 @@ def simulate(
         raise StepSizeError(f"dt = {dt} s is not a positive step; give dt > 0 in seconds")
     if save_every < 1:
         raise ModelError("save_every must be >= 1 (save every k-th step)")
+    divergence_bound = kernel.divergence_bound_checked(divergence_bound)
     if (lanes is not None and (int(lanes) != lanes or lanes < 1)) or chunk < 1:
         raise ModelError(f"lanes = {lanes} and chunk = {chunk} must be whole numbers >= 1 (scenarios)")
     loops = _as_batch(loop, ClosedLoop)
