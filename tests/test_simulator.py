@@ -115,6 +115,33 @@ def test_divergence_bound_must_be_positive_and_inf_stops_only_on_overflow():
     np.testing.assert_array_equal(runs[0].t_diverged.values, runs[1].t_diverged.values)
 
 
+def test_loops_that_differ_only_in_modification_or_mask_run_their_own_law_in_one_batch():
+    """Scenarios share a kernel only when their laws are equal in every field: two sigma values,
+    or the same law with one regressor entry not adapted, each run in a batch as alone (they ran
+    with the first scenario's law before)."""
+    from vadapt.models.gains import modification
+
+    ref = ReferenceModel(A_M, B_M)
+
+    def loop(mod=None, adapted=None):
+        g = adaptive_gains(B_s=B, n_commands=1, Q=[1.0, 2.0], Gamma=[5.0, 5.0, 5.0, 1.0], modification=mod,
+                           adapted=adapted)  # fmt: skip
+        law = adaptive_law(ref, g, NominalGains(np.array([[0.3, -0.2]]), [[0.4]]))
+        return closed_loop(linear_plant(A, B, Lambda=0.8, f=0.05, x0=[0.1, -0.2]), law)
+
+    loops = [loop(modification("sigma", sigma=0.01)), loop(modification("sigma", sigma=2.0)), loop(),
+             loop(adapted=[True, True, True, False])]  # fmt: skip
+    cmd = SquareWave(0.1, 4.0, seed=1)
+    both = simulate(loops, cmd, t_final=8.0, dt=0.01)
+    for k, lp in enumerate(loops):
+        alone = simulate(lp, cmd, t_final=8.0, dt=0.01)
+        np.testing.assert_allclose(both.theta[k].values, alone.theta[0].values, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(both.x[k].values, alone.x[0].values, rtol=1e-12, atol=1e-15)
+    theta = both.theta.values[:, -1].reshape(4, -1)  # the laws differ, so do their gains
+    assert np.abs(theta[0] - theta[1]).max() > 1e-2 and np.abs(theta[2] - theta[3]).max() > 1e-3
+    assert theta[3][-1] == 0.0  # the bias entry, not adapted, stays at its initial 0
+
+
 def test_overflow_is_flagged_when_the_bound_never_trips():
     """|x| (or Theta) grows past the largest double (the squared bound is inf): the first step whose
     new state is not finite ends the lane; its neighbours in the chunk run on untouched."""

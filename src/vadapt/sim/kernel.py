@@ -336,9 +336,7 @@ def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None,
     vector width, ``delay`` and the solver."""
     width = vector_target().width
     a_nz = None if a_pattern is None else np.asarray(a_pattern, dtype=bool)
-    plant = loop.plant
-    key = (loop.law.fingerprint, plant.B.tobytes(), plant.B.shape, plant.E.tobytes(), plant.E.shape,
-           loop.layout.size, int(lanes), None if a_nz is None else (a_nz.tobytes(), a_nz.shape), width)  # fmt: skip
+    key = (*loop_key(loop), int(lanes), None if a_nz is None else (a_nz.tobytes(), a_nz.shape), width)
     if delay or solver is not RK4:
         key += (fingerprint(bool(delay), solver.name, dict(solver.c), dict(solver.b)),)
     if key not in _SOURCES:
@@ -354,6 +352,16 @@ def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None,
 
 
 _SOURCES: dict[tuple, tuple[Callable, np.ndarray]] = {}  # compile_batch's memo
+
+
+def loop_key(loop) -> tuple:
+    """What :func:`step_source` reads from ``loop``: the law (its
+    :attr:`~vadapt.control.law.AdaptiveLaw.fingerprint`: every field, values included), the
+    plant's ``B`` and ``E`` (bytes and shapes) and the state size. Scenarios whose loops have equal
+    keys run as lanes of one kernel, with the gains packed from any one of them."""
+    plant = loop.plant
+    return (loop.law.fingerprint, plant.B.tobytes(), plant.B.shape, plant.E.tobytes(), plant.E.shape,
+            loop.layout.size)  # fmt: skip
 
 
 def structure(loop) -> str:

@@ -387,25 +387,13 @@ def _segments(loops: list[ClosedLoop], fails: list[list[ParameterChange]]) -> li
     return out
 
 
-def _law_key(loop: ClosedLoop) -> tuple:
-    """Scenarios with equal keys share one law and can run as lanes of one kernel chunk."""
-    law, g = loop.law, loop.law.gains
-    arrays = (loop.plant.B, loop.plant.E, law.reference.A_m, law.reference.B_m, g.B_s, law.P,
-              g.Gamma_u, g.Gamma_omega, g.Gamma_lambda, law.nominal.K_x, law.nominal.K_r,
-              law.saturation.u_min, law.saturation.u_max)  # fmt: skip
-    sat = law.saturation
-    flags = (sat.code, g.adaptive, g.tsh, g.adapt_lambda, sat.rate_bandwidth,
-             b"" if sat.rate_max is None else sat.rate_max.tobytes())  # fmt: skip
-    return (*flags, *(a.tobytes() for a in arrays))
-
-
 def _run_chunk(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path,
                solver) -> None:  # fmt: skip
     groups: dict[tuple, list[int]] = {}
     keys: dict[int, tuple] = {}
     for i, lp in enumerate(loops):
         if id(lp) not in keys:
-            keys[id(lp)] = _law_key(lp)
+            keys[id(lp)] = kernel.loop_key(lp)
         groups.setdefault(keys[id(lp)], []).append(i)
     if len(groups) == 1:  # the usual case: write straight into the outputs, no copies
         _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver)
