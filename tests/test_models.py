@@ -116,7 +116,7 @@ def test_step_check_memo_keys_on_what_each_check_reads(sp):
 
     failures = list(sp.failures)
     simulate(sp.loop, Step(1.0, 1.0), failures, t_final=0.5, dt=0.05, save="metrics")  # passes, remembered
-    with pytest.raises(StepSizeError, match=r"adaptive loop \(RLAS at the largest command\) from t = 0 s"):
+    with pytest.raises(StepSizeError, match=r"RLAS at the command of fastest adaptation\) from t = 0 s"):
         simulate(sp.loop, Step(1.0, 10.0), failures, t_final=0.5, dt=0.05, save="metrics")
     ds = simulate(sp.loop, Step(1.0, 1.0), failures, t_final=0.5, dt=0.05, save="metrics")
     assert not bool(ds.diverged[0])
@@ -200,6 +200,22 @@ def test_rk4_is_stable_on_its_half_disk():
     assert np.abs(R).max() <= 1.0 + 1e-12
     w = 2.7 * np.exp(1j * np.linspace(np.pi / 2, 3 * np.pi / 2, 10_001))  # a little larger: it leaves the region
     assert np.abs(1 + w + w**2 / 2 + w**3 / 6 + w**4 / 24).max() > 1.0
+
+
+def test_step_check_takes_the_command_of_fastest_adaptation_not_the_largest():
+    """The RLAS depends on the command through gamma = omega_mc^T Gamma_omega omega_mc only. On the
+    4-command transport a unit command on the fourth channel has gamma 9.8, a 1.2 command on the
+    first about 2.4: the batch's step check must take the former (it took the larger norm)."""
+    import vadapt as va
+    from vadapt.sim.closed_loop import fastest_command, rlas_gamma
+
+    loop = va.load_scenario(va.example("transport_failure1")).loop
+    values = np.array([[1.2, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.5, 0.5, 0.0]])
+    gammas = [rlas_gamma(loop, v) for v in values]  # each from omega_mc, one value at a time
+    gamma, r = fastest_command(loop, values)
+    assert int(np.argmax(np.linalg.norm(values, axis=1))) == 0 and int(np.argmax(gammas)) == 1
+    np.testing.assert_array_equal(r, values[1])
+    assert gamma == pytest.approx(max(gammas), rel=1e-12)
 
 
 def test_step_check_by_norm_gives_the_eigenvalues_verdict():

@@ -148,6 +148,19 @@ def rlas_matrices(
     return out, gamma, w_mc
 
 
+def fastest_command(loop: ClosedLoop, values: ArrayLike) -> tuple[float, Array]:
+    """Of the command values ``values`` (k x l, command units), the one whose :func:`rlas_gamma`
+    is largest, and that ``gamma``: where the RLAS (2.15) is fastest, so where a step size is
+    checked. With one command channel and a diagonal ``Gamma_omega`` that is the value of largest
+    magnitude; with several channels, or weights that couple them, it need not be."""
+    v = np.atleast_2d(np.asarray(values, dtype=float))
+    ref = loop.law.reference
+    w = np.hstack([-np.linalg.solve(ref.A_m, ref.B_m @ v.T).T, v, np.ones((v.shape[0], 1))])
+    gamma = np.einsum("ki,ij,kj->k", w, loop.law.gains.Gamma_omega, w)
+    k = int(np.argmax(gamma))
+    return float(gamma[k]), v[k]
+
+
 def rlas_gamma(loop: ClosedLoop, r_c: ArrayLike, w_mc: Array | None = None) -> float:
     """``gamma = omega_mc^T Gamma_omega omega_mc`` at the constant command ``r_c``: the only way the
     command enters the RLAS (2.15) (ERRATA 2). ``w_mc``: :func:`omega_mc` at ``r_c``, if known."""

@@ -35,7 +35,7 @@ from vadapt.models.validation import Array
 from vadapt.plants.failures import ParameterChange
 from vadapt.sim import kernel
 from vadapt.sim.case import FailureCase
-from vadapt.sim.closed_loop import ClosedLoop, rlas_gamma, rlas_matrices
+from vadapt.sim.closed_loop import ClosedLoop, fastest_command, rlas_gamma, rlas_matrices
 from vadapt.sim.result import allocate, trajectory_dataset, with_input_path
 from vadapt.sim.solver import Solver, get_solver
 from vadapt.sim.stepsize import check_step
@@ -71,7 +71,8 @@ def check_loop_step(loop: ClosedLoop, r_big: Array, failures: Sequence[Parameter
     """Check ``dt`` against A_m, every plant segment under its nominal loop, and the adaptive modes.
 
     The adaptive modes are the RLAS's (2.15) (the LAS's nonzero ones) at the command ``r_big``
-    (the largest the loop sees, where adaptation is fastest) for every plant segment. Checks
+    (the one of the loop's commands where adaptation is fastest, its largest ``gamma``:
+    :func:`~vadapt.sim.closed_loop.fastest_command`) for every plant segment. Checks
     passed are remembered for the process, per law, ``dt`` and what each check reads: ``A_m``
     (nothing more), a plant segment under its nominal loop (its ``A`` and ``B Lambda``), the RLAS
     (the segment's ``B Lambda`` and ``gamma = omega_mc^T Gamma_omega omega_mc``, through which
@@ -81,7 +82,7 @@ def check_loop_step(loop: ClosedLoop, r_big: Array, failures: Sequence[Parameter
 
 
 _WHAT = {"nominal": "plant with its nominal loop from t = {:g} s",
-         "rlas": "adaptive loop (RLAS at the largest command) from t = {:g} s"}  # fmt: skip
+         "rlas": "adaptive loop (RLAS at the command of fastest adaptation) from t = {:g} s"}  # fmt: skip
 
 
 def check_segments_step(loop: ClosedLoop, r_big: Array, segments: Sequence[tuple[float, LinearPlant]], dt: float,
@@ -306,12 +307,14 @@ def simulate(
     schedules = [c.to_schedule(t_final, lay.l) for c in commands]
     segments = _segments(loops, fails)
     if check_dt:
-        biggest: dict[int, tuple[float, Array]] = {}  # per loop: the largest command and its norm
+        biggest: dict[int, tuple[float, Array]] = {}  # per loop: its fastest command (gamma, value)
         for lp, sch in zip(loops, schedules, strict=True):
-            r = sch.largest()
-            size_r = float(np.sqrt(r @ r))
-            if id(lp) not in biggest or size_r > biggest[id(lp)][0]:
-                biggest[id(lp)] = (size_r, r)
+            if not lp.law.gains.adaptive:  # no RLAS to check: any command
+                biggest.setdefault(id(lp), (0.0, sch.values[0]))
+                continue
+            gamma, r = fastest_command(lp, sch.values)
+            if id(lp) not in biggest or gamma > biggest[id(lp)][0]:
+                biggest[id(lp)] = (gamma, r)
         todo: dict[int, list] = {}  # per loop, the plant segments of its scenarios
         for lp, sg in zip(loops, segments, strict=True):
             todo.setdefault(id(lp), [lp]).extend(sg)
