@@ -154,8 +154,9 @@ def fastest_command(loop: ClosedLoop, values: ArrayLike) -> tuple[float, Array]:
     checked. With one command channel and a diagonal ``Gamma_omega`` that is the value of largest
     magnitude; with several channels, or weights that couple them, it need not be."""
     v = np.atleast_2d(np.asarray(values, dtype=float))
-    ref = loop.law.reference
-    w = np.hstack([-np.linalg.solve(ref.A_m, ref.B_m @ v.T).T, v, np.ones((v.shape[0], 1))])
+    w0 = omega_mc(loop, np.zeros(v.shape[1]))  # omega_mc is affine in r: w0 + M r for every value
+    M = np.stack([omega_mc(loop, e) - w0 for e in np.eye(v.shape[1])], axis=1)
+    w = w0 + v @ M.T
     gamma = np.einsum("ki,ij,kj->k", w, loop.law.gains.Gamma_omega, w)
     k = int(np.argmax(gamma))
     return float(gamma[k]), v[k]
