@@ -114,9 +114,10 @@ def test_bad_scenario_is_one_line_error(tmp_path, command, case):
         assert path in line  # the file is named
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # the overflow is refused in one line, not warned of first
 def test_huge_command_is_one_line_error(tmp_path):
     path = scenario(tmp_path, setting("command.amplitude", "1e300"))
-    one_line_error(runner.invoke(app, ["simulate", path, "--json"]), "command")
+    one_line_error(runner.invoke(app, ["simulate", path, "--json"]), "command", "largest channel")
 
 
 def linear_plant(n: int) -> str:

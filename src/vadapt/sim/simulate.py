@@ -104,7 +104,10 @@ def check_segments_step(loop: ClosedLoop, r_big: Array, segments: Sequence[tuple
         if law.saturation.rate_limited and np.isfinite(law.saturation.rate_bandwidth):
             check_step(dt, np.array([-law.saturation.rate_bandwidth]), "actuator rate filter", solver)
         _passed(base)
-    gamma = rlas_gamma(loop, r_big) if law.gains.adaptive else 0.0
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused below, in one line
+        gamma = rlas_gamma(loop, r_big) if law.gains.adaptive else 0.0
+    if not np.isfinite(gamma):
+        raise _huge_command(r_big)
     todo: dict[tuple, tuple[float, str, LinearPlant]] = {}  # checks not passed before: key -> (t0, kind, plant)
     for t0, plant in segments:
         bl = (plant.B * plant.Lambda).tobytes()
@@ -117,7 +120,8 @@ def check_segments_step(loop: ClosedLoop, r_big: Array, segments: Sequence[tuple
     for kind in ("nominal", "rlas"):
         keys = [key for key, (_, k, _) in todo.items() if k == kind]
         if keys:
-            bounds = _norm_bounds(loop, kind, [todo[key][2] for key in keys], gamma)
+            with np.errstate(over="ignore"):
+                bounds = _norm_bounds(loop, kind, [todo[key][2] for key in keys], gamma)
             for key, bound in zip(keys, bounds.tolist(), strict=True):
                 if bound <= radius:
                     _passed(key)
@@ -130,12 +134,10 @@ def check_segments_step(loop: ClosedLoop, r_big: Array, segments: Sequence[tuple
         eigs["nominal"] = np.linalg.eigvals(np.stack([p.A + (p.B * p.Lambda) @ law.nominal.K_x for p in nominal]))
     adaptive = [p for _, kind, p in todo.values() if kind == "rlas"]
     if adaptive:
-        M = rlas_matrices(loop, r_big, adaptive)[0]
+        with np.errstate(over="ignore", invalid="ignore"):
+            M = rlas_matrices(loop, r_big, adaptive)[0]
         if not np.all(np.isfinite(M)):
-            raise ModelError(
-                f"the command reaches {np.linalg.norm(r_big):.3g} (command units), so large that the "
-                "adaptive loop's RLAS (2.15) overflows; give commands of a physical size"
-            )
+            raise _huge_command(r_big)
         eigs["rlas"] = np.linalg.eigvals(M)
     try:
         check_step(dt, np.concatenate([e.ravel() for e in eigs.values()]), "loop", solver)  # per eigenvalue
@@ -152,21 +154,27 @@ def check_segments_step(loop: ClosedLoop, r_big: Array, segments: Sequence[tuple
 def _norm_bounds(loop: ClosedLoop, kind: str, plants: Sequence[LinearPlant], gamma: float) -> Array:
     """Per plant, the smaller of the 1- and inf-norms of a check's matrix: ``A + B Lambda K_x``
     (``nominal``) or the RLAS ``[[A_m, B Lambda], [-gamma S, 0]]`` (``S = Gamma_u B_s^T P``;
-    :func:`rlas_matrices` with ``theta_xc = 0``), from its blocks; ``inf`` for a ``gamma`` that is
-    not finite (the eigenvalues' path then refuses the command)."""
+    :func:`rlas_matrices` with ``theta_xc = 0``), from its blocks (``inf`` where they overflow:
+    the eigenvalues' path then refuses the command)."""
     law = loop.law
     bl = np.stack([plant.B * plant.Lambda for plant in plants])
     if kind == "nominal":
         a = np.abs(np.stack([plant.A for plant in plants]) + bl @ law.nominal.K_x)
         return np.minimum(a.sum(axis=1).max(axis=1), a.sum(axis=2).max(axis=1))
-    if not math.isfinite(gamma):
-        return np.full(len(plants), np.inf)
     bl = np.abs(bl)
     a, s = _rlas_abs(law)
     g = abs(gamma)
     rows = np.maximum((a.sum(axis=1) + bl.sum(axis=2)).max(axis=1), g * s.sum(axis=1).max())
     cols = np.maximum((a.sum(axis=0) + g * s.sum(axis=0)).max(), bl.sum(axis=1).max(axis=1))
     return np.minimum(rows, cols)
+
+
+def _huge_command(r: Array) -> ModelError:
+    """The one-line refusal of a command whose RLAS (2.15) overflows."""
+    return ModelError(
+        f"the command reaches {np.max(np.abs(r)):.3g} (command units, largest channel), so large that the "
+        "adaptive loop's RLAS (2.15) overflows; give commands of a physical size"
+    )
 
 
 def _rlas_abs(law) -> tuple[Array, Array]:
