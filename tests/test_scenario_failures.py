@@ -95,3 +95,7 @@ def test_parameter_change_is_a_plain_value_with_its_memo_hidden():
     assert len(pickle.dumps(fail)) == len(pickle.dumps(twin))  # no plants in the pickle
     assert back.apply(plant).Lambda.tolist() == [0.0, 1.0]
     assert hash(ParameterChange(1.0, label="x")) == hash(ParameterChange(1.0, label="x"))
+    assert hash(fail) == hash(twin) == hash(back)  # arrays hash by value, consistent with ==
+    neg = ParameterChange(5.0, Lambda=[-0.0, 1], f=np.array([0.1, 0.0]), label="stuck")  # equal by array_equal
+    assert neg == fail and hash(neg) == hash(fail)
+    assert len({fail, twin, neg, moved}) == 2

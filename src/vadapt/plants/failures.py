@@ -80,6 +80,17 @@ class ParameterChange:
             same(getattr(self, k), getattr(other, k)) for k in ("A", "Lambda", "f", "d")
         )
 
+    def __hash__(self) -> int:
+        """Consistent with ``==``: equal changes hash equal (the arrays by shape and value, -0.0 as 0.0)."""
+
+        def key(a: object) -> object:
+            if a is None:
+                return None
+            v = np.asarray(a, dtype=float) + 0.0  # -0.0 + 0.0 is 0.0: array_equal calls them equal
+            return v.shape, v.tobytes()
+
+        return hash((self.time, self.label, *(key(getattr(self, k)) for k in ("A", "Lambda", "f", "d"))))
+
     def __getstate__(self) -> dict:
         """Pickled as its fields alone: the memo of :meth:`apply` holds this process's plants."""
         return {k: v for k, v in self.__dict__.items() if k != _MEMO}
