@@ -465,12 +465,17 @@ def margins(
 def reproduce(
     target: Annotated[str, typer.Argument(help="'all', a chapter or a figure (fig3-4).")] = "all",
     out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("out"),
+    jobs: Annotated[
+        int | None,
+        typer.Option("--jobs", min=1, help="Chapters run at once, each in its own process [default: the CPU cores]."),
+    ] = None,
 ) -> None:
     """Reproduce the thesis's figures; write PNGs and summary.md."""
+    from vadapt.reproduce import cores
     from vadapt.reproduce import reproduce as run
 
     try:
-        rows, figs = run(target, out)
+        rows, figs = run(target, out, jobs=jobs or cores())
     except VadaptError as exc:
         _fail(exc)
     console.print(f"wrote {len(figs)} figures and {len(rows)} summary rows; {out / 'summary.md'} "

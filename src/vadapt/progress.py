@@ -30,6 +30,11 @@ def enable(on: bool = True) -> None:
     _ENABLED = on
 
 
+def enabled() -> bool:
+    """Whether progress reports are on (:func:`enable`)."""
+    return _ENABLED
+
+
 @contextmanager
 def silenced() -> Iterator[None]:
     """No reports inside (a campaign's flights: the campaign reports its own progress)."""
