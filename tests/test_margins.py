@@ -80,6 +80,39 @@ def test_closed_form_loops():
     assert mg.gain_margin_db == np.inf
 
 
+def _scalar_mrac_closed_form(r_c: float, theta_xc: float) -> tuple[float, float]:
+    """Crossover (rad/s) and delay margin (s) of Astrom & Wittenmark's example 5.7 by hand.
+
+    Plant ``x' = -x + 0.5 u`` (a = -1, b = 0.5), reference ``x_m' = -2 x_m + 2 r`` (x_mc = r_c),
+    ``P = Q / (2 |a_m|) = 1``, ``B_s = 1``, k_x and k_r adapted with Gamma = 1: ``gamma = x_mc^2 +
+    r_c^2``, ``k_eq = k_x* + theta_xc = -2 + theta_xc``. With the delay the characteristic
+    equation is ``s (s - a) = b e^{-s tau} (k_eq s - gamma)``; at ``s = j w`` the moduli give
+    ``W^2 + (a^2 - b^2 k_eq^2) W - b^2 gamma^2 = 0`` in ``W = w^2`` and the phases ``tau``.
+    """
+    a, b = -1.0, 0.5
+    gamma, k_eq = 2.0 * r_c**2, -2.0 + theta_xc
+    c1 = a * a - b * b * k_eq * k_eq
+    w = np.sqrt((-c1 + np.sqrt(c1 * c1 + 4 * b * b * gamma * gamma)) / 2)
+    s = 1j * w
+    return w, float(np.remainder(-np.angle(s * (s - a) / (b * (k_eq * s - gamma))), 2 * np.pi) / w)
+
+
+@pytest.mark.parametrize(("r_c", "theta_xc"), [(1.0, 0.0), (2.0, 0.0), (1.0, 0.5), (0.5, -1.0), (3.0, 1.2)])
+def test_scalar_mrac_margins_against_the_closed_form(r_c, theta_xc):
+    sc = va.load_scenario(va.example("mrac_astrom_wittenmark"))
+    mg = predicted_margins(sc.case, r_c, [[theta_xc]]).adaptive
+    w, tau = _scalar_mrac_closed_form(r_c, theta_xc)
+    assert mg.stable
+    assert mg.crossover_rad_s == pytest.approx(w, rel=1e-9)
+    assert mg.delay_margin_s == pytest.approx(tau, rel=1e-9)
+    # L = 0.5 (gamma - k_eq s) / (s (s + 1)) with k_eq < 0: its phase stays above -180 deg, so no
+    # gain (reduction or increase) destabilises; at r_c = 1, theta_xc = 0 it is exactly L = 1/s.
+    # The adaptive integrator's pole at s = 0 is no phase crossover (it gave -325 dB at 0 rad/s).
+    assert mg.gain_margin_db == np.inf and mg.gain_margin_range_db == (None, None)
+    if (r_c, theta_xc) == (1.0, 0.0):
+        assert mg.phase_margin_deg == pytest.approx(90.0) and tau == pytest.approx(np.pi / 2)
+
+
 def test_transport_loop_is_the_rlas_without_its_zero_modes():
     sc = va.load_scenario(va.example("transport_failure1"))
     dc = [0.0, 0.01, 0.0, 0.0]

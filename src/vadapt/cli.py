@@ -429,6 +429,12 @@ def margins(
     for col in ("quantity", "adaptive loop", "nominal loop alone"):
         table.add_column(col)
     f = lambda v, unit: "-" if v is None else f"{v:.4g} {unit}"  # noqa: E731
+
+    def margin(d: dict, key: str, unit: str) -> str:  # None on a stable loop: no crossover, an unbounded margin
+        if d[key] is not None or not d["stable"]:
+            return f(d[key], unit)
+        return "none" if key.endswith("rad_s") else f"unbounded (no {'phase' if 'gain' in key else 'gain'} crossover)"
+
     loops = (res, res["nominal"])
     table.add_row("undelayed closed loop", *("stable" if d["stable"] else "UNSTABLE (no margins)" for d in loops))
     several = res["disk_margin"] is not None  # several inputs
@@ -439,7 +445,7 @@ def margins(
                              ("crossover_rad_s", "gain crossover (of that phase margin)", "rad/s"),
                              ("gain_margin_db", "gain margin nearest 0 dB", "dB"),
                              ("phase_crossover_rad_s", "phase crossover", "rad/s")):  # fmt: skip
-        table.add_row(label, *(f(d[key], unit) for d in loops))
+        table.add_row(label, *(margin(d, key, unit) for d in loops))
     for d_key, label, unit in (("alpha", "disk margin alpha (all inputs at once)", "-"),
                                ("gain_margin_db", "disk-based gain margin", "dB"),
                                ("phase_margin_deg", "disk-based phase margin", "deg")):  # fmt: skip

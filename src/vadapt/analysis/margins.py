@@ -392,6 +392,24 @@ def _channel_loop(L, i: int):
     return ct.ss(T.A, T.B[:, [i]], T.C[[i], :], T.D[[i], [i]])
 
 
+#: A pole or a phase-crossover frequency below this fraction of the fastest pole's magnitude (1/s) counts as 0.
+ORIGIN_TOL = 1e-9
+
+
+def _origin_pole(L) -> bool:
+    """Whether the SISO loop ``L`` has an open-loop pole at ``s = 0`` (the adaptive law's integrator).
+
+    Then ``|L(j0)|`` is infinite and the phase crossover at ``w = 0`` that
+    ``control.stability_margins`` can report from the rounded pole (a "gain margin" near
+    ``-300 dB``) is no margin: ``det(I + k L) = 0`` at ``s = 0`` only for ``k = 0``.
+    """
+    A = np.asarray(L.A, dtype=float)
+    if A.size == 0:
+        return False
+    eig = np.abs(np.linalg.eigvals(A))
+    return bool(eig.min() <= ORIGIN_TOL * max(1.0, float(eig.max())))
+
+
 def _grid(poles: Array) -> Array:
     mags = np.abs(poles)
     mags = mags[mags > 1e-9]
@@ -429,11 +447,13 @@ def loop_margins(L, name: str) -> LoopMargins:
     labels = [s.removeprefix("du_") for s in L.output_labels]
     crossings, gains = [], []
     for i in range(m):
-        gm, pm, _, wpc, wgc, _ = ct.stability_margins(_channel_loop(Lmin, i), returnall=True)
+        Li = _channel_loop(Lmin, i)
+        gm, pm, _, wpc, wgc, _ = ct.stability_margins(Li, returnall=True)
         for p, w in zip(np.atleast_1d(pm), np.atleast_1d(wgc), strict=True):
             crossings.append(Crossover(labels[i], float(w), float(p), float(np.deg2rad(np.remainder(p, 360.0)) / w)))
+        origin = _origin_pole(Li)
         for g, w in zip(np.atleast_1d(gm), np.atleast_1d(wpc), strict=True):
-            if np.isfinite(g) and g > 0:
+            if np.isfinite(g) and g > 0 and not (origin and w <= ORIGIN_TOL * scale):
                 gains.append((float(20 * np.log10(g)), float(w)))
     out = {"crossovers": tuple(crossings), "delay_margin_s": np.inf}
     if crossings:
