@@ -16,7 +16,7 @@ from vadapt.control.saturation import saturation
 from vadapt.control.saturation_geometry import box_scale, rectangular_decomposition
 from vadapt.errors import ModelError
 from vadapt.experiments import chapter4
-from vadapt.models.gains import adaptive_gains
+from vadapt.models.gains import adaptive_gains, modification
 from vadapt.models.plant import ReferenceModel, linear_plant
 from vadapt.sim.case import FailureCase
 from vadapt.sim.closed_loop import closed_loop
@@ -301,6 +301,27 @@ def test_theorem_4_1_region_is_sound_and_tight() -> None:
     inflated = replace(region, x_max=2.1)
     found_bad = empirical_region(loop, inflated, Constant(0.2), divergence_bound=50.0, **kw)
     assert found_bad.violations > 0
+
+
+def test_theorems_refuse_a_law_whose_gain_error_v_does_not_bound() -> None:
+    """A fixed k_x 4.5 above k_x* = -4 (a_p + b k_x = +1.5): x(0) = 0.5 diverges, but V (4.20) only
+    weighs adapted entries, so the old check certified the start (V(t0) = p x0^2 <= k_max^2 / 2)."""
+    B, a_p, a_m = 1.0, 1.0, 3.0
+    theta0 = np.array([[-(a_m + a_p) / B + 4.5, a_m / B, 0.0]])
+    fixed = adaptive_gains(
+        B_s=[[B]], n_commands=1, Q=1.0, Gamma_u=2.0, Gamma=[1.0, 1.0, 0.5], Gamma_lambda=4.0,
+        lambda_hat0=1.0, tsh=True, adapted=[False, True, True], Theta0=theta0,
+    )  # fmt: skip
+    sat = saturation("rectangular", 1, u_min=-2.0, u_max=2.0)
+    loop = closed_loop(linear_plant([[a_p]], [[B]], x0=[0.5]), adaptive_law(ReferenceModel([[-a_m]], [[a_m]]), fixed,
+                                                                           sat=sat))  # fmt: skip
+    ds = simulate(loop, Constant(0.2), [], t_final=15.0, dt=0.01, divergence_bound=50.0)
+    assert ds.diverged.values[0]  # the start the theorem must not certify
+    with pytest.raises(ModelError, match="adapts every gain"):
+        theorem_4_1(loop, r_max=0.2, k_max=1.5)
+    sigma = replace(_scalar_loop().law.gains, modification=modification("sigma", sigma=0.1))
+    with pytest.raises(ModelError, match="sigma modification"):
+        theorem_4_1(closed_loop(_scalar_loop().plant, replace(_scalar_loop().law, gains=sigma)), r_max=0.2, k_max=0.5)
 
 
 def test_theorem_4_2_region_is_sound() -> None:

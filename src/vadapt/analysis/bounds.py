@@ -259,6 +259,17 @@ def _check_loop(loop: ClosedLoop, theorem: str, r_max: float, K_max: float) -> N
         raise ModelError(
             f"Theorem {theorem} is about the TSH law (4.19): build the gains with tsh=True and lambda_hat adaptation on"
         )
+    if not np.all(g.adapted):
+        fixed = ", ".join(str(i) for i in np.flatnonzero(~g.adapted))
+        raise ModelError(
+            f"Theorem {theorem} is about the law (4.19), which adapts every gain; regressor entries {fixed} do not "
+            "adapt, so their gain error stays out of V (4.20) and K_max does not bound it: adapt every entry"
+        )
+    if g.modification.kind != "none":
+        raise ModelError(
+            f"Theorem {theorem} needs V_dot = -e_u^T Q e_u (4.20), the unmodified law (4.19); the "
+            f"{g.modification.kind} modification can raise V, so V(t0) bounds no gain error: remove it"
+        )
     if not np.allclose(g.B_s, plant.B):
         raise ModelError(f"Theorem {theorem} assumes the law's B_s equals the plant's B_p")
     if np.any(plant.E) or np.any(plant.d):
