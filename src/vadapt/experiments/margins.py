@@ -92,11 +92,15 @@ def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
     num, den = ct.pade(tau, 14)
     pade_poles = ct.feedback(ct.series(ct.tf(num, den), mg.loop), 1).poles()
     pade_re = float(pade_poles[np.argmin(np.abs(pade_poles - 1j * w))].real)
+    lower, upper = a.gain_margin_range_db
+    side = "a gain reduction" if a.gain_margin_db < 0 else "a gain increase"
+    other = ("no upper limit" if upper is None else f"upper limit {upper:.2f} dB") if a.gain_margin_db < 0 else (
+        "no lower limit" if lower is None else f"lower limit {lower:.2f} dB")  # fmt: skip
     rows.append(SummaryRow(
         SECTION3, "adaptive loop: time-delay margin [s], phase margin [deg] at the gain crossover [rad/s], "
         "gain margin [dB]", "not in the thesis",
         f"{tau:.4f} s; {a.phase_margin_deg:.2f} deg at {w:.4f} rad/s; {a.gain_margin_db:.2f} dB at "
-        f"{a.phase_crossover_rad_s:.4f} rad/s (a gain reduction; no upper limit)",
+        f"{a.phase_crossover_rad_s:.4f} rad/s ({side}; {other})",
         f"linearised at delta_c = {dc} rad, theta_xc iterated = {np.round(est.theta_xc, 4).tolist()}; undelayed "
         f"closed-loop poles = RLAS (2.15) eigenvalues to {pole_err:.1e} 1/s; exact delay at the margin: "
         f"|1 + L(jw) e^(-jw tau)| = {residual:.1e}, 14th-order Pade pole real part {pade_re:.1e} 1/s"))  # fmt: skip
