@@ -96,7 +96,10 @@ def transient_spectrum(
     """``|Y(jw)| = |(G(jw) - G(0)) F(jw) a| / w`` (output units x s) of the transient after a step ``a``.
 
     ``F = 1 / (1 + jw / command_bandwidth)`` shapes the step (a pilot's or a command filter's
-    bandwidth, rad/s); ``None`` keeps the ideal step (``F = 1``). Rows: outputs; columns:
+    bandwidth, rad/s); ``None`` keeps the ideal step (``F = 1``). With ``F`` the transient is
+    ``y(t) - G(0) a_F(t)``, the response less its quasi-static part (``G(0)`` times the shaped
+    step ``a_F``), not ``y(t) - y(inf)`` (whose transform adds the filter's own lag
+    ``-G(0) a / (command_bandwidth + jw)``). Rows: outputs; columns:
     ``omega`` (rad/s, all > 0).
     """
     a = np.atleast_1d(np.asarray(step, dtype=float))
