@@ -119,6 +119,37 @@ def test_theta_set_contains_the_limits_and_bounds_the_iterated_modes(sp):
         assert abs(float(aset.theta_c(z)[0] @ aset.omega_mc)) < 1e-10 and aset.radius(aset.theta_c(z)) <= 1 + 1e-9
 
 
+def test_theta_set_after_a_late_failure_starts_from_v_at_the_failure(sp):
+    """Initial gains at the failed plant's Theta*: V of the failed plant is 0 at t = 0, but the law adapts on
+    the healthy plant until the failure at 5 s, and the limit is not 0. The old default (V at t = 0)
+    gave a one-point set and called the iterated limit inside it."""
+    from dataclasses import replace
+
+    from vadapt.errors import ModelError
+    from vadapt.sim.closed_loop import closed_loop
+
+    failure = replace(sp.failures[0], time=5.0)
+    case = FailureCase(sp.loop, [failure])
+    law = case.loop.law
+    case = case.with_loop(closed_loop(case.loop.plant, replace(law, gains=replace(law.gains, Theta0=case.theta_star))))
+    with pytest.raises(ModelError, match="last failure acts at t = 5 s"):
+        admissible_set(case, 0.1)
+    ds = simulate(case.loop, Constant(0.1), [failure], t_final=150.0, dt=sp.dt, save="full", save_every=10)
+    V = lyapunov(case, ds).values  # each segment against its own plant's Theta*
+    k = int(np.argmin(np.abs(ds.time.values - 5.0)))
+    at = ds.isel(scenario=0, time=k)
+    aset = admissible_set(case, 0.1, e0=(at.x - at.x_m).values, theta0=at.theta.values)
+    assert aset.level == pytest.approx(V[k], rel=1e-9) and aset.level > 1e-4
+    assert np.all(np.diff(V[k:]) <= 1e-12 * aset.level)  # non-increasing from the failure on (Theorem 2.1)
+    theta_c = ds.theta[0, -1].values - case.theta_star
+    assert 0.1 < aset.radius(theta_c) <= 1.0
+    est = estimate_theta_xc(case, 0.1, dt=sp.dt)
+    assert np.abs(est.theta_xc).max() > 0.05
+    point = admissible_set(FailureCase(case.loop, [replace(failure, time=0.0)]), 0.1)  # level 0: one point
+    cmp = compare_with_iterated(point, {}, case, theta_xc=est.theta_xc)
+    assert point.level == 0.0 and cmp["residual"] > 0.05 and not cmp["inside"]
+
+
 def test_predicted_frequency_content_matches_fft_of_simulation(sp):
     """A small step after settling: predicted peak frequency and energy of e and delta_ad vs the FFT."""
     level, step, t_step = 0.1, 0.002, 120.0

@@ -29,6 +29,7 @@ from vadapt.analysis.flying_qualities import ModeSpec
 from vadapt.analysis.lyapunov import lyapunov_weights
 from vadapt.analysis.modes import modal_table
 from vadapt.analysis.rlas import rlas
+from vadapt.errors import ModelError
 from vadapt.models.validation import Array
 from vadapt.sim.case import FailureCase
 
@@ -100,20 +101,34 @@ def admissible_set(
     *,
     e0: Array | None = None,
     theta0: Array | None = None,
+    lambda_hat0: Array | None = None,
 ) -> AdmissibleSet:
     """The admissible limits ``Theta_c`` for a constant command ``r_c`` after the case's failures.
 
-    ``V(t0)`` (2.10) is evaluated at ``e0`` (default ``x0 - x_m0 = x0``) and ``theta0`` (default
-    ``Theta0``), against ``Theta*`` of the final plant (a failure at t0, or before any adaptation).
+    ``V`` (2.10) never increases once the plant stops changing, so the level is ``V`` at the last
+    failure, against the final plant's ``Theta*`` and ``Lambda``: ``e0``, ``theta0`` and
+    ``lambda_hat0`` are the error, the gains (m x p) and ``lambda_hat`` at that instant. They
+    default to the initial ones (``x0 - x_m0 = x0``, ``Theta0``, the law's ``lambda_hat0``),
+    which is right only when the last failure acts at t = 0: with a later one the law adapts on
+    the healthy plant first, where the failed plant's ``V`` can grow, so a
+    :class:`~vadapt.errors.ModelError` asks for ``e0`` and ``theta0`` then (read them from a
+    simulation at the failure).
     """
     law, plant = case.loop.law, case.final_plant
     g = law.gains
     m, n, p = law.m, law.n, law.p
+    if case.t_last > 0 and (e0 is None or theta0 is None or (g.adapt_lambda and lambda_hat0 is None)):
+        raise ModelError(
+            f"the last failure acts at t = {case.t_last:g} s: V (2.10) bounds theta_c from then on, not from "
+            "t = 0; give e0 and theta0" + (" and lambda_hat0" if g.adapt_lambda else "")
+            + " at the failure (for example from a simulation up to it)"
+        )  # fmt: skip
     w_mc = case.omega_mc(r_c)
     e0 = case.loop.plant.x0 if e0 is None else np.asarray(e0, dtype=float)
     theta0 = g.Theta0 if theta0 is None else np.asarray(theta0, dtype=float).reshape(m, p)
+    lam0 = g.lambda_hat0 if lambda_hat0 is None else np.asarray(lambda_hat0, dtype=float)
     weights = lyapunov_weights(law, plant)
-    level = weights.value(e0, theta0 - case.theta_star, plant.Lambda - g.lambda_hat0)
+    level = weights.value(e0, theta0 - case.theta_star, plant.Lambda - lam0)
     rows = np.flatnonzero(plant.Lambda > 0)
     keep = (rows[:, None] * p + np.arange(p)).ravel()
     W = weights.gain_matrix[np.ix_(keep, keep)]
@@ -197,7 +212,7 @@ def compare_with_iterated(aset: AdmissibleSet, worst: dict, case: FailureCase, *
     return {
         "radius": radius,
         "residual": residual,
-        "inside": bool(radius <= 1.0 + 1e-9),
+        "inside": bool(radius <= 1.0 + 1e-9 and residual <= 1e-9 * max(1.0, float(np.linalg.norm(theta_xc)))),
         "iterated": summary,
         "bounded": bounded,
     }
