@@ -80,6 +80,35 @@ def test_closed_form_loops():
     assert mg.gain_margin_db == np.inf
 
 
+@pytest.mark.parametrize("phi", [0.3, 0.5, 1.0])
+def test_uniform_delay_margin_when_two_loci_cross_at_once(phi):
+    """L = R(phi) / s (R a rotation): the eigenvalues e^{+/- j phi} / s both reach |l| = 1 at w = 1 rad/s;
+    det(I + L(j) e^{-j tau}) = 0 needs j e^{j tau} = -e^{+/- j phi}, tau = pi/2 -/+ phi: the margin is
+    pi/2 - phi (the locus nearer -1). One eigenvalue per crossing gave pi/2 + phi for phi = 0.3, 0.5."""
+    R = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
+    L = ct.ss(np.zeros((2, 2)), np.eye(2), R, np.zeros((2, 2)), inputs=["du_p_a", "du_p_b"],
+              outputs=["du_a", "du_b"])  # fmt: skip
+    mg = loop_margins(L, "test")
+    assert mg.delay_margin_all_inputs_s == pytest.approx(np.pi / 2 - phi, rel=1e-9)
+    num, den = ct.pade(0.99 * (np.pi / 2 - phi), 10)
+    delay = ct.append(ct.tf2ss(ct.tf(num, den)), ct.tf2ss(ct.tf(num, den)))
+    assert ct.feedback(ct.series(delay, L), np.eye(2)).poles().real.max() < 0  # stable just below it
+    num, den = ct.pade(1.01 * (np.pi / 2 - phi), 10)
+    delay = ct.append(ct.tf2ss(ct.tf(num, den)), ct.tf2ss(ct.tf(num, den)))
+    assert ct.feedback(ct.series(delay, L), np.eye(2)).poles().real.max() > 0  # unstable just above
+
+
+def test_uniform_delay_margin_with_two_crossings_in_one_grid_interval():
+    """L = diag(1/s, 1.01/s): crossovers 1 and 1.01 rad/s, margins pi/2 and pi/2.02 s, both inside one
+    interval of the 400-point grid (0.988-1.023 rad/s). Stopping at the first crossing gave pi/2, more
+    than the loop-at-a-time margin the same-delay margin can never exceed."""
+    L = ct.ss(np.zeros((2, 2)), np.eye(2), np.diag([1.0, 1.01]), np.zeros((2, 2)), inputs=["du_p_a", "du_p_b"],
+              outputs=["du_a", "du_b"])  # fmt: skip
+    mg = loop_margins(L, "test")
+    assert mg.delay_margin_all_inputs_s == pytest.approx(np.pi / 2.02, rel=1e-9)
+    assert mg.delay_margin_s == pytest.approx(np.pi / 2.02, rel=1e-9)
+
+
 def _scalar_mrac_closed_form(r_c: float, theta_xc: float) -> tuple[float, float]:
     """Crossover (rad/s) and delay margin (s) of Astrom & Wittenmark's example 5.7 by hand.
 

@@ -485,7 +485,12 @@ def uniform_delay_margin(L, omega: Array) -> float:
     ``l e^{-j w tau} = -1``: ``tau = (angle(l) + pi mod 2 pi) / w``, the phase margin of that
     eigenvalue over ``w`` (the SISO formula, per characteristic locus). The frequencies where an
     eigenvalue crosses the unit circle are where the count of eigenvalues outside it changes on the
-    grid ``omega`` (rad/s), refined by bisection (no eigenvalue tracking needed).
+    grid ``omega`` (rad/s), refined by bisection (no eigenvalue tracking needed); every eigenvalue
+    on the circle there counts (two loci can cross at one frequency: ``L = R(phi) / s`` with a
+    rotation ``R`` has ``e^{+/- j phi} / s``, margins ``pi/2 -/+ phi``), and an interval whose count
+    changes more than once is searched again past the first crossing. Two crossings that cancel
+    within one grid interval (a locus leaving and one entering) are not seen: the grid must be fine
+    beside the loci's spacing (:func:`loop_margins` uses 400 points over the poles' decades +/- 3).
     """
 
     A, B, C, D = (np.asarray(M, dtype=float) for M in (L.A, L.B, L.C, L.D))
@@ -500,15 +505,21 @@ def uniform_delay_margin(L, omega: Array) -> float:
     counts = [outside(w) for w in omega]
     best = np.inf
     for k in np.flatnonzero(np.diff(counts)):
-        lo, hi = float(omega[k]), float(omega[k + 1])
-        c_lo = counts[k]
-        for _ in range(60):
-            mid = np.sqrt(lo * hi)
-            lo, hi = (mid, hi) if outside(mid) == c_lo else (lo, mid)
-        w = np.sqrt(lo * hi)
-        lam = eig(w)
-        l = lam[np.argmin(np.abs(np.abs(lam) - 1.0))]
-        best = min(best, float(np.remainder(np.angle(l) + np.pi, 2 * np.pi) / w))
+        start, c_lo, c_end = float(omega[k]), counts[k], counts[k + 1]
+        while True:
+            lo, hi = start, float(omega[k + 1])
+            for _ in range(60):
+                mid = np.sqrt(lo * hi)
+                lo, hi = (mid, hi) if outside(mid) == c_lo else (lo, mid)
+            w = np.sqrt(lo * hi)
+            lam = eig(w)
+            gap = np.abs(np.abs(lam) - 1.0)
+            on = lam[gap <= max(1e-6, float(gap.min()))]
+            best = min(best, float((np.remainder(np.angle(on) + np.pi, 2 * np.pi) / w).min()))
+            c_lo = outside(hi)
+            if c_lo == c_end or hi >= float(omega[k + 1]):
+                break
+            start = hi
     return best
 
 
