@@ -37,6 +37,17 @@ class ClosedLoop:
         act = np.zeros(self.plant.m if self.law.saturation.rate_limited else 0)
         return np.concatenate([self.plant.x0, self.law.initial_state(), act])
 
+    @cached_property
+    def omega_affine(self) -> tuple[Array, Array]:
+        """``(w0, M)`` with :func:`omega_mc` ``(r) = w0 + M r`` for every command ``r`` (``x_mc`` is
+        linear in ``r``): ``omega_mc`` at 0 and, column by column, at each unit command less ``w0``
+        (computed once: the law is immutable)."""
+        w0 = omega_mc(self, np.zeros(self.law.l))
+        M = np.stack([omega_mc(self, e) - w0 for e in np.eye(self.law.l)], axis=1)
+        w0.setflags(write=False)
+        M.setflags(write=False)
+        return w0, M
+
     @property
     def command_names(self) -> tuple[str, ...]:
         """Names of the commands (from the reference model)."""
@@ -154,8 +165,7 @@ def fastest_command(loop: ClosedLoop, values: ArrayLike) -> tuple[float, Array]:
     checked. With one command channel and a diagonal ``Gamma_omega`` that is the value of largest
     magnitude; with several channels, or weights that couple them, it need not be."""
     v = np.atleast_2d(np.asarray(values, dtype=float))
-    w0 = omega_mc(loop, np.zeros(v.shape[1]))  # omega_mc is affine in r: w0 + M r for every value
-    M = np.stack([omega_mc(loop, e) - w0 for e in np.eye(v.shape[1])], axis=1)
+    w0, M = loop.omega_affine  # omega_mc is affine in r: w0 + M r for every value
     w = w0 + v @ M.T
     gamma = np.einsum("ki,ij,kj->k", w, loop.law.gains.Gamma_omega, w)
     k = int(np.argmax(gamma))

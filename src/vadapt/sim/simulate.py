@@ -315,19 +315,14 @@ def simulate(
     schedules = [c.to_schedule(t_final, lay.l) for c in commands]
     segments = _segments(loops, fails)
     if check_dt:
-        biggest: dict[int, tuple[float, Array]] = {}  # per loop: its fastest command (gamma, value)
-        for lp, sch in zip(loops, schedules, strict=True):
-            if not lp.law.gains.adaptive:  # no RLAS to check: any command
-                biggest.setdefault(id(lp), (0.0, sch.values[0]))
-                continue
-            gamma, r = fastest_command(lp, sch.values)
-            if id(lp) not in biggest or gamma > biggest[id(lp)][0]:
-                biggest[id(lp)] = (gamma, r)
-        todo: dict[int, list] = {}  # per loop, the plant segments of its scenarios
-        for lp, sg in zip(loops, segments, strict=True):
-            todo.setdefault(id(lp), [lp]).extend(sg)
-        for lp, *sg in todo.values():
-            check_segments_step(lp, biggest[id(lp)][1], sg, dt, method)
+        todo: dict[int, tuple[ClosedLoop, list, list]] = {}  # per loop: its scenarios' segments, command values
+        for lp, sg, sch in zip(loops, segments, schedules, strict=True):
+            _, segs, values = todo.setdefault(id(lp), (lp, [], []))
+            segs.extend(sg)
+            values.append(sch.values)
+        for lp, segs, values in todo.values():  # the fastest of all the loop's command values (no RLAS: any)
+            r_big = fastest_command(lp, np.concatenate(values))[1] if lp.law.gains.adaptive else values[0][0]
+            check_segments_step(lp, r_big, segs, dt, method)
     if metrics_from is None:
         t_metric = np.array([min((f.time for f in fl), default=0.0) for fl in fails])
     else:
