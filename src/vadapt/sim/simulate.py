@@ -32,7 +32,7 @@ from vadapt.control.commands import Command, Schedule
 from vadapt.errors import ModelError, StepSizeError
 from vadapt.models.plant import LinearPlant
 from vadapt.models.validation import Array
-from vadapt.plants.failures import ParameterChange
+from vadapt.plants.failures import ParameterChange, plant_segments
 from vadapt.sim import kernel
 from vadapt.sim.case import FailureCase
 from vadapt.sim.closed_loop import ClosedLoop, fastest_command, rlas_gamma, rlas_matrices
@@ -109,8 +109,13 @@ def check_segments_step(loop: ClosedLoop, r_big: Array, segments: Sequence[tuple
     if not np.isfinite(gamma):
         raise _huge_command(r_big)
     todo: dict[tuple, tuple[float, str, LinearPlant]] = {}  # checks not passed before: key -> (t0, kind, plant)
+    first: dict[int, tuple[float, LinearPlant]] = {}  # each plant once: scenarios share the segments before a failure
     for t0, plant in segments:
-        bl = (plant.B * plant.Lambda).tobytes()
+        first.setdefault(id(plant), (t0, plant))
+    plants = [p for _, p in first.values()]
+    bls = np.array([p.B for p in plants]) * np.array([p.Lambda for p in plants])[:, None, :] if plants else []
+    for (t0, plant), b_lambda in zip(first.values(), bls, strict=True):
+        bl = b_lambda.tobytes()
         keys = [(("nominal", base, plant.A.tobytes(), bl), "nominal")]
         keys += [(("rlas", base, gamma, bl), "rlas")] if law.gains.adaptive else []
         for key, kind in keys:
@@ -382,13 +387,14 @@ def input_path(size: int, m: int, dt: float, delay, gain, hold) -> dict[str, np.
 
 
 def _segments(loops: list[ClosedLoop], fails: list[list[ParameterChange]]) -> list[list[tuple[float, LinearPlant]]]:
-    """Each scenario's plant segments (:attr:`FailureCase.segments`), once per distinct loop and failures."""
+    """Each scenario's plant segments (:func:`~vadapt.plants.failures.plant_segments`, as
+    :attr:`FailureCase.segments`), once per distinct loop and failures."""
     memo: dict[tuple, list] = {}
     out = []
     for lp, fl in zip(loops, fails, strict=True):
         key = (id(lp), *map(id, fl))
         if key not in memo:
-            memo[key] = FailureCase(lp, tuple(fl)).segments
+            memo[key] = plant_segments(lp.plant, fl)
         out.append(memo[key])
     return out
 
@@ -422,32 +428,35 @@ def _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, 
     delayed = bool(path["delay"].any())
     nd = len(solver.b) * m if delayed else 0
     rows = kernel.lane_rows(n, m, l, nd)
+    # each scenario's segments fill the first slots of its row (the mask `used`, in row-major
+    # order); the parameters of each distinct plant are gathered once
     seg_t = np.full((B, S), np.inf)
     seg_q = np.zeros((B, S, rows["size"]))
-    for b, sg in enumerate(segs):
-        for s, (t0, pl) in enumerate(sg):
-            seg_t[b, s] = t0
-            seg_q[b, s, rows["A"] : rows["lam"]] = pl.A.ravel()
-            seg_q[b, s, rows["lam"] : rows["f"]] = pl.Lambda * path["gain"][b]  # the plant sees gain * u
-            seg_q[b, s, rows["f"] : rows["d"]] = pl.f
-            seg_q[b, s, rows["d"] : rows["on"]] = pl.d
+    used = np.arange(S) < np.array([len(sg) for sg in segs])[:, None]
+    seg_t[used] = [t0 for sg in segs for t0, _ in sg]
+    plants = {id(pl): pl for sg in segs for _, pl in sg}
+    row = {key: i for i, key in enumerate(plants)}
+    which = np.array([row[id(pl)] for sg in segs for _, pl in sg])
+    at = {k: np.array([getattr(pl, k) for pl in plants.values()])[which] for k in ("A", "Lambda", "f", "d")}
+    seg_q[used, rows["A"] : rows["lam"]] = at["A"].reshape(-1, n * n)
+    seg_q[used, rows["lam"] : rows["f"]] = at["Lambda"] * path["gain"][np.nonzero(used)[0]]  # the plant sees gain * u
+    seg_q[used, rows["f"] : rows["d"]] = at["f"]
+    seg_q[used, rows["d"] : rows["on"]] = at["d"]
     K = max(s.times.size for s in schedules)
     cmd_t = np.full((B, K), np.inf)
     cmd_v = np.zeros((B, K, l))
-    for b, sch in enumerate(schedules):
-        cmd_t[b, : sch.times.size] = sch.times
-        cmd_v[b, : sch.times.size] = sch.values
+    listed = np.arange(K) < np.array([sch.times.size for sch in schedules])[:, None]
+    cmd_t[listed] = np.concatenate([sch.times for sch in schedules])
+    cmd_v[listed] = np.concatenate([sch.values for sch in schedules])
     a_part = seg_q[:, :, rows["A"] : rows["lam"]]
     a_nz = np.any(a_part != 0.0, axis=(0, 1)).reshape(n, n)
     rk4, par = kernel.compile_batch(loops[0], lanes, a_nz, delayed, solver)
     if "y0" in path:
         y0 = np.ascontiguousarray(path["y0"], dtype=float)
     else:
-        first: dict[int, np.ndarray] = {}  # a batch usually shares one loop object
-        for lp in loops:
-            if id(lp) not in first:
-                first[id(lp)] = lp.initial_state()
-        y0 = np.stack([first[id(lp)] for lp in loops])
+        distinct: dict[int, int] = {}  # a batch usually shares one loop object
+        index = np.array([distinct.setdefault(id(lp), len(distinct)) for lp in loops])
+        y0 = np.stack([lp.initial_state() for lp in {id(lp): lp for lp in loops}.values()])[index]
     # no more threads than chunks: an idle OpenMP thread of the team spins for milliseconds after
     # the call, a core taken from other work (a single scenario's process time was twice its wall
     # time), and waiting for it to be scheduled on a busy machine delayed the call
