@@ -279,6 +279,39 @@ def test_lanes_of_one_law_equal_individual_runs():
     assert float(batch.metrics_from[1]) == pytest.approx(1.2049)
 
 
+def test_chunks_taken_by_any_thread_give_each_scenario_its_own_result():
+    """A batch of 7 chunks (2 lanes each, the last of one) on two threads, which take the chunks
+    as they come: each scenario's metrics are bitwise those of the batch reversed on one thread,
+    where it runs in another chunk and lane, so no chunk is skipped, run twice or mixed up. The
+    scenarios have 0, 1 or 2 failures and commands of different lengths, and match their runs
+    alone."""
+    import numba
+
+    loop = _loop(True, sat=saturation("rectangular", 1, u_max=0.5))
+
+    def lock(t, k):
+        return ParameterChange(t, Lambda=np.array([0.4 + 0.04 * k]), f=np.array([0.02]))
+
+    fails = [[lock(0.3 + 0.1 * k, k), lock(1.7, k + 1)][: k % 3] for k in range(13)]
+    cmds = [SquareWave(0.3, 2.0, seed=k) if k % 2 else Step(0.4 + 0.1 * k, 0.2) for k in range(13)]
+    run = {"t_final": 3.0, "dt": 0.005, "save": "metrics"}
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        both = simulate(loop, cmds, fails, lanes=2, **run)
+        numba.set_num_threads(1)
+        alone = simulate(loop, cmds[::-1], fails[::-1], lanes=2, **run)
+    finally:
+        numba.set_num_threads(threads)
+    assert np.all(np.isfinite(both.error_rms.values)) and len(set(both.error_rms.values.tolist())) == 13
+    for name in ("error_rms", "error_max", "error_final", "saturated_fraction"):
+        np.testing.assert_array_equal(both[name].values, alone[name].values[::-1])
+    for k in (0, 4, 11):  # no failure, one, two
+        one = simulate(loop, cmds[k], fails[k], **run)
+        assert float(one.error_rms[0]) == pytest.approx(float(both.error_rms[k]), rel=1e-12)
+        assert float(one.metrics_from[0]) == float(both.metrics_from[k])
+
+
 def test_metrics_summed_in_the_step_equal_those_of_the_saved_trajectory():
     """The step sums ||x - x_m||^2 and saturation counts from each lane's metrics_from on; the
     same numbers recomputed from every saved sample (plus a lane that diverges, whose final error

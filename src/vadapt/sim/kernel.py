@@ -30,6 +30,9 @@ from collections.abc import Callable
 
 import numba as nb
 import numpy as np
+from llvmlite import ir as llvm_ir
+from numba.core import types
+from numba.extending import intrinsic
 
 from vadapt.codegen import (
     Packed,
@@ -341,10 +344,10 @@ def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None,
         key += (fingerprint(bool(delay), solver.name, dict(solver.c), dict(solver.b)),)
     if key not in _SOURCES:
         source, pk = step_source(loop, lanes, a_nz, width, bool(delay), solver)
-        imports = "from vadapt.sim.kernel import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM"
+        imports = "from vadapt.sim.kernel import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM, claim"
         module = f"{source}\n{imports}\n\n\n@nb.njit(parallel=True, cache=True)\n{_driver_source()}"
         what = f"{structure(loop)}; {count(int(lanes), 'lane')}" + (", input delay" if delay else "")
-        fn = compile_source("batch", module, (clip, ellipse_scale, rate_limit, wide_kernel), what).rk4_batch
+        fn = compile_source("batch", module, (clip, ellipse_scale, rate_limit, wide_kernel, claim), what).rk4_batch
         if len(_SOURCES) >= 64:  # bounded: a long search over many gain values
             _SOURCES.pop(next(iter(_SOURCES)))
         _SOURCES[key] = (fn, pk.values)
@@ -375,6 +378,22 @@ def structure(loop) -> str:
 
 def _saturation(kind: str) -> str:
     return "no saturation" if kind == "none" else f"{kind} saturation"
+
+
+@intrinsic
+def claim(typingctx, counter):
+    """``claim(counter)``: add 1 to ``counter[0]`` (an int64 array) atomically and return the value
+    before, so that threads sharing ``counter`` each get a different number (the next chunk of
+    :func:`rk4_batch`). Relaxed ordering: the chunks share no data, and the end of the parallel
+    region orders their results before the caller reads them."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
+        return None
+
+    def lower(context, builder, sig, args):
+        data = context.make_array(sig.args[0])(context, builder, args[0]).data
+        return builder.atomic_rmw("add", data, llvm_ir.Constant(llvm_ir.IntType(64), 1), "monotonic")
+
+    return types.int64(counter), lower
 
 
 @functools.cache
@@ -413,115 +432,123 @@ def rk4_batch(
     T = Y.shape[1]
     bound2 = div_bound * div_bound
     nchunks = (nb_batch + lanes - 1) // lanes
-    for c in nb.prange(nchunks):
-        b0 = c * lanes
-        L = min(lanes, nb_batch - b0)
-        # lanes beyond L stay zero (a zero lane stays zero); the buffer starts on a 64-byte
-        # boundary, and so does every row when lanes is a multiple of 8 (the default 8)
-        size = (nr + nq) * lanes
-        whole = np.zeros(size + 8)
-        skip = (-whole.ctypes.data % 64) // 8
-        buf = whole[skip : skip + size]
-        y = buf[: nr * lanes].reshape((nr, lanes))  # state, then the reports (out_rows)
-        q = buf[nr * lanes :].reshape((nq, lanes))
-        for lane in range(L):
-            for j in range(N):
-                y[j, lane] = y0[b0 + lane, j]
-            for j in range(l, ROW_ON):  # noqa: F821 (constants of the generated module)
-                q[j, lane] = seg_q[b0 + lane, 0, j]
-        d_max = 0
-        for lane in range(L):
-            d_max = max(d_max, delay_steps[b0 + lane]) if DELAY else 0  # noqa: F821
-        ring = np.empty((L, max(d_max, 1), NU))  # noqa: F821
-        if DELAY:  # noqa: F821
+    # chunks are taken one at a time, the next that no thread has taken (claim): the OpenMP layer
+    # splits a prange statically (in halves on 2 threads, whatever numba.parallel_chunksize says),
+    # so a thread on a busier core held up the call. The first iteration a thread runs takes
+    # chunks until none is left; its other iterations find none
+    taken = np.zeros(1, dtype=np.int64)
+    for _ in nb.prange(nchunks):
+        c = claim(taken)
+        while c < nchunks:
+            b0 = c * lanes
+            L = min(lanes, nb_batch - b0)
+            # lanes beyond L stay zero (a zero lane stays zero); the buffer starts on a 64-byte
+            # boundary, and so does every row when lanes is a multiple of 8 (the default 8)
+            size = (nr + nq) * lanes
+            whole = np.zeros(size + 8)
+            skip = (-whole.ctypes.data % 64) // 8
+            buf = whole[skip : skip + size]
+            y = buf[: nr * lanes].reshape((nr, lanes))  # state, then the reports (out_rows)
+            q = buf[nr * lanes :].reshape((nq, lanes))
             for lane in range(L):
-                q[ROW_DL, lane] = 1.0 if delay_steps[b0 + lane] > 0 else 0.0  # noqa: F821
-                for j in range(NU):  # noqa: F821
-                    ring[lane, :, j] = u_hold[b0 + lane, j % m]
-        seg = np.zeros(L, dtype=np.int64)
-        ck = np.full(L, -1, dtype=np.int64)
-        alive = np.ones(L, dtype=np.bool_)
-        t_event = -1.0  # the lanes are visited (switches, metrics start) only at the next event
-        isave = 0
-        for k in range(nsteps + 1):
-            t = k * dt
-            tm = t + 0.5 * dt if k < nsteps else t
-            if t + 0.25 * dt >= t_event:  # early rather than late: the lanes test exactly
-                t_event = np.inf
-                for lane in range(L):
-                    if not alive[lane]:
-                        continue
-                    b = b0 + lane
-                    s = seg[lane]
-                    while s + 1 < nseg and seg_t[b, s + 1] <= t + 1e-9 * dt:
-                        s += 1
-                    if s != seg[lane]:
-                        seg[lane] = s
-                        for j in range(l, ROW_ON):  # noqa: F821
-                            q[j, lane] = seg_q[b, s, j]
-                    r = ck[lane]
-                    while r + 1 < ncmd and cmd_t[b, r + 1] <= tm:
-                        r += 1
-                    if r != ck[lane]:
-                        ck[lane] = r
-                        for j in range(l):
-                            q[j, lane] = cmd_v[b, r, j]
-                    if t >= t_metric[b] - 1e-9 * dt:
-                        q[ROW_ON, lane] = 1.0  # noqa: F821
-                    else:
-                        t_event = min(t_event, t_metric[b])
-                    if s + 1 < nseg:
-                        t_event = min(t_event, seg_t[b, s + 1])
-                    if r + 1 < ncmd:  # cmd_t is compared with the mid-step time tm
-                        t_event = min(t_event, cmd_t[b, r + 1] - 0.5 * dt)
-            saving = isave < T and k % save_every == 0  # no division when nothing is saved
-            if saving:
-                for lane in range(L):
-                    for j in range(N):
-                        Y[b0 + lane, isave, j] = y[j, lane] if alive[lane] else np.nan
+                for j in range(N):
+                    y[j, lane] = y0[b0 + lane, j]
+                for j in range(l, ROW_ON):  # noqa: F821 (constants of the generated module)
+                    q[j, lane] = seg_q[b0 + lane, 0, j]
+            d_max = 0
+            for lane in range(L):
+                d_max = max(d_max, delay_steps[b0 + lane]) if DELAY else 0  # noqa: F821
+            ring = np.empty((L, max(d_max, 1), NU))  # noqa: F821
             if DELAY:  # noqa: F821
                 for lane in range(L):
-                    d = delay_steps[b0 + lane]
-                    if d > 0 and alive[lane]:
-                        for j in range(NU):  # noqa: F821
-                            q[ROW_UD + j, lane] = ring[lane, k % d, j]  # noqa: F821
-            # the last call only evaluates the inputs at t_final (a step of size 0)
-            step(buf, par, dt if k < nsteps else 0.0)  # noqa: F821 (defined in the generated module)
-            if DELAY:  # noqa: F821
-                for lane in range(L):
-                    d = delay_steps[b0 + lane]
-                    if d > 0:
-                        for j in range(NU):  # noqa: F821
-                            ring[lane, k % d, j] = y[ROW_US + j, lane]  # noqa: F821
-            if saving:
-                for lane in range(L):
-                    ok = alive[lane]
-                    for i in range(m):
-                        UC[b0 + lane, isave, i] = y[ROW_UC + i, lane] if ok else np.nan  # noqa: F821
-                        U[b0 + lane, isave, i] = y[ROW_U + i, lane] if ok else np.nan  # noqa: F821
-                isave += 1
-            if k == nsteps:
-                break
-            # divergence: |x| above the bound, or a state not finite (the row is NaN); one test
-            # for the chunk, lane by lane only when it fails
-            flag = 0.0
-            for lane in range(lanes):
-                flag += y[ROW_FIN, lane] + (0.0 if y[ROW_X2, lane] <= bound2 else 1.0)  # noqa: F821
-            if not flag == 0.0:
-                for lane in range(L):
-                    fin, x2 = y[ROW_FIN, lane], y[ROW_X2, lane]  # noqa: F821
-                    if alive[lane] and not (fin == 0.0 and x2 <= bound2):
-                        alive[lane] = False
-                        t_div[b0 + lane] = t + dt
-                        for j in range(N):  # a zero lane with a zero plant (and on = 0) stays zero
-                            y[j, lane] = 0.0
-                        for j in range(nq):
-                            q[j, lane] = 0.0
-        for lane in range(L):
-            b = b0 + lane
-            metrics[b, ERR_SQ_SUM] = y[ROW_SQ, lane]  # noqa: F821
-            metrics[b, ERR_MAX] = np.sqrt(y[ROW_MAX, lane])  # noqa: F821
-            metrics[b, ERR_COUNT] = y[ROW_COUNT, lane]  # noqa: F821
-            metrics[b, ERR_FINAL] = np.sqrt(y[ROW_LAST, lane]) if alive[lane] else np.nan  # noqa: F821
-            for i in range(m):
-                sat_steps[b, i] = y[ROW_SAT + i, lane]  # noqa: F821
+                    q[ROW_DL, lane] = 1.0 if delay_steps[b0 + lane] > 0 else 0.0  # noqa: F821
+                    for j in range(NU):  # noqa: F821
+                        ring[lane, :, j] = u_hold[b0 + lane, j % m]
+            seg = np.zeros(L, dtype=np.int64)
+            ck = np.full(L, -1, dtype=np.int64)
+            alive = np.ones(L, dtype=np.bool_)
+            t_event = -1.0  # the lanes are visited (switches, metrics start) only at the next event
+            isave = 0
+            for k in range(nsteps + 1):
+                t = k * dt
+                tm = t + 0.5 * dt if k < nsteps else t
+                if t + 0.25 * dt >= t_event:  # early rather than late: the lanes test exactly
+                    t_event = np.inf
+                    for lane in range(L):
+                        if not alive[lane]:
+                            continue
+                        b = b0 + lane
+                        s = seg[lane]
+                        while s + 1 < nseg and seg_t[b, s + 1] <= t + 1e-9 * dt:
+                            s += 1
+                        if s != seg[lane]:
+                            seg[lane] = s
+                            for j in range(l, ROW_ON):  # noqa: F821
+                                q[j, lane] = seg_q[b, s, j]
+                        r = ck[lane]
+                        while r + 1 < ncmd and cmd_t[b, r + 1] <= tm:
+                            r += 1
+                        if r != ck[lane]:
+                            ck[lane] = r
+                            for j in range(l):
+                                q[j, lane] = cmd_v[b, r, j]
+                        if t >= t_metric[b] - 1e-9 * dt:
+                            q[ROW_ON, lane] = 1.0  # noqa: F821
+                        else:
+                            t_event = min(t_event, t_metric[b])
+                        if s + 1 < nseg:
+                            t_event = min(t_event, seg_t[b, s + 1])
+                        if r + 1 < ncmd:  # cmd_t is compared with the mid-step time tm
+                            t_event = min(t_event, cmd_t[b, r + 1] - 0.5 * dt)
+                saving = isave < T and k % save_every == 0  # no division when nothing is saved
+                if saving:
+                    for lane in range(L):
+                        for j in range(N):
+                            Y[b0 + lane, isave, j] = y[j, lane] if alive[lane] else np.nan
+                if DELAY:  # noqa: F821
+                    for lane in range(L):
+                        d = delay_steps[b0 + lane]
+                        if d > 0 and alive[lane]:
+                            for j in range(NU):  # noqa: F821
+                                q[ROW_UD + j, lane] = ring[lane, k % d, j]  # noqa: F821
+                # the last call only evaluates the inputs at t_final (a step of size 0)
+                step(buf, par, dt if k < nsteps else 0.0)  # noqa: F821 (defined in the generated module)
+                if DELAY:  # noqa: F821
+                    for lane in range(L):
+                        d = delay_steps[b0 + lane]
+                        if d > 0:
+                            for j in range(NU):  # noqa: F821
+                                ring[lane, k % d, j] = y[ROW_US + j, lane]  # noqa: F821
+                if saving:
+                    for lane in range(L):
+                        ok = alive[lane]
+                        for i in range(m):
+                            UC[b0 + lane, isave, i] = y[ROW_UC + i, lane] if ok else np.nan  # noqa: F821
+                            U[b0 + lane, isave, i] = y[ROW_U + i, lane] if ok else np.nan  # noqa: F821
+                    isave += 1
+                if k == nsteps:
+                    break
+                # divergence: |x| above the bound, or a state not finite (the row is NaN); one test
+                # for the chunk, lane by lane only when it fails
+                flag = 0.0
+                for lane in range(lanes):
+                    flag += y[ROW_FIN, lane] + (0.0 if y[ROW_X2, lane] <= bound2 else 1.0)  # noqa: F821
+                if not flag == 0.0:
+                    for lane in range(L):
+                        fin, x2 = y[ROW_FIN, lane], y[ROW_X2, lane]  # noqa: F821
+                        if alive[lane] and not (fin == 0.0 and x2 <= bound2):
+                            alive[lane] = False
+                            t_div[b0 + lane] = t + dt
+                            for j in range(N):  # a zero lane with a zero plant (and on = 0) stays zero
+                                y[j, lane] = 0.0
+                            for j in range(nq):
+                                q[j, lane] = 0.0
+            for lane in range(L):
+                b = b0 + lane
+                metrics[b, ERR_SQ_SUM] = y[ROW_SQ, lane]  # noqa: F821
+                metrics[b, ERR_MAX] = np.sqrt(y[ROW_MAX, lane])  # noqa: F821
+                metrics[b, ERR_COUNT] = y[ROW_COUNT, lane]  # noqa: F821
+                metrics[b, ERR_FINAL] = np.sqrt(y[ROW_LAST, lane]) if alive[lane] else np.nan  # noqa: F821
+                for i in range(m):
+                    sat_steps[b, i] = y[ROW_SAT + i, lane]  # noqa: F821
+            c = claim(taken)

@@ -463,13 +463,12 @@ def _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, 
     threads = numba.get_num_threads()
     numba.set_num_threads(max(1, min(threads, -(-B // int(lanes)))))
     try:
-        with numba.parallel_chunksize(1):  # chunks handed out one by one: cores of unequal speed stay busy
-            rk4(
-                y0, float(dt), int(nsteps), int(save_every),
-                m, l, int(lanes), lay.size + kernel.out_rows(m, nd)["size"], rows["size"], seg_t, seg_q, par, cmd_t,
-                cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound), path["delay"], path["hold"],
-                out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
-            )  # fmt: skip
+        rk4(
+            y0, float(dt), int(nsteps), int(save_every),
+            m, l, int(lanes), lay.size + kernel.out_rows(m, nd)["size"], rows["size"], seg_t, seg_q, par, cmd_t,
+            cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound), path["delay"], path["hold"],
+            out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
+        )  # fmt: skip
     finally:
         numba.set_num_threads(threads)
 
