@@ -265,7 +265,8 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
     """Run the whole benchmark; return the JSON-ready result.
 
     Timings come in ``rounds`` interleaved rounds (in each, vadapt's batch on 1 and on all
-    threads, then one scenario of every baseline), so that every method sees the same phases of
+    threads, in alternating order, then one scenario of every baseline; the batch run once
+    before, untimed), so that every method sees the same phases of
     a machine whose speed drifts (on the 2-core CI machine by about 25 % over minutes); the
     ratios are of the medians over rounds. ``quick`` runs a smaller batch, 3 rounds and a
     campaign of 240 scenarios.
@@ -288,7 +289,11 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
                 for i in range(len(acc))]  # fmt: skip
     dev_vadapt = deviation(vad_traj)
     threads_all = numba.config.NUMBA_NUM_THREADS
-    run_vadapt(loop, cs[:2])  # compile / load cache outside the timing
+    # outside the timing, on all threads: the kernel loaded, the thread team started, and what
+    # a first call of this batch does once (its step-size checks, its Dataset template), which
+    # fell in the first round's 1-thread run
+    numba.set_num_threads(threads_all)
+    run_vadapt(loop, cs)
     run_numba_plain(loop, acc[0])
 
     def ladder(fn) -> float:
@@ -307,7 +312,7 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
     cores: dict[int, list[float]] = {t: [] for t in thread_counts}  # process CPU time / wall time of vadapt's runs
     trajs: dict[str, list] = {name: [] for name, _ in solvers} | {"numba-plain": []}
     for k in range(max(rounds, len(acc))):
-        for threads in thread_counts:
+        for threads in thread_counts[:: 1 if k % 2 == 0 else -1]:  # 1 thread first, then last: no order bias
             numba.set_num_threads(threads)
             c0 = time.process_time()
             t, _ = _timed(lambda: run_vadapt(loop, cs), 1)
@@ -420,6 +425,7 @@ def single_scenario(loop: ClosedLoop, t_final: float = 10.0, rounds: int = 5, pe
     _, cs = cases(256 + 1 + rounds * per_round, seed=13, t_final=t_final)
     batch_cases, singles = cs[:256], iter(cs[257:])
     run_vadapt(loop, cs[256:257], t_final=t_final)
+    run_vadapt(loop, batch_cases, t_final=t_final)  # its first call's checks and Dataset template: untimed
     wall, cpu, batch, batch_1 = [], [], [], []
     for _ in range(rounds):
         for k, out in ((threads, batch), (1, batch_1)):
