@@ -166,8 +166,9 @@ def fastest_command(loop: ClosedLoop, values: ArrayLike) -> tuple[float, Array]:
     magnitude; with several channels, or weights that couple them, it need not be."""
     v = np.atleast_2d(np.asarray(values, dtype=float))
     w0, M = loop.omega_affine  # omega_mc is affine in r: w0 + M r for every value
-    w = w0 + v @ M.T
-    gamma = np.einsum("ki,ij,kj->k", w, loop.law.gains.Gamma_omega, w)
+    with np.errstate(over="ignore", invalid="ignore"):  # a command so large it overflows: the step check refuses it
+        w = w0 + v @ M.T
+        gamma = ((w @ loop.law.gains.Gamma_omega) * w).sum(axis=1)  # einsum's three operands: 20x slower
     k = int(np.argmax(gamma))
     return float(gamma[k]), v[k]
 
