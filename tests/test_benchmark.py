@@ -47,3 +47,24 @@ def test_plain_rk4_follows_vadapt(workload):
         scale = np.abs(full).max()
         assert np.max(np.abs(Z - full)) <= 1e-9 * scale
         assert np.ptp(Z[:, lay.theta].ravel()) > 1e-3  # the law adapted: not a trivial agreement
+
+
+def test_specialised_kernel_follows_the_generic_one(workload, monkeypatch):
+    """The chapter-5 kernel with the gains compiled in (the bench's `vadapt-specialized` row on a
+    CPU without broadcast operands; compiled for that path here on any CPU) gives the generic
+    kernel's trajectories to rounding, failure and saturation included."""
+    from vadapt import codegen
+    from vadapt.sim import kernel
+
+    loop, cs = workload
+    a = run_vadapt(loop, cs, save="full", t_final=6.0)
+    avx2 = codegen.VectorTarget("probe", "AVX2", 256, 8, broadcast_operands=False)
+    monkeypatch.setattr(kernel, "vector_target", lambda: avx2)
+    assert kernel.specializes_gains()
+    b = run_vadapt(loop, cs, save="full", t_final=6.0, specialize_gains=True)
+    for v in ("x", "x_m", "e_delta", "theta", "lambda_hat", "u"):
+        scale = np.abs(a[v].values).max()
+        assert np.max(np.abs(a[v].values - b[v].values)) <= 1e-12 * scale, v
+    assert np.allclose(a.error_rms.values, b.error_rms.values, rtol=1e-11, atol=0.0)
+    assert np.array_equal(a.saturated_fraction.values > 0, b.saturated_fraction.values > 0)
+    assert (a.saturated_fraction.values > 0).any()

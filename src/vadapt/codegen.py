@@ -43,37 +43,59 @@ LONG_SOURCE = 1500  # generated lines above which compiling is announced on stde
 
 
 class Packed:
-    """Matrices packed into one float vector; :meth:`ref` names an entry in generated source."""
+    """Matrices packed into one float vector; :meth:`ref` names an entry in generated source.
 
-    def __init__(self, name: str = "par") -> None:
-        self.name = name
+    With ``literals``, the source names every entry by its value instead of as ``par[k]``
+    (``repr`` of the float, which reads back as the same double): the kernel is then specialised
+    to the values, and a new value compiles again. Without (the default), one compiled kernel
+    serves every value with the same pattern.
+    """
+
+    def __init__(self, name: str = "par", literals: bool = False) -> None:
+        self.name, self.literals = name, bool(literals)
         self._chunks: list[Array] = []
         self._size = 0
         self._where: dict[str, tuple[int, tuple[int, ...], Array]] = {}
+        self._chunk_of: dict[str, int] = {}
 
     def add(self, key: str, value: Array) -> None:
         """Append ``value`` (any shape) under ``key``."""
         a = np.ascontiguousarray(value, dtype=float)
         self._where[key] = (self._size, a.shape, a != 0.0)
+        self._chunk_of[key] = len(self._chunks)
         self._chunks.append(a.ravel())
         self._size += a.size
 
     def ref(self, key: str, *index: int) -> str | None:
-        """``par[k]`` for entry ``index`` of ``key``, or None when the entry is structurally zero."""
-        off, shape, nonzero = self._where[key]
+        """``par[k]`` (or its value, see ``literals``) for entry ``index`` of ``key``, or None when
+        the entry is structurally zero."""
+        nonzero = self._where[key][2]
         if not nonzero[index]:
             return None
-        return f"{self.name}[{off + int(np.ravel_multi_index(index, shape))}]"
+        return self.get(key, *index)
 
     def get(self, key: str, *index: int) -> str:
-        """``par[k]`` for entry ``index`` of ``key``, whether zero or not."""
+        """``par[k]`` (or its value, see ``literals``) for entry ``index`` of ``key``, whether zero or not."""
         off, shape, _ = self._where[key]
-        return f"{self.name}[{off + int(np.ravel_multi_index(index, shape))}]"
+        k = off + int(np.ravel_multi_index(index, shape))
+        if self.literals:
+            return literal(self._chunks[self._chunk_of[key]][k - off])
+        return f"{self.name}[{k}]"
 
     @property
     def values(self) -> Array:
         """The packed vector."""
         return np.concatenate(self._chunks) if self._chunks else np.zeros(0)
+
+
+def literal(value: float) -> str:
+    """``value`` as source that reads back as the same double: ``repr`` (shortest round trip),
+    in parentheses when negative; infinities as ``np.inf`` (the module must import numpy as np)."""
+    v = float(value)
+    if np.isnan(v):
+        raise ValueError("literal: a gain is NaN")
+    text = ("np.inf" if v > 0 else "-np.inf") if np.isinf(v) else repr(v)
+    return f"({text})" if text.startswith("-") else text
 
 
 def dot(terms: list[tuple[str | None, str]]) -> str:

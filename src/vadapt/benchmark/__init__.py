@@ -41,6 +41,7 @@ from vadapt.control.commands import Doublets, Schedule
 from vadapt.plants.failures import ParameterChange, failure_event, lock_at_fraction
 from vadapt.plants.transport_aircraft import load_transport
 from vadapt.scenario.transport import adaptive_loop
+from vadapt.sim import kernel
 from vadapt.sim.closed_loop import ClosedLoop
 from vadapt.sim.simulate import simulate
 from vadapt.strict_json import dumps
@@ -165,10 +166,11 @@ def run_numba_plain(loop: ClosedLoop, case: Case) -> np.ndarray:
 
 
 def run_vadapt(loop: ClosedLoop, batch: list[Case], *, save: str = "metrics", dt: float = DT,
-               t_final: float = T_FINAL):  # fmt: skip
-    """The batched simulator."""
+               t_final: float = T_FINAL, specialize_gains: bool = False):  # fmt: skip
+    """The batched simulator (``specialize_gains``: the kernel with the gains compiled in)."""
     return simulate(loop, [c.command for c in batch], [[c.failure] for c in batch], t_final=t_final,
-                    dt=dt, save=save, save_every=max(1, round(SAMPLE / dt)))  # fmt: skip
+                    dt=dt, save=save, save_every=max(1, round(SAMPLE / dt)),
+                    specialize_gains=specialize_gains)  # fmt: skip
 
 
 def _stats(seconds: list[float]) -> dict[str, float]:
@@ -283,17 +285,20 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
     def deviation(trajs) -> float:
         return float(max(np.nanmax(np.abs(t - r)) for t, r in zip(trajs, refs, strict=False)))
 
-    full = run_vadapt(loop, acc, save="full")
-    vad_traj = [np.concatenate([full.x[i], full.x_m[i], full.e_delta[i],
-                                full.theta[i].values.reshape(t_eval.size, -1), full.lambda_hat[i]], axis=1)
-                for i in range(len(acc))]  # fmt: skip
-    dev_vadapt = deviation(vad_traj)
+    def vadapt_deviation(specialize_gains: bool) -> float:
+        full = run_vadapt(loop, acc, save="full", specialize_gains=specialize_gains)
+        return deviation([np.concatenate([full.x[i], full.x_m[i], full.e_delta[i],
+                                          full.theta[i].values.reshape(t_eval.size, -1), full.lambda_hat[i]], axis=1)
+                          for i in range(len(acc))])  # fmt: skip
+
+    dev_vadapt, dev_specialized = vadapt_deviation(False), vadapt_deviation(True)
     threads_all = numba.config.NUMBA_NUM_THREADS
     # outside the timing, on all threads: the kernel loaded, the thread team started, and what
     # a first call of this batch does once (its step-size checks, its Dataset template), which
-    # fell in the first round's 1-thread run
+    # fell in the first round's 1-thread run; the same for the specialised kernel
     numba.set_num_threads(threads_all)
     run_vadapt(loop, cs)
+    run_vadapt(loop, cs, specialize_gains=True)
     run_numba_plain(loop, acc[0])
 
     def ladder(fn) -> float:
@@ -308,7 +313,7 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
     tols = {name: ladder(fn) for name, fn in solvers}
     thread_counts = sorted({1, threads_all})
     times: dict = {("vadapt", t): [] for t in thread_counts} | {name: [] for name, _ in solvers}
-    times["numba-plain"] = []
+    times["numba-plain"], times["vadapt-specialized"] = [], []
     cores: dict[int, list[float]] = {t: [] for t in thread_counts}  # process CPU time / wall time of vadapt's runs
     trajs: dict[str, list] = {name: [] for name, _ in solvers} | {"numba-plain": []}
     for k in range(max(rounds, len(acc))):
@@ -318,6 +323,9 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
             t, _ = _timed(lambda: run_vadapt(loop, cs), 1)
             times["vadapt", threads].append(t[0] / batch)
             cores[threads].append((time.process_time() - c0) / t[0])
+        numba.set_num_threads(1)  # the kernel with the gains compiled in, 1 thread
+        t, _ = _timed(lambda: run_vadapt(loop, cs, specialize_gains=True), 1)
+        times["vadapt-specialized"].append(t[0] / batch)
         numba.set_num_threads(threads_all)
         case = acc[k % len(acc)]
         t, traj = _timed(lambda case=case: run_numba_plain(loop, case), 3)  # one scenario per call
@@ -337,6 +345,15 @@ def run(*, batch: int = 1000, accuracy_cases: int = 3, rounds: int = 5, quick: b
     for r in results[1:]:  # the speed-up over 1 thread in each round (both ran back to back in it)
         r["speedup_vs_1_thread"] = _stats([a / b for a, b in zip(times["vadapt", 1], times["vadapt", r["threads"]],
                                                                  strict=True)])  # fmt: skip
+    results.append({"method": "vadapt-specialized", "batch": batch, "threads": 1,
+                    "seconds_per_scenario": _stats(times["vadapt-specialized"]), "max_deviation": dev_specialized,
+                    "time_vs_vadapt_1_thread": _stats([a / b for a, b in zip(times["vadapt-specialized"],
+                                                                        times["vadapt", 1], strict=True)]),
+                    "settings": f"RK4, dt = {DT * 1e3:g} ms, {vector_target().describe()}; simulate("
+                                "specialize_gains=True): " + ("the kernel compiled with this design's gains as "
+                                "constants (one compile per set of gain values)" if kernel.specializes_gains() else
+                                "the generic kernel (gains read per use on this CPU: specialising measured no "
+                                "faster)")})  # fmt: skip
     results.append({"method": "numba-plain", "batch": 1, "threads": 1,
                     "seconds_per_scenario": _stats(times["numba-plain"]),
                     "max_deviation": deviation(trajs["numba-plain"]),
@@ -522,6 +539,14 @@ def print_table(res: dict) -> None:
             f"interleaved rounds, range {sp['min']:.2f}-{sp['max']:.2f}x; cores it had: process CPU time / wall "
             f"time {r['cores_used']['median']:.2f}, range {r['cores_used']['min']:.2f}-{r['cores_used']['max']:.2f})"
         )
+    for r in res["results"]:
+        if r["method"] == "vadapt-specialized":
+            sp = r["time_vs_vadapt_1_thread"]
+            con.print(
+                f"vadapt-specialized (the gains compiled in) takes {sp['median']:.3f}x the time of vadapt on 1 thread "
+                f"(median of {sp['rounds']} interleaved rounds, range {sp['min']:.3f}-{sp['max']:.3f}); "
+                f"{r['ratio_per_core']['numba-plain']:.2f}x numba-plain per core"
+            )
     one = res["single_scenario"]
     con.print(
         f"second simulate of a new single scenario ({one['horizon_s']:g} s): {one['single_s'] * 1e3:.2f} ms wall "

@@ -72,14 +72,15 @@ def simulate_params(campaign: Campaign, params: Sequence[dict[str, Any]],
     groups: dict[tuple, list[int]] = {}
     for i, sc in enumerate(scenarios):
         every = max(1, round(campaign.sample_dt / sc.dt))
-        groups.setdefault((sc.loop.layout, sc.t_final, sc.dt, sc.divergence_bound, every), []).append(i)
+        key = (sc.loop.layout, sc.t_final, sc.dt, sc.divergence_bound, every, sc.specialize_gains)
+        groups.setdefault(key, []).append(i)
     out: list[Trace | None] = [None] * len(scenarios)
-    for (_, t_final, dt, bound, every), idx in groups.items():
+    for (_, t_final, dt, bound, every, specialize), idx in groups.items():
         batch = [scenarios[i] for i in idx]
         try:
             ds = simulate([s.loop for s in batch], [s.command for s in batch], [list(s.failures) for s in batch],
                           t_final=t_final, dt=dt, save="full", save_every=every, divergence_bound=bound,
-                          input_delay=[s.input_path.delay_s for s in batch],
+                          specialize_gains=specialize, input_delay=[s.input_path.delay_s for s in batch],
                           input_gain=[np.broadcast_to(s.input_path.gain, s.loop.layout.m) for s in batch])  # fmt: skip
         except VadaptError as exc:
             shown = ", ".join(names[i] for i in idx[:3]) + (", ..." if len(idx) > 3 else "")

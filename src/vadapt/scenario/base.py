@@ -123,7 +123,7 @@ def run_linear(sc: Scenario, *, baseline: bool = False, save: Save = "full") -> 
     """Run a scenario whose ``loop`` is the plant itself, in the batched simulator."""
     return simulate(sc.baseline if baseline else sc.loop, sc.command, list(sc.failures), t_final=sc.t_final,
                     dt=sc.dt, save=save, save_every=sc.save_every, divergence_bound=sc.divergence_bound,
-                    **sc.input_path.kwargs())  # fmt: skip
+                    specialize_gains=sc.specialize_gains, **sc.input_path.kwargs())  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -150,6 +150,9 @@ class Scenario:
     runner: Callable[..., xr.Dataset] = field(default=run_linear, repr=False)
     model: str = "the plant itself"
     input_path: InputPath = field(default_factory=InputPath)
+    #: the batched simulator's kernel compiled with the gains written in (``[simulation]
+    #: specialize_gains``; :func:`~vadapt.sim.simulate.simulate`'s ``specialize_gains``)
+    specialize_gains: bool = False
 
     @cached_property
     def case(self) -> FailureCase:
@@ -339,7 +342,7 @@ def finish(
     ``dt`` fixes the step (a JSBSim aircraft's), refusing ``simulation.dt`` then; ``input_path``
     (:func:`read_input_path`) is checked against the step and the plant's inputs."""
     simulation = reused("simulation", (top.data.get("simulation"), dt), (top,), lambda: _simulation(top, dt))
-    t_final, dt, save_every, bound = simulation
+    t_final, dt, save_every, bound, specialize = simulation
     if isinstance(command, SquareWave) and command.period < 2 * dt:
         raise ScenarioError(f"key 'command.period' = {command.period:g} s is shorter than two steps "
                             f"(2 x simulation.dt = {2 * dt:g} s); give a longer period or a smaller dt")  # fmt: skip
@@ -350,20 +353,22 @@ def finish(
     path = input_path or InputPath()
     reused("input path check", (path, loop, simulation), (), lambda: _check_input_path(path, loop.plant.m, dt))
     return Scenario(name, loop, baseline, command, failures, t_final, dt, save_every, bound, rlas, description,
-                    runner, model, path)  # fmt: skip
+                    runner, model, path, specialize)  # fmt: skip
 
 
-def _simulation(top: Table, dt: float | None) -> tuple[float, float, int, float]:
-    """``[simulation]``: ``t_final``, ``dt`` (unless fixed), ``save_every``, ``divergence_bound``."""
+def _simulation(top: Table, dt: float | None) -> tuple[float, float, int, float, bool]:
+    """``[simulation]``: ``t_final``, ``dt`` (unless fixed), ``save_every``, ``divergence_bound``,
+    ``specialize_gains``."""
     st = Table(top.get("simulation", {}, kind=dict), "simulation")
     t_final = st.number("t_final", 30.0, positive=True)
     if dt is None:
         dt = st.number("dt", 0.005, positive=True)
     save_every = st.integer("save_every", 1, minimum=1)
     bound = st.number("divergence_bound", 1e3, positive=True)
+    specialize = st.get("specialize_gains", False, kind=bool)
     st.done()
     check("keys 'simulation.t_final' / 'simulation.dt'", t_final / dt, "max_steps", "integration steps", current())
-    return t_final, dt, save_every, bound
+    return t_final, dt, save_every, bound, specialize
 
 
 def _rlas(top: Table, loop: ClosedLoop, command: Command, t_final: float) -> VerificationSettings:

@@ -74,7 +74,7 @@ def _tableau(solver: Solver) -> tuple[dict[int, tuple[str, int]], dict[int, str]
 
 
 def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, width: int | None = None,
-                delay: bool = False, solver: Solver = RK4) -> tuple[str, Packed]:  # fmt: skip
+                delay: bool = False, solver: Solver = RK4, specialize: bool = False) -> tuple[str, Packed]:  # fmt: skip
     """Source of ``step(buf, par, h)``: one RK4 step of size ``h`` for ``lanes`` scenarios, in place.
 
     ``buf`` is one flat array: rows ``y`` (N + ``out_rows(m)["size"]``), the state then what the step
@@ -99,12 +99,20 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     ``dl`` is 1 (0: no delay, the current ``u``) and reports its own stage inputs in the rows
     ``us`` (:func:`out_rows`), which :func:`rk4_batch` keeps in a ring of ``d`` steps per lane.
     The law (its hedge, its metrics) sees its own undelayed ``u``. Without ``delay`` none of
-    this is generated."""
+    this is generated.
+
+    ``specialize`` (where :func:`specializes_gains`): the gains (the law's, the plant's ``B`` and
+    ``E``, the rate limits) are written into the source as constants
+    (:class:`~vadapt.codegen.Packed`'s ``literals``) instead of being read into scalars before the
+    loop, so the kernel serves these values only. The result is RK4 to rounding, not bitwise the
+    generic kernel's: LLVM folds the products by 1 and -1, shares equal products and fuses other
+    multiply-adds around the constants."""
     width = vector_target().width if width is None else int(width)
     stage_of, acc_of, h_extra = _tableau(solver)
     S = len(solver.b)
     law, plant = loop.law, loop.plant
-    pk = Packed()
+    per_use = gains_per_use()
+    pk = Packed(literals=specialize and not per_use)
     src = LawSource(law, pk)
     pk.add("B_p", plant.B)
     pk.add("E", plant.E)
@@ -235,8 +243,8 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     # the gains: where arithmetic takes a broadcast operand from memory (AVX-512), each use reads
     # its own entry of par (the load folds into the instruction: no broadcast held in a register
     # across the step, none spilled); elsewhere each is read once, into a scalar before the loop
-    if vector_target().broadcast_operands and array_noalias_works():
-        body, pk = _gains_per_use(body, pk)
+    if per_use:
+        body, pk = _per_use_copies(body, pk)
         head = []
     else:
         used = sorted({int(k) for line in body for k in re.findall(r"\bpar\[(\d+)\]", line)})
@@ -272,7 +280,24 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     return source, pk
 
 
-def _gains_per_use(body: list[str], pk: Packed) -> tuple[list[str], Packed]:
+def gains_per_use() -> bool:
+    """Whether the generated step reads each gain where it uses it (the CPU's arithmetic takes
+    broadcast memory operands, AVX-512, and :func:`~vadapt.codegen.array_noalias_works`) rather
+    than once, into a scalar before the lane loop."""
+    return vector_target().broadcast_operands and array_noalias_works()
+
+
+def specializes_gains() -> bool:
+    """Whether ``simulate(..., specialize_gains=True)`` compiles the gains in on this CPU: where
+    gains are read once before the loop (AVX2, NEON, SSE): 9-14 % faster measured on AVX2. Not where
+    they are read per use (:func:`gains_per_use`, AVX-512): there LLVM merges equal constants and
+    holds them in registers across the step instead of folding a per-use read into the
+    arithmetic, and no specialised variant measured faster than the generic step
+    (docs/performance.md), so the generic kernel serves and nothing is compiled again."""
+    return not gains_per_use()
+
+
+def _per_use_copies(body: list[str], pk: Packed) -> tuple[list[str], Packed]:
     """``body`` with every ``par[k]`` renumbered to read its own entry, and the packed values in that
     order (a gain used ``u`` times is copied ``u`` times)."""
     order: list[int] = []
@@ -327,10 +352,12 @@ def out_rows(m: int, nd: int = 0) -> dict[str, int]:
 
 
 def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, delay: bool = False,
-                  solver: Solver = RK4) -> tuple[Callable, np.ndarray]:  # fmt: skip
+                  solver: Solver = RK4, specialize: bool = False) -> tuple[Callable, np.ndarray]:  # fmt: skip
     """:func:`rk4_batch` compiled around the step of :func:`step_source` for ``loop``, and the
     packed parameters. Both live in one generated module, so numba caches them on disk.
-    ``delay`` and ``solver`` are :func:`step_source`'s.
+    ``delay``, ``solver`` and ``specialize`` are :func:`step_source`'s (``specialize`` only where
+    :func:`specializes_gains`; a specialised kernel's source holds the gains' values, so its
+    file, and numba's cache of it, differ per value).
 
     Generating the source takes milliseconds (a regex pass over ~2,000 lines for chapter 5), so
     it is memoised per process, keyed on exactly what :func:`step_source` is given: the law (its
@@ -342,11 +369,15 @@ def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None,
     key = (*loop_key(loop), int(lanes), None if a_nz is None else (a_nz.tobytes(), a_nz.shape), width)
     if delay or solver is not RK4:
         key += (fingerprint(bool(delay), solver.name, dict(solver.c), dict(solver.b)),)
+    specialize = bool(specialize) and specializes_gains()
+    if specialize:  # the values are in the key already (the law's fingerprint, B and E)
+        key += ("specialized",)
     if key not in _SOURCES:
-        source, pk = step_source(loop, lanes, a_nz, width, bool(delay), solver)
+        source, pk = step_source(loop, lanes, a_nz, width, bool(delay), solver, specialize)
         imports = "from vadapt.sim.kernel import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM, claim"
         module = f"{source}\n{imports}\n\n\n@nb.njit(parallel=True, cache=True)\n{_driver_source()}"
         what = f"{structure(loop)}; {count(int(lanes), 'lane')}" + (", input delay" if delay else "")
+        what += "; specialised to these gains: a new gain value compiles again" if specialize else ""
         fn = compile_source("batch", module, (clip, ellipse_scale, rate_limit, wide_kernel, claim), what).rk4_batch
         if len(_SOURCES) >= 64:  # bounded: a long search over many gain values
             _SOURCES.pop(next(iter(_SOURCES)))

@@ -221,6 +221,7 @@ def simulate(
     input_hold: float | ArrayLike = 0.0,
     y0: ArrayLike | None = None,
     solver: str | Solver = "rk4",
+    specialize_gains: bool = False,
 ) -> xr.Dataset:
     """Simulate a batch of closed loops with fixed-step RK4.
 
@@ -251,6 +252,13 @@ def simulate(
         (N,) or one row per scenario (B, N); default ``loop.initial_state()``.
     solver : the fixed-step method, a name of :data:`vadapt.sim.solver.SOLVERS` (``"rk4"``,
         the only one today) or a :class:`~vadapt.sim.solver.Solver`.
+    specialize_gains : compile the kernel with the gains' values written in as constants
+        (:func:`vadapt.sim.kernel.step_source`'s ``specialize``), where that is faster
+        (:func:`vadapt.sim.kernel.specializes_gains`: AVX2, NEON; on AVX-512 the generic kernel
+        serves). It costs one compile (seconds; 10-15 s for chapter 5, cached on disk) per set
+        of gain values: for many scenarios of one design (a failure campaign with fixed gains),
+        not for a loop over gain designs. Results are RK4 to rounding, not bitwise the generic
+        kernel's.
 
     Returns
     -------
@@ -341,7 +349,7 @@ def simulate(
         _run_chunk(
             loops[start:stop], schedules[start:stop], segments[start:stop], t_metric[start:stop],
             dt, nsteps, save_every, divergence_bound, {k: v[start:stop] for k, v in out.items()}, lanes,
-            {k: v[start:stop] for k, v in path.items()}, method,
+            {k: v[start:stop] for k, v in path.items()}, method, bool(specialize_gains),
         )  # fmt: skip
     ds = trajectory_dataset(loops[0], out, schedules, fails, t_metric, dt, nsteps, save_every)
     return with_input_path(ds, path["delay"] * dt, path["gain"])
@@ -400,7 +408,7 @@ def _segments(loops: list[ClosedLoop], fails: list[list[ParameterChange]]) -> li
 
 
 def _run_chunk(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path,
-               solver) -> None:  # fmt: skip
+               solver, specialize=False) -> None:  # fmt: skip
     groups: dict[tuple, list[int]] = {}
     keys: dict[int, tuple] = {}
     for i, lp in enumerate(loops):
@@ -408,19 +416,21 @@ def _run_chunk(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, 
             keys[id(lp)] = kernel.loop_key(lp)
         groups.setdefault(keys[id(lp)], []).append(i)
     if len(groups) == 1:  # the usual case: write straight into the outputs, no copies
-        _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver)
+        _run_group(
+            loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path, solver, specialize
+        )
         return
     for idx in groups.values():
         part = {k: v[idx] for k, v in out.items()}
         _run_group([loops[i] for i in idx], [schedules[i] for i in idx], [segs[i] for i in idx],
                    t_metric[idx], dt, nsteps, save_every, bound, part, lanes,
-                   {k: v[idx] for k, v in path.items()}, solver)  # fmt: skip
+                   {k: v[idx] for k, v in path.items()}, solver, specialize)  # fmt: skip
         for k, v in part.items():
             out[k][idx] = v
 
 
 def _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, out, lanes, path,
-               solver) -> None:  # fmt: skip
+               solver, specialize=False) -> None:  # fmt: skip
     lay = loops[0].layout
     n, m, l = lay.n, lay.m, lay.l
     S = max(len(s) for s in segs)
@@ -450,7 +460,7 @@ def _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, 
     cmd_v[listed] = np.concatenate([sch.values for sch in schedules])
     a_part = seg_q[:, :, rows["A"] : rows["lam"]]
     a_nz = np.any(a_part != 0.0, axis=(0, 1)).reshape(n, n)
-    rk4, par = kernel.compile_batch(loops[0], lanes, a_nz, delayed, solver)
+    rk4, par = kernel.compile_batch(loops[0], lanes, a_nz, delayed, solver, specialize)
     if "y0" in path:
         y0 = np.ascontiguousarray(path["y0"], dtype=float)
     else:
