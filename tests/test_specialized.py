@@ -163,6 +163,11 @@ def test_scenario_and_campaign_key_specialize_gains(tmp_path, monkeypatch):
     bad.write_text(text.replace("[simulation]", "[simulation]\nspecialize_gains = 1"))
     with pytest.raises(ScenarioError, match="specialize_gains"):
         va.load_scenario(bad)
+    jsb = tmp_path / "b747.toml"  # a JSBSim aircraft runs no batched kernel: refused, not ignored
+    b747 = open(va.example("b747_severe")).read()
+    jsb.write_text(b747.replace("[simulation]", "[simulation]\nspecialize_gains = true"))
+    with pytest.raises(ScenarioError, match=r"specialize_gains.*JSBSim"):
+        va.load_scenario(jsb)
     calls: list[bool] = []
     original = execute.simulate
 

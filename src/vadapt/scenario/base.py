@@ -343,6 +343,9 @@ def finish(
     (:func:`read_input_path`) is checked against the step and the plant's inputs."""
     simulation = reused("simulation", (top.data.get("simulation"), dt), (top,), lambda: _simulation(top, dt))
     t_final, dt, save_every, bound, specialize = simulation
+    if specialize and runner is not run_linear:
+        raise ScenarioError("key 'simulation.specialize_gains': a JSBSim aircraft flies the one-lane law stepped "
+                            "from Python, not the batched kernel; remove the key")  # fmt: skip
     if isinstance(command, SquareWave) and command.period < 2 * dt:
         raise ScenarioError(f"key 'command.period' = {command.period:g} s is shorter than two steps "
                             f"(2 x simulation.dt = {2 * dt:g} s); give a longer period or a smaller dt")  # fmt: skip
