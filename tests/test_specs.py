@@ -178,3 +178,32 @@ def test_modes_are_picked_by_axis_on_a_coupled_loop():
     assert [(md.kind, round(md.zeta or 0, 3), round(md.omega_n or 0, 3)) for md in sp] == [("oscillatory", 0.6, 2.0)]
     lateral = sorted((md.kind, round(md.zeta or md.tau, 3)) for md in lat)
     assert lateral == [("first_order", 0.667), ("oscillatory", 0.1)]
+
+
+def test_mil_f_8785c_frequency_floors_of_figs_1_and_3():
+    """MIL-F-8785C 3.2.2.1.1: fig 1 (Category A) draws omega_n >= 1.0 rad/s at Level 1 and 0.6 at
+    Level 2 below the CAP band; fig 3 (Category C) 0.87 / 0.6 rad/s for classes I, II-C, IV and
+    0.7 / 0.4 for II-L, III; fig 2 (Category B) none. At n/alpha = 1.5 g/rad the CAP bounds alone
+    give sqrt(0.28 * 1.5) = 0.648 rad/s (A1), sqrt(0.16 * 1.5) = 0.490 (A2, C1), sqrt(0.096 * 1.5)
+    = 0.379 (C2), all below the floors, and sqrt(0.085 * 1.5) = 0.357 rad/s (B1)."""
+    n_alpha = 1.5
+    floors = {"A1": 1.0, "A2": 0.6, "C1": 0.87, "C2": 0.6, "III-C1": 0.7, "II-L-C2": 0.4, "IV-C1": 0.87}
+    cap = {"A1": 0.28, "A2": 0.16, "C1": 0.16, "C2": 0.096, "III-C1": 0.16, "II-L-C2": 0.096, "IV-C1": 0.16}
+    for name, floor in floors.items():
+        assert np.sqrt(cap[name] * n_alpha) < floor  # the floor binds at this n/alpha
+        spec = get_spec(f"mil-f-8785c-{name}", n_alpha=n_alpha)
+        assert spec.name == f"mil-f-8785c-{name}" and spec.omega_min == floor
+        inside_cap_band = _modes(0.7, 0.5 * (floor + np.sqrt(cap[name] * n_alpha)))
+        verdict = spec.check(inside_cap_band)
+        assert not verdict["pass"], name  # CAP met, floor not: the specification fails it
+        reason = verdict["modes"][0]["reason"]
+        assert f"minimum frequency {floor:g} rad/s" in reason and "rad/s" in reason, reason
+        assert spec.check(_modes(0.7, floor))["pass"]  # the band edge is inclusive
+    # Category B has no floor: the CAP bound is the limit
+    b1 = get_spec("mil-f-8785c-B1", n_alpha=n_alpha)
+    assert b1.omega_min == pytest.approx(np.sqrt(0.085 * n_alpha), rel=1e-12)
+    assert b1.check(_modes(0.7, 0.36))["pass"] and not b1.check(_modes(0.7, 0.35))["pass"]
+    # where the CAP bound is above the floor it still rules: A1 at 20 g/rad, sqrt(5.6) = 2.37 rad/s
+    assert get_spec("mil-f-8785c-A1", n_alpha=20.0).omega_min == pytest.approx(np.sqrt(5.6), rel=1e-12)
+    with pytest.raises(ScenarioError, match="class"):
+        get_spec("mil-f-8785c-V-C1", n_alpha=3.0)

@@ -275,7 +275,11 @@ def _mode_cells(mode: dict) -> list[str]:
 
 SpecOption = Annotated[
     str | None,
-    typer.Option("--spec", help="Spec: thesis-3.10 or mil-f-8785c-A1 ... -C3 (default: the scenario's [rlas] spec)."),
+    typer.Option(
+        "--spec",
+        help="Spec: thesis-3.10, mil-f-8785c-A1 ... -C3 or mil-f-8785c-<class>-A1 ..., "
+        "mil-f-8785c-lat-<class>-A1 ... (default: the scenario's [rlas] spec).",
+    ),
 ]
 NAlphaOption = Annotated[float | None, typer.Option("--n-alpha", help="n/alpha (g/rad) for the MIL-F-8785C specs.")]
 TauMaxOption = Annotated[float | None, typer.Option("--tau-max", help="Max first-order time constant (s).")]

@@ -4,10 +4,13 @@ Sources:
 
 - ``thesis-3.10``: the thesis's (3.10), quoted as MIL-F-8785C Category A, Level 1:
   ``0.35 <= zeta <= 1.35``, ``0.653 <= omega_n <= 8.39 rad/s`` (the default).
-- ``mil-f-8785c-{A,B,C}{1,2,3}``: short-period damping ratio limits of MIL-F-8785C Table IV
-  (3.2.2.1.2) and frequency limits from the control anticipation parameter bounds of
-  3.2.2.1.1 (figs 1-3), ``omega_n^2 = CAP * n/alpha``, for a given load factor per radian
-  ``n_alpha`` (g/rad). The minimum-frequency floors drawn in those figures are not modelled.
+- ``mil-f-8785c-{A,B,C}{1,2,3}`` and ``mil-f-8785c-<class>-{A,B,C}{1,2,3}``: short-period
+  damping ratio limits of MIL-F-8785C Table IV (3.2.2.1.2) and frequency limits from the control
+  anticipation parameter bounds of 3.2.2.1.1 (figs 1-3), ``omega_n^2 = CAP * n/alpha``, for a
+  given load factor per radian ``n_alpha`` (g/rad), raised to the minimum frequencies the figures
+  draw: Category A (fig 1) ``omega_n >= 1.0`` rad/s at Level 1 and 0.6 at Level 2, Category C
+  (fig 3) 0.87 and 0.6 rad/s for classes I, II-C and IV, 0.7 and 0.4 for II-L and III; Category B
+  (fig 2) has none. Without a class the higher (class I, II-C, IV) floor is held.
 - ``mil-f-8785c-lat-<class>-{A,B,C}{1,2,3}`` (class ``I``, ``II-C``, ``II-L``, ``III`` or
   ``IV``): the lateral-directional requirements of MIL-F-8785C 3.3.1 (:class:`LateralSpec`):
   Dutch roll minimum ``zeta_d``, ``zeta_d omega_nd`` and ``omega_nd`` (3.3.1.1, Table VI),
@@ -47,6 +50,10 @@ _CAP = {
     ("A", 2): (0.16, 10.0), ("B", 2): (0.038, 10.0), ("C", 2): (0.096, 10.0),
     ("A", 3): (0.16, np.inf), ("B", 3): (0.038, np.inf), ("C", 3): (0.096, np.inf),
 }  # fmt: skip
+# MIL-F-8785C 3.2.2.1.1, figs 1 and 3: minimum short-period omega_n (rad/s) by category and level,
+# (classes I, II-C, IV; classes II-L, III); fig 2 (Category B) and Level 3 have none.
+_OMEGA_FLOOR = {("A", 1): (1.0, 1.0), ("A", 2): (0.6, 0.6), ("C", 1): (0.87, 0.7), ("C", 2): (0.6, 0.4)}
+_FIGURE = {"A": "fig 1", "B": "fig 2", "C": "fig 3"}
 
 
 SHORT_PERIOD_STATES = ("alpha", "q")
@@ -92,6 +99,8 @@ class ModeSpec:
 
     Lower limits are >= 0 (0: no lower limit), upper limits at least the lower ones and possibly
     ``inf`` (no upper limit, as in MIL-F-8785C level 3), ``tau_max`` > 0 or ``inf``.
+    ``omega_min_why`` says where ``omega_min`` comes from (for MIL-F-8785C: the CAP bound or the
+    figure's minimum frequency, whichever is higher); :meth:`check`'s reasons repeat it.
     """
 
     name: str
@@ -103,6 +112,7 @@ class ModeSpec:
     source: str = ""
     states: tuple[str, ...] = ()  # plant states the spec needs (empty: any loop, every mode)
     axis: str = ""  # the axis the states define, in words
+    omega_min_why: str = ""  # where omega_min comes from, in words, when it is not plain
 
     def __post_init__(self) -> None:
         for lo, hi, what in ((self.zeta_min, self.zeta_max, "zeta"), (self.omega_min, self.omega_max, "omega_n")):
@@ -165,6 +175,7 @@ class ModeSpec:
                     f"zeta {md.zeta:.3f} in [{self.zeta_min}, {self.zeta_max}]: {met['zeta']}; "
                     f"omega_n {md.omega_n:.3f} rad/s in [{self.omega_min:.3g}, "
                     f"{self.omega_max:.3g}]: {met['omega_n']}"
+                    + (f" (lower limit: {self.omega_min_why})" if self.omega_min_why else "")
                 )
             else:
                 why = f"tau {md.tau:.3f} s <= {self.tau_max:g} s: {met['tau']}"
@@ -174,27 +185,50 @@ class ModeSpec:
         return {"name": self.name, "pass": all(r["pass"] for r in rows), "modes": rows}
 
 
-def mil_f_8785c(category: str, level: int, n_alpha: float) -> ModeSpec:
+def mil_f_8785c(category: str, level: int, n_alpha: float, airplane_class: str | None = None) -> ModeSpec:
     """MIL-F-8785C short-period limits for flight-phase ``category`` (A/B/C) and ``level`` (1-3).
 
-    ``n_alpha`` is the steady normal load factor per unit angle of attack (g/rad).
+    ``n_alpha`` is the steady normal load factor per unit angle of attack (g/rad). The lower
+    frequency limit is the higher of the CAP bound ``sqrt(CAP_min n_alpha)`` (3.2.2.1.1) and the
+    minimum frequency of figs 1 and 3 (Category A: 1.0 rad/s at Level 1, 0.6 at Level 2; Category
+    C: 0.87 and 0.6 rad/s for ``airplane_class`` I, II-C and IV, 0.7 and 0.4 for II-L and III; none
+    for Category B or Level 3). Without ``airplane_class`` the higher (class I, II-C, IV) floor is
+    held, the conservative reading; a transport is class III.
     """
     key = (category.upper(), int(level))
     if key not in _ZETA:
         raise ScenarioError(f"no MIL-F-8785C limits for category {category!r}, level {level}")
+    cls = None if airplane_class is None else airplane_class.upper()
+    if cls is not None and cls not in AIRPLANE_CLASSES:
+        raise ScenarioError(f"unknown airplane class {airplane_class!r}; use one of {', '.join(AIRPLANE_CLASSES)}")
     if not n_alpha > 0:
         raise ScenarioError(f"n_alpha = {n_alpha} g/rad must be > 0")
     z0, z1 = _ZETA[key]
     c0, c1 = _CAP[key]
+    cap_omega = float(np.sqrt(c0 * n_alpha))
+    floors = _OMEGA_FLOOR.get(key, (0.0, 0.0))
+    floor = floors[1] if cls in ("II-L", "III") else floors[0]
+    classes = ("every class" if floors[0] == floors[1] else f"class {cls}" if cls is not None
+               else "classes I, II-C, IV; the higher floor, no class given")  # fmt: skip
+    fig = _FIGURE[key[0]]
+    if floor > cap_omega:
+        why = (f"the Level {key[1]} minimum frequency {floor:g} rad/s of MIL-F-8785C {fig} ({classes}), "
+               f"above the CAP bound {cap_omega:.4g} rad/s (CAP >= {c0:g} 1/(s^2 g) "
+               f"at n/alpha = {n_alpha:g} g/rad)")  # fmt: skip
+    else:
+        why = (f"the CAP bound of MIL-F-8785C {fig}, CAP >= {c0:g} 1/(s^2 g) at n/alpha = {n_alpha:g} g/rad"
+               + (f", above the minimum frequency {floor:g} rad/s ({classes})" if floor > 0 else ""))  # fmt: skip
     return ModeSpec(
-        name=f"mil-f-8785c-{key[0]}{key[1]}",
+        name=f"mil-f-8785c-{'' if cls is None else cls + '-'}{key[0]}{key[1]}",
         zeta_min=z0,
         zeta_max=z1,
-        omega_min=float(np.sqrt(c0 * n_alpha)),
+        omega_min=max(cap_omega, floor),
         omega_max=float(np.sqrt(c1 * n_alpha)),
-        source=f"MIL-F-8785C Table IV and 3.2.2.1.1, n/alpha = {n_alpha:g} g/rad",
+        source=f"MIL-F-8785C Table IV and 3.2.2.1.1 ({fig}), n/alpha = {n_alpha:g} g/rad"
+        + ("" if cls is None else f", class {cls}"),
         states=SHORT_PERIOD_STATES,
         axis="short period",
+        omega_min_why=why,
     )
 
 
@@ -366,8 +400,10 @@ def get_spec(name: str, *, n_alpha: float | None = None, tau_max: float | None =
     ----------
     name : str
         ``"thesis-3.10"`` (the thesis's (3.10)), ``"mil-f-8785c-<A|B|C><1|2|3>"`` (flight-phase
-        category and level) or ``"mil-f-8785c-lat-<class>-<A|B|C><1|2|3>"`` (class I, II-C, II-L,
-        III or IV; MIL-F-8785C 3.3.1, :class:`LateralSpec`).
+        category and level; the frequency floor of classes I, II-C and IV),
+        ``"mil-f-8785c-<class>-<A|B|C><1|2|3>"`` (the floor of that class, :func:`mil_f_8785c`) or
+        ``"mil-f-8785c-lat-<class>-<A|B|C><1|2|3>"`` (class I, II-C, II-L, III or IV; MIL-F-8785C
+        3.3.1, :class:`LateralSpec`).
     n_alpha : float, optional
         Load factor per angle of attack (g/rad), to turn MIL-F-8785C's CAP into ``omega_n`` limits.
     tau_max : float, optional
@@ -405,14 +441,19 @@ def get_spec(name: str, *, n_alpha: float | None = None, tau_max: float | None =
         return mil_f_8785c_lateral(cls, level[0], int(level[1]))
     if name == THESIS_3_10.name:
         spec = THESIS_3_10
-    elif name.startswith("mil-f-8785c-") and len(name) == 14:
+    elif (
+        name.startswith("mil-f-8785c-")
+        and name[-2:-1] in ("A", "B", "C")
+        and name[-1:] in ("1", "2", "3")
+        and (len(name) == 14 or (name[12:-3] in AIRPLANE_CLASSES and name[-3] == "-"))
+    ):  # mil-f-8785c-C1 or mil-f-8785c-III-C1
         if n_alpha is None:
             raise ScenarioError(f"spec {name!r} needs n_alpha (g/rad) to turn CAP into omega_n")
-        spec = mil_f_8785c(name[-2], int(name[-1]), n_alpha)
+        spec = mil_f_8785c(name[-2], int(name[-1]), n_alpha, name[12:-3] or None)
     else:
         raise ScenarioError(
-            f"unknown spec {name!r}; use 'thesis-3.10', 'mil-f-8785c-<A|B|C><1|2|3>' or "
-            "'mil-f-8785c-lat-<class>-<A|B|C><1|2|3>'"
+            f"unknown spec {name!r}; use 'thesis-3.10', 'mil-f-8785c-[<class>-]<A|B|C><1|2|3>' (class "
+            f"{', '.join(AIRPLANE_CLASSES)}) or 'mil-f-8785c-lat-<class>-<A|B|C><1|2|3>'"
         )
     if tau_max is not None:
         spec = ModeSpec(**{**spec.__dict__, "tau_max": float(tau_max)})
