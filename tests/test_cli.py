@@ -388,6 +388,17 @@ def test_rlas_spec_option_gives_mil_f_8785c_verdicts():
     assert bad.exit_code == 2 and "n_alpha" in bad.output
 
 
+def test_rlas_says_which_zero_eigenvalues_it_left_out():
+    """m = 1 with a nonzero B Lambda has no structural zero; the transport's 10 actuators span 5
+    directions (rank 5), so 10 - 5 = 5 zero eigenvalues are structural and left out, and named so."""
+    one = strict_json.loads(_run("rlas", str(example_path()), "--json").stdout)
+    assert one["zero_modes"] == {"structural": 0, "left_out": 0, "beyond_structural": 0, "tolerance": 1e-9}
+    path = str(example_path()).replace("short_period_severe", "transport_failure1")
+    ten = strict_json.loads(_run("rlas", path, "--json").stdout)
+    assert ten["zero_modes"] == {"structural": 5, "left_out": 5, "beyond_structural": 0, "tolerance": 1e-9}
+    assert "left out: 5 zero eigenvalue(s)" in _run("rlas", path).output
+
+
 def test_rlas_at_a_saturating_operating_point_never_passes():
     """The linear transport after the engine out at its default RLAS command (the doublets' 0.3 rad of
     virtual rudder, held) drives the throttles into their limits: the RLAS (2.15) has no limits, so

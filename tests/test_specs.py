@@ -207,3 +207,55 @@ def test_mil_f_8785c_frequency_floors_of_figs_1_and_3():
     assert get_spec("mil-f-8785c-A1", n_alpha=20.0).omega_min == pytest.approx(np.sqrt(5.6), rel=1e-12)
     with pytest.raises(ScenarioError, match="class"):
         get_spec("mil-f-8785c-V-C1", n_alpha=3.0)
+
+
+def _rlas_with_a_zero_mode():
+    """An RLAS-shaped matrix ``[[A, B Lambda], [C, 0]]`` (states alpha, q; m = 2 inputs) built by hand:
+    ``A = diag(-2, 0)``, ``B Lambda = [[1, 1], [0, 0]]`` (rank 1: one structural zero, ``delta_a``
+    along ``[1, -1]``), ``C = [[-2, 0], [-2, 0]]``. With ``d = delta_1 + delta_2``, ``e_1' = -2 e_1 + d``
+    and ``d' = -4 e_1``: ``s^2 + 2 s + 4``, a pair with zeta 0.5 and omega_n 2 rad/s that meets (3.10).
+    The column of ``q`` is zero: ``q`` is a second zero eigenvalue, a mode that does not decay."""
+    from vadapt.analysis.rlas import RLAS
+
+    matrix = np.array([[-2.0, 0, 1, 1], [0, 0, 0, 0], [-2, 0, 0, 0], [-2, 0, 0, 0]])
+    return RLAS(matrix, 1.0, np.zeros(1), np.zeros(3), np.zeros((2, 2)), 2, ("alpha", "q"), ("de1", "de2"))
+
+
+def test_a_zero_mode_beyond_the_structural_ones_fails_the_spec():
+    from vadapt.analysis.flying_qualities import select_modes
+    from vadapt.analysis.modes import near_zero
+
+    model = _rlas_with_a_zero_mode()
+    assert model.structural_zeros == 1 and near_zero(model.eigenvalues) == 2
+    spec = get_spec("thesis-3.10")
+    # every zero eigenvalue left out (the old behaviour): the pair alone passes, silently
+    assert spec.check(modal_table(model.eigenvalues))["pass"]
+    modes = select_modes(spec, model.matrix, model.n, model.state_names, structural_zeros=model.structural_zeros)
+    assert [md.kind for md in modes] == ["zero", "oscillatory"] and model.judged_modes == modes
+    pair = modes[1]
+    assert pair.zeta == pytest.approx(0.5, rel=1e-9) and pair.omega_n == pytest.approx(2.0, rel=1e-9)
+    verdict = spec.check(modes)
+    assert not verdict["pass"] and [r["pass"] for r in verdict["modes"]] == [False, True]
+    assert "does not decay" in verdict["modes"][0]["reason"] and "1/s" in verdict["modes"][0]["reason"]
+    assert spec.margin(modes) == -1.0
+    lateral = get_spec("mil-f-8785c-lat-III-B1")  # every spec fails a zero mode, the lateral ones too
+    assert lateral.margins(modes[:1]) == [(0, "stable", "decays (|lambda| >= 1e-09 1/s)", -1.0)]
+    assert lateral.check(modes[:1])["modes"][0]["role"] == "zero"
+    # with both zeros structural (say, B Lambda of rank 0) nothing is left to flag
+    assert spec.check(select_modes(spec, model.matrix, 2, ("alpha", "q"), structural_zeros=2))["pass"]
+
+
+@pytest.mark.parametrize("failure", [1, 2, 3])
+def test_transport_rlas_zero_eigenvalues_are_the_structural_ones(failure):
+    """On the chapter-5 transport every zero RLAS eigenvalue is one of the ``m - rank(B Lambda)``
+    structural ones (none is flagged), and those are ``m`` less the rank of the failed plant's ``B Lambda``."""
+    import vadapt as va
+    from vadapt.analysis.modes import near_zero
+
+    sc = va.load_scenario(va.example(f"transport_failure{failure}"))
+    model = va.rlas(sc.case, list(sc.rlas.delta_c))
+    plant = sc.case.final_plant
+    b_lambda = plant.B * plant.Lambda  # Lambda: the diagonal, one effectiveness per input
+    assert model.structural_zeros == b_lambda.shape[1] - np.linalg.matrix_rank(b_lambda)
+    assert near_zero(model.eigenvalues) == model.structural_zeros
+    assert all(md.kind != "zero" for md in model.judged_modes)

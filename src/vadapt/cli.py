@@ -225,6 +225,7 @@ def _rlas_result(
 ) -> dict:
     """The RLAS of a loaded (linear) scenario as ``vadapt rlas --json`` prints it."""
     from vadapt.analysis.flying_qualities import select_modes, spec_for
+    from vadapt.analysis.modes import ZERO_TOL, near_zero
     from vadapt.analysis.rlas import rlas
     from vadapt.sim.trajectory import gain_unit, per_element_unit
 
@@ -235,10 +236,13 @@ def _rlas_result(
     spec = spec_for(spec or sc.rlas.spec, plant.state_names, n_alpha=sc.rlas.n_alpha if n_alpha is None else n_alpha,
                     tau_max=sc.rlas.tau_max if tau_max is None else tau_max)  # fmt: skip
     if spec is None:  # no flying-qualities spec applies to these states: the modes, no verdict
-        modes, verdict = model.modes, None
+        modes, verdict = model.judged_modes, None
     else:
-        modes = select_modes(spec, model.matrix, model.n, plant.state_names)
+        modes = select_modes(spec, model.matrix, model.n, plant.state_names, structural_zeros=model.structural_zeros)
         verdict = spec.check(modes)
+    zeros, structural = near_zero(model.eigenvalues), model.structural_zeros
+    info["zero_modes"] = {"structural": structural, "left_out": min(zeros, structural),
+                          "beyond_structural": max(zeros - structural, 0), "tolerance": ZERO_TOL}  # fmt: skip
     why = [info[k] for k in ("theta_xc_unusable", "operating_point_saturated") if k in info]
     if why and verdict is not None:  # modes of an unconverged theta_xc or a saturated loop say nothing
         verdict = verdict | {"pass": False, "reason": "; ".join(why)}
@@ -259,7 +263,8 @@ def _rlas_result(
                 | ({"reason": verdict["reason"]} if "reason" in verdict else {}),
         "units": {"delta_c": _shown(per_element_unit(ref.command_names, ref.command_units)), "gamma": "dimensionless",
                   "theta_xc": theta_units, "eigenvalues": "1/s", "zeta": "dimensionless", "omega_n": "rad/s",
-                  "tau": "s", "theta_end": "gains of Theta = [Theta_x, Theta_r, k_f] (m x p, row by row)"},
+                  "tau": "s", "zero_modes": "counts of eigenvalues with |lambda| < tolerance (1/s)",
+                  "theta_end": "gains of Theta = [Theta_x, Theta_r, k_f] (m x p, row by row)"},
         **info,
     }  # fmt: skip
 
@@ -325,6 +330,14 @@ def rlas_cmd(
         cells = [mode["kind"] if chk is None else chk["role"], *_mode_cells(mode)]
         table.add_row(*cells, *(() if chk is None else ("pass" if chk["pass"] else "FAIL", chk["reason"])))
     console.print(table)
+    zm = res["zero_modes"]
+    if zm["left_out"] or zm["structural"]:
+        console.print(f"left out: {zm['left_out']} zero eigenvalue(s) (|lambda| < {zm['tolerance']:g} 1/s) of the "
+                      f"{zm['structural']} structural zero mode(s), m - rank(B Lambda): delta_a in the null space "
+                      "of B Lambda, which no error drives")  # fmt: skip
+    if zm["beyond_structural"]:
+        console.print(f"[yellow]warning: {zm['beyond_structural']} zero eigenvalue(s) beyond the structural ones: "
+                      "modes that do not decay (rows 'zero'; every spec fails them)[/yellow]")  # fmt: skip
     if spec is None:
         console.print("no flying-qualities spec applies to this loop's states: set [rlas] spec "
                       "(thesis-3.10 and mil-f-8785c-<A|B|C><1|2|3> need alpha and q, "

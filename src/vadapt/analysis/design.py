@@ -100,7 +100,7 @@ def corner_margins(
 def _modes(loop: ClosedLoop, spec: FlyingQualitiesSpec, corner: Corner, theta_xc: Array) -> list[Mode]:
     """The modes ``spec`` judges of the RLAS (2.15) at ``corner`` (:func:`select_modes`)."""
     model = rlas(corner.case(loop), corner.r_c, theta_xc=theta_xc)
-    return select_modes(spec, model.matrix, model.n, loop.plant.state_names)
+    return select_modes(spec, model.matrix, model.n, loop.plant.state_names, structural_zeros=model.structural_zeros)
 
 
 def corner_theta_xc(loop: ClosedLoop, corners: Sequence[Corner], dt: float) -> list[Array]:

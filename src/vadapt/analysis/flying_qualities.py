@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from vadapt.analysis.modes import Mode, modal_table
+from vadapt.analysis.modes import ZERO_TOL, Mode, modal_table
 from vadapt.errors import ScenarioError
 from vadapt.models.validation import Array
 
@@ -84,6 +84,15 @@ _SPIRAL_T2 = {"A": (12.0, 8.0, 4.0), "B": (20.0, 8.0, 4.0), "C": (12.0, 8.0, 4.0
 AIRPLANE_CLASSES = ("I", "II-C", "II-L", "III", "IV")
 
 
+_DECAYS = f"decays (|lambda| >= {ZERO_TOL:g} 1/s)"
+
+
+def _zero_reason(md: Mode) -> str:
+    """Why a ``zero`` mode fails every spec, with units."""
+    return (f"zero eigenvalue, |lambda| = {abs(md.eigenvalue):.3g} 1/s < {ZERO_TOL:g} 1/s, beyond the structural "
+            "zero modes (m - rank(B Lambda)): a mode that does not decay")  # fmt: skip
+
+
 class Margin(NamedTuple):
     """One constraint of a :class:`ModeSpec` on one mode and its relative margin (-, >= 0: met)."""
 
@@ -131,10 +140,15 @@ class ModeSpec:
         root is below -1). An infinite upper limit or a zero lower limit is no constraint and
         gives no margin. A mode that no constraint keeps stable (a first-order mode with
         ``tau_max = inf``, an oscillatory one with ``zeta_min = 0``) gets the constraint
-        ``stable`` with margin -1 when it is unstable (``Re(lambda) >= 0``) and none otherwise.
+        ``stable`` with margin -1 when it is unstable (``Re(lambda) >= 0``) and none otherwise. A
+        ``zero`` mode (:func:`select_modes`: a zero eigenvalue beyond the structural ones) gets
+        ``stable`` with margin -1: it does not decay.
         """
         out: list[Margin] = []
         for k, md in enumerate(modes):
+            if md.kind == "zero":
+                out.append(Margin(k, "stable", _DECAYS, -1.0))
+                continue
             if md.kind == "oscillatory":
                 limits = (("zeta", md.zeta, self.zeta_min, self.zeta_max, ""),
                           ("omega_n", md.omega_n, self.omega_min, self.omega_max, " rad/s"))  # fmt: skip
@@ -168,7 +182,9 @@ class ModeSpec:
         for k, md in enumerate(modes):
             mine = [m for m in margins if m.mode == k]
             met = {q: all(m.value >= 0 for m in mine if m.quantity == q) for q in ("zeta", "omega_n", "tau")}
-            if not md.stable:
+            if md.kind == "zero":
+                why = _zero_reason(md)
+            elif not md.stable:
                 why = "unstable"
             elif md.kind == "oscillatory":
                 why = (
@@ -268,9 +284,10 @@ class LateralSpec:
     axis: str = "lateral-directional"
 
     def _roles(self, modes: Sequence[Mode]) -> dict[int, str]:
-        """Mode index -> "dutch roll", "roll", "spiral" or "other first-order"."""
-        roles = {k: "dutch roll" for k, md in enumerate(modes) if md.kind == "oscillatory"}
-        real = sorted((k for k, md in enumerate(modes) if md.kind != "oscillatory"),
+        """Mode index -> "dutch roll", "roll", "spiral", "other first-order" or "zero" (does not decay)."""
+        roles = {k: "dutch roll" if md.kind == "oscillatory" else "zero" for k, md in enumerate(modes)
+                 if md.kind in ("oscillatory", "zero")}  # fmt: skip
+        real = sorted((k for k, md in enumerate(modes) if md.kind == "first_order"),
                       key=lambda k: -abs(modes[k].eigenvalue))  # fmt: skip
         for j, k in enumerate(real):
             roles[k] = "roll" if j == 0 else "spiral" if j == len(real) - 1 else "other first-order"
@@ -282,7 +299,9 @@ class LateralSpec:
         for k, role in sorted(self._roles(modes).items()):
             md = modes[k]
             sigma = -md.eigenvalue.real
-            if role == "dutch roll":
+            if role == "zero":
+                out.append(Margin(k, "stable", _DECAYS, -1.0))
+            elif role == "dutch roll":
                 for what, value, lo, unit in (("zeta", md.zeta, self.zeta_min, ""),
                                               ("zeta_omega_n", md.zeta * md.omega_n, self.zeta_omega_min, " rad/s"),
                                               ("omega_n", md.omega_n, self.omega_min, " rad/s")):  # fmt: skip
@@ -314,7 +333,9 @@ class LateralSpec:
             mine = [m for m in margins if m.mode == k]
             ok = all(m.value >= 0 for m in mine)
             role = roles[k]
-            if role == "dutch roll":
+            if role == "zero":
+                why = _zero_reason(md)
+            elif role == "dutch roll":
                 why = (f"Dutch roll: zeta {md.zeta:.3f} (>= {self.zeta_min:g}), zeta omega_n "
                        f"{md.zeta * md.omega_n:.3f} rad/s (>= {self.zeta_omega_min:g}), omega_n "
                        f"{md.omega_n:.3f} rad/s (>= {self.omega_min:g}): {ok}")  # fmt: skip
@@ -354,7 +375,9 @@ def mil_f_8785c_lateral(airplane_class: str, category: str, level: int) -> Later
 FlyingQualitiesSpec = ModeSpec | LateralSpec
 
 
-def select_modes(spec: FlyingQualitiesSpec, matrix: Array, n: int, state_names: Sequence[str]) -> list[Mode]:
+def select_modes(
+    spec: FlyingQualitiesSpec, matrix: Array, n: int, state_names: Sequence[str], *, structural_zeros: int = 0
+) -> list[Mode]:
     """The modes of ``matrix`` (an RLAS (2.15) or any linear system) that ``spec`` judges.
 
     ``n`` is the number of plant states, the first ``n`` rows of ``matrix``'s state, named
@@ -363,19 +386,26 @@ def select_modes(spec: FlyingQualitiesSpec, matrix: Array, n: int, state_names: 
     whose states all belong to the spec's axis every mode is judged, and on a loop with other
     states too only the modes whose eigenvector puts more than half of the squared magnitude of
     its plant-state part on the axis's states.
+
+    ``structural_zeros`` of the zero eigenvalues (``|lambda| <`` :data:`~vadapt.analysis.modes.ZERO_TOL`)
+    are left out: those ``matrix`` has by its structure (an RLAS: ``m - rank(B Lambda)``,
+    :attr:`~vadapt.analysis.rlas.RLAS.structural_zeros`). Any further zero eigenvalue is a mode
+    that does not decay; it is judged by every spec, whatever its axis, as a ``zero`` mode that
+    fails it (:func:`~vadapt.analysis.modes.modal_table`).
     """
     eig, vec = np.linalg.eig(matrix)
-    if not spec.states:
-        return modal_table(eig)
-    names = list(state_names)
-    check_applies(spec, names)
-    axis = _AXIS_STATES.get(spec.states, spec.states)
-    if all(s in axis for s in names):
-        return modal_table(eig)
-    on_axis = np.array([s in axis for s in names])
-    part = np.abs(vec[:n]) ** 2
-    share = part[on_axis].sum(axis=0) / np.maximum(part.sum(axis=0), np.finfo(float).tiny)
-    return modal_table(eig[share > 0.5])
+    zeros = np.flatnonzero(np.abs(eig) < ZERO_TOL)
+    extra = zeros[np.argsort(np.abs(eig[zeros]))][structural_zeros:]
+    keep = np.abs(eig) >= ZERO_TOL
+    if spec.states:
+        names = list(state_names)
+        check_applies(spec, names)
+        axis = _AXIS_STATES.get(spec.states, spec.states)
+        if not all(s in axis for s in names):
+            on_axis = np.array([s in axis for s in names])
+            part = np.abs(vec[:n]) ** 2
+            keep &= part[on_axis].sum(axis=0) / np.maximum(part.sum(axis=0), np.finfo(float).tiny) > 0.5
+    return modal_table(np.r_[eig[keep], eig[extra]], structural_zeros=0)
 
 
 def check_applies(spec: FlyingQualitiesSpec, state_names: Sequence[str]) -> None:

@@ -9,12 +9,17 @@ import numpy as np
 
 from vadapt.models.validation import Array
 
+ZERO_TOL = 1e-9
+"""Modulus (1/s) below which an eigenvalue counts as zero (:func:`modal_table`)."""
+
 
 @dataclass(frozen=True)
 class Mode:
-    """One mode: an oscillatory pair (``zeta``, ``omega_n`` in rad/s) or a first-order root (``tau`` in s)."""
+    """One mode: an oscillatory pair (``zeta``, ``omega_n`` in rad/s), a first-order root (``tau`` in
+    s) or a ``zero`` eigenvalue (``|lambda| <`` :data:`ZERO_TOL`) that no structure explains: a
+    mode that does not decay, which every spec fails."""
 
-    kind: Literal["oscillatory", "first_order"]
+    kind: Literal["oscillatory", "first_order", "zero"]
     eigenvalue: complex
     zeta: float | None
     omega_n: float | None
@@ -39,11 +44,18 @@ class Mode:
         """One line with units."""
         if self.kind == "oscillatory":
             return f"oscillatory: zeta = {self.zeta:.3f}, omega_n = {self.omega_n:.3f} rad/s"
+        if self.kind == "zero":
+            return f"zero: |lambda| = {abs(self.eigenvalue):.3g} 1/s < {ZERO_TOL:g} 1/s, does not decay"
         return f"first order: tau = {self.tau:.3f} s (eigenvalue {self.eigenvalue.real:.4g} 1/s)"
 
 
-def modal_table(eigenvalues: Array, *, zero_tol: float = 1e-9) -> list[Mode]:
-    """Group eigenvalues into modes, slowest first; drops eigenvalues with ``|lambda| < zero_tol``.
+def near_zero(eigenvalues: Array, *, zero_tol: float = ZERO_TOL) -> int:
+    """How many of ``eigenvalues`` have ``|lambda| < zero_tol`` (1/s): those :func:`modal_table` leaves out."""
+    return int(np.count_nonzero(np.abs(np.asarray(eigenvalues, dtype=complex)) < zero_tol))
+
+
+def modal_table(eigenvalues: Array, *, zero_tol: float = ZERO_TOL, structural_zeros: int | None = None) -> list[Mode]:
+    """Group eigenvalues into modes, slowest first, leaving out zero eigenvalues (``|lambda| < zero_tol``).
 
     A complex pair gives ``zeta = -Re/|lambda|``, ``omega_n = |lambda|``; a real root gives
     ``tau = -1/Re`` (negative for an unstable root).
@@ -53,7 +65,13 @@ def modal_table(eigenvalues: Array, *, zero_tol: float = 1e-9) -> list[Mode]:
     eigenvalues : array_like
         Eigenvalues (1/s), complex pairs given both ways.
     zero_tol : float, default 1e-9
-        Modulus (1/s) below which an eigenvalue counts as zero and is dropped.
+        Modulus (1/s) below which an eigenvalue counts as zero.
+    structural_zeros : int, optional
+        How many zero eigenvalues the system has by its structure (an RLAS (2.15): ``m -
+        rank(B Lambda)``, :attr:`vadapt.analysis.rlas.RLAS.structural_zeros`). That many of the
+        smallest are left out and any further zero eigenvalue is kept as a ``zero`` mode, which
+        does not decay (a spec fails it). Default: every zero eigenvalue is left out
+        (:func:`near_zero` counts them).
 
     Returns
     -------
@@ -67,13 +85,25 @@ def modal_table(eigenvalues: Array, *, zero_tol: float = 1e-9) -> list[Mode]:
     ...     print(mode.describe())
     oscillatory: zeta = 0.447, omega_n = 2.236 rad/s
     first order: tau = 0.333 s (eigenvalue -3 1/s)
+    >>> [md.kind for md in va.modal_table([-3.0, 0.0, 1e-12], structural_zeros=1)]
+    ['zero', 'first_order']
     """
     eigs = np.asarray(eigenvalues, dtype=complex)
+    if structural_zeros is not None and structural_zeros < 0:
+        raise ValueError(f"structural_zeros = {structural_zeros} must be >= 0")
+    zeros = np.flatnonzero(np.abs(eigs) < zero_tol)
+    left_out = set(
+        zeros.tolist()
+        if structural_zeros is None
+        else zeros[np.argsort(np.abs(eigs[zeros]))][:structural_zeros].tolist()
+    )
     modes: list[Mode] = []
-    for lam in eigs:
-        if abs(lam) < zero_tol:
+    for k, lam in enumerate(eigs):
+        if k in left_out:
             continue
-        if abs(lam.imag) > 1e-9 * max(1.0, abs(lam)):
+        if abs(lam) < zero_tol:
+            modes.append(Mode("zero", complex(lam), None, None, None))
+        elif abs(lam.imag) > 1e-9 * max(1.0, abs(lam)):
             if lam.imag < 0:
                 continue
             w = abs(lam)

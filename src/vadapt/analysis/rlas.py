@@ -75,8 +75,22 @@ class RLAS:
 
     @property
     def modes(self) -> list[Mode]:
-        """Modal table (damping, rad/s, s)."""
+        """Modal table (damping, rad/s, s), every zero eigenvalue left out (:attr:`judged_modes` keeps
+        those beyond :attr:`structural_zeros`)."""
         return modal_table(self.eigenvalues)
+
+    @property
+    def structural_zeros(self) -> int:
+        """``m - rank(B Lambda)``: the zero eigenvalues the RLAS has by its structure, ``delta_a`` in
+        the null space of ``B Lambda`` (the upper right block of :attr:`matrix`), which no error drives."""
+        b_lambda = self.matrix[: self.n, self.n :]
+        return b_lambda.shape[1] - int(np.linalg.matrix_rank(b_lambda))
+
+    @property
+    def judged_modes(self) -> list[Mode]:
+        """Modal table with the :attr:`structural_zeros` left out and any further zero eigenvalue kept
+        as a ``zero`` mode (one that does not decay: every spec fails it)."""
+        return modal_table(self.eigenvalues, structural_zeros=self.structural_zeros)
 
     def plot(self, ax=None) -> Figure:
         """The RLAS eigenvalues in the complex plane, each mode labelled (zeta, omega_n or tau).

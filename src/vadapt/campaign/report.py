@@ -303,6 +303,8 @@ def _rlas_plane(spec: RlasModes, campaign: Campaign, rows: pd.DataFrame) -> str:
             if md["kind"] == "oscillatory":
                 z, w = md["zeta"], md["omega_n"]
                 lam.append(complex(-z * w, w * math.sqrt(max(0.0, 1 - z * z))))
+            elif md["kind"] == "zero":  # a zero eigenvalue beyond the structural ones (it fails the spec)
+                lam.append(0j)
             else:
                 lam.append(complex(-1.0 / md["tau"], 0.0))
         lam = np.array(lam)

@@ -464,7 +464,8 @@ class RlasModes(AtOperatingPoint):
                 f"{', '.join(sc.loop.plant.state_names)}; set the spec's 'spec' key"
             )
         model = rlas(sc.case, dc, theta_xc=theta)
-        modes = select_modes(limits, model.matrix, model.n, sc.loop.plant.state_names)
+        modes = select_modes(limits, model.matrix, model.n, sc.loop.plant.state_names,
+                             structural_zeros=model.structural_zeros)  # fmt: skip
         verdict = limits.check(modes)
         rows = [{k: v for k, v in md.as_dict().items() if k != "eigenvalue"} | {"margin": row["margin"]}
                 for md, row in zip(modes, verdict["modes"], strict=True)]  # fmt: skip
