@@ -15,10 +15,11 @@ integrates the adapted entries of ``Theta`` as RK4 states instead; the dead zone
 terms of the command (held at its mid-step value, so switches on the step grid are exact) are
 computed once per step. This is RK4 on the whole state, to rounding. The step also sums each
 lane's metrics while the lane's input row ``on`` is 1, so that between steps the driver only
-switches a lane's inputs at its events (command switches, failures, the start of the metrics)
-and tests the chunk for divergence. :func:`vadapt.codegen.wide_kernel` has LLVM use the vector
-width of the CPU (:func:`vadapt.codegen.vector_target`: 512 bits, one vector for the 8 lanes, on
-AVX-512; 256 on AVX2) and align the stack its spills go to.
+switches a lane's inputs at its events (command switches, failures, the start of the metrics,
+its own end: each lane may have its own horizon) and tests the chunk for divergence.
+:func:`vadapt.codegen.wide_kernel` has LLVM use the vector width of the CPU
+(:func:`vadapt.codegen.vector_target`: 512 bits, one vector for the 8 lanes, on AVX-512; 256 on
+AVX2) and align the stack its spills go to.
 """
 
 from __future__ import annotations
@@ -434,8 +435,8 @@ def _driver_source() -> str:
 
 def rk4_batch(
     y0, dt, nsteps, save_every, m, l,
-    lanes, nr, nq, seg_t, seg_q, par, cmd_t, cmd_v, t_metric, div_bound, delay_steps, u_hold,
-    Y, U, UC, metrics, sat_steps, t_div,
+    lanes, nr, nq, seg_t, seg_q, par, cmd_t, cmd_v, t_metric, div_bound, delay_steps, u_hold, k_end,
+    Y, U, UC, metrics, sat_steps, t_div, Y_end, U_end, UC_end,
 ):  # fmt: skip
     """Integrate every scenario of a batch sharing one law; write samples, metrics, divergence.
 
@@ -448,6 +449,14 @@ def rk4_batch(
     ``cmd_t (B, K)`` padded by ``inf``, ``cmd_v (B, K, l)``; outputs ``Y (B, T, N)``, ``U``/``UC
     (B, T, m)`` (T may be 0 to keep metrics only), ``metrics (B, 4)``, ``sat_steps (B, m)``,
     ``t_div (B,)`` (NaN if none). A diverged lane stops being recorded (its later samples are NaN).
+
+    Each lane ends at its own step ``k_end (B,)`` (``<= nsteps``; ``nsteps`` for the longest):
+    one more event, at which its command is taken at ``t`` (as at a run's last sample, not at
+    the mid-step time) and its state saved into ``Y_end (B, N)`` before the step, whose reports
+    at the step's start (``u``, ``u_c`` into ``U_end``/``UC_end (B, m)``, the last metric terms)
+    are those of a step of size 0. The lane is then zeroed as a diverged one is (its metrics
+    held, its later samples NaN), so each lane's outputs are bitwise those of a run to its own
+    ``k_end``. A diverged lane's ``Y_end``, ``U_end``, ``UC_end`` are left as given (NaN).
     The generated module's constants ``ROW_*`` name the rows of :func:`out_rows` in ``y`` and
     ``ROW_ON`` the row ``on`` of :func:`lane_rows` in ``q``.
 
@@ -497,8 +506,11 @@ def rk4_batch(
                         ring[lane, :, j] = u_hold[b0 + lane, j % m]
             seg = np.zeros(L, dtype=np.int64)
             ck = np.full(L, -1, dtype=np.int64)
-            alive = np.ones(L, dtype=np.bool_)
-            t_event = -1.0  # the lanes are visited (switches, metrics start) only at the next event
+            alive = np.ones(L, dtype=np.bool_)  # integrated still: neither diverged nor ended
+            ending = np.zeros(L, dtype=np.bool_)  # the lanes whose last step this is
+            diverged = np.zeros(L, dtype=np.bool_)
+            n_ending = 0
+            t_event = -1.0  # the lanes are visited (switches, metrics start, ends) only at the next event
             isave = 0
             for k in range(nsteps + 1):
                 t = k * dt
@@ -509,6 +521,13 @@ def rk4_batch(
                         if not alive[lane]:
                             continue
                         b = b0 + lane
+                        tl = tm
+                        if k == k_end[b]:  # its last sample: the command at t, as at a run's end
+                            tl = t
+                            ending[lane] = True
+                            n_ending += 1
+                        else:
+                            t_event = min(t_event, k_end[b] * dt)
                         s = seg[lane]
                         while s + 1 < nseg and seg_t[b, s + 1] <= t + 1e-9 * dt:
                             s += 1
@@ -517,7 +536,7 @@ def rk4_batch(
                             for j in range(l, ROW_ON):  # noqa: F821
                                 q[j, lane] = seg_q[b, s, j]
                         r = ck[lane]
-                        while r + 1 < ncmd and cmd_t[b, r + 1] <= tm:
+                        while r + 1 < ncmd and cmd_t[b, r + 1] <= tl:
                             r += 1
                         if r != ck[lane]:
                             ck[lane] = r
@@ -536,6 +555,11 @@ def rk4_batch(
                     for lane in range(L):
                         for j in range(N):
                             Y[b0 + lane, isave, j] = y[j, lane] if alive[lane] else np.nan
+                if n_ending > 0:
+                    for lane in range(L):
+                        if ending[lane]:
+                            for j in range(N):
+                                Y_end[b0 + lane, j] = y[j, lane]
                 if DELAY:  # noqa: F821
                     for lane in range(L):
                         d = delay_steps[b0 + lane]
@@ -557,6 +581,21 @@ def rk4_batch(
                             UC[b0 + lane, isave, i] = y[ROW_UC + i, lane] if ok else np.nan  # noqa: F821
                             U[b0 + lane, isave, i] = y[ROW_U + i, lane] if ok else np.nan  # noqa: F821
                     isave += 1
+                if n_ending > 0:  # the reports of the step's start are those of a step of size 0
+                    for lane in range(L):
+                        if ending[lane]:
+                            ending[lane] = False
+                            alive[lane] = False
+                            for i in range(m):
+                                UC_end[b0 + lane, i] = y[ROW_UC + i, lane]  # noqa: F821
+                                U_end[b0 + lane, i] = y[ROW_U + i, lane]  # noqa: F821
+                            for j in range(N):  # zeroed as a diverged lane; the metric rows are kept
+                                y[j, lane] = 0.0
+                            for j in range(nq):
+                                q[j, lane] = 0.0
+                            y[ROW_FIN, lane] = 0.0  # noqa: F821
+                            y[ROW_X2, lane] = 0.0  # noqa: F821
+                    n_ending = 0
                 if k == nsteps:
                     break
                 # divergence: |x| above the bound, or a state not finite (the row is NaN); one test
@@ -569,6 +608,7 @@ def rk4_batch(
                         fin, x2 = y[ROW_FIN, lane], y[ROW_X2, lane]  # noqa: F821
                         if alive[lane] and not (fin == 0.0 and x2 <= bound2):
                             alive[lane] = False
+                            diverged[lane] = True
                             t_div[b0 + lane] = t + dt
                             for j in range(N):  # a zero lane with a zero plant (and on = 0) stays zero
                                 y[j, lane] = 0.0
@@ -579,7 +619,7 @@ def rk4_batch(
                 metrics[b, ERR_SQ_SUM] = y[ROW_SQ, lane]  # noqa: F821
                 metrics[b, ERR_MAX] = np.sqrt(y[ROW_MAX, lane])  # noqa: F821
                 metrics[b, ERR_COUNT] = y[ROW_COUNT, lane]  # noqa: F821
-                metrics[b, ERR_FINAL] = np.sqrt(y[ROW_LAST, lane]) if alive[lane] else np.nan  # noqa: F821
+                metrics[b, ERR_FINAL] = np.nan if diverged[lane] else np.sqrt(y[ROW_LAST, lane])  # noqa: F821
                 for i in range(m):
                     sat_steps[b, i] = y[ROW_SAT + i, lane]  # noqa: F821
             c = claim(taken)

@@ -28,7 +28,8 @@ ERR_SQ_SUM, ERR_MAX, ERR_FINAL, ERR_COUNT = 0, 1, 2, 3
 def allocate(size: int, n_save: int, lay: StateLayout) -> dict[str, np.ndarray]:
     """Outputs of a run of ``size`` scenarios with ``n_save`` samples each: ``Y`` (states), ``U``,
     ``UC`` (inputs, commanded inputs), ``metrics`` (columns ``ERR_*``: sum of ``||x - x_m||^2``, its
-    peak, final value, count of steps), ``sat_steps`` (per input), ``t_div`` (NaN: no divergence)."""
+    peak, final value, count of steps), ``sat_steps`` (per input), ``t_div`` (NaN: no divergence),
+    ``Y_end``, ``U_end``, ``UC_end`` (the state and inputs at each scenario's end; NaN: diverged)."""
     return {
         "Y": np.empty((size, n_save, lay.size)),
         "U": np.empty((size, n_save, lay.m)),
@@ -36,6 +37,9 @@ def allocate(size: int, n_save: int, lay: StateLayout) -> dict[str, np.ndarray]:
         "metrics": np.zeros((size, 4)),
         "sat_steps": np.zeros((size, lay.m)),
         "t_div": np.full(size, np.nan),
+        "Y_end": np.full((size, lay.size), np.nan),
+        "U_end": np.full((size, lay.m), np.nan),
+        "UC_end": np.full((size, lay.m), np.nan),
     }
 
 

@@ -344,6 +344,7 @@ def simulate(
     limits.check(f"a full trajectory of {size} scenario(s) x {n_save} saved steps (x, u; save_every = {save_every})",
                  size * n_save * (lay.size + 2 * lay.m) * 8 * 2 / 1e9, "max_memory_gb", "GB")  # fmt: skip
     out = allocate(size, n_save, lay)
+    path["k_end"] = np.full(size, nsteps, dtype=np.int64)  # each scenario's last step
     for start in range(0, size, chunk):
         stop = min(size, start + chunk)
         _run_chunk(
@@ -477,7 +478,8 @@ def _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, 
             y0, float(dt), int(nsteps), int(save_every),
             m, l, int(lanes), lay.size + kernel.out_rows(m, nd)["size"], rows["size"], seg_t, seg_q, par, cmd_t,
             cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound), path["delay"], path["hold"],
-            out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
+            path["k_end"], out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
+            out["Y_end"], out["U_end"], out["UC_end"],
         )  # fmt: skip
     finally:
         numba.set_num_threads(threads)
