@@ -573,3 +573,67 @@ def test_scheduled_statements_compute_what_the_source_order_computes():
         exec(compile("\n".join(body_), "step", "exec"), env)
         out.append(env["buf"])
     assert np.array_equal(out[0], out[1]) and not np.array_equal(out[0], buf0)
+
+
+def _horizon_batch():
+    """Scenarios of one law with their own horizons: off-grid failures, saturation, a command
+    switch at an end, a failure at an end, metrics that start after an end, a divergence."""
+    loop = _loop(True, sat=saturation("rectangular", 1, u_max=0.5))
+    fails = [[ParameterChange(t, Lambda=np.array([lam]), f=np.array([0.02]))]
+             for t, lam in ((0.733, 0.5), (1.2049, 0.8), (2.5, 0.3), (1.0, 0.6), (3.0, 0.4), (0.2, 0.7),
+                            (4.0, 0.5), (0.9, 0.9), (1.5, 0.6))]  # fmt: skip
+    fails.append([ParameterChange(0.5, A=2.0 * np.eye(2))])  # unstable, beyond what u can hold
+    cmds = [SquareWave(1.2, 1.0, seed=s) for s in range(10)]
+    cmds[7] = Step(1.002, 0.8, initial=0.2)  # within half a step after its end: not taken at its last sample
+    t_final = [6.0, 2.5, 3.7, 0.05, 6.0, 5.555, 4.0, 1.0, 0.835, 4.2]
+    return loop, cmds, fails, t_final
+
+
+@pytest.mark.parametrize("lanes", [8, 1])
+def test_horizon_per_scenario_equals_each_run_alone(lanes):
+    """One batch to the longest horizon, each scenario ending at its own: bitwise its run alone
+    (samples, metrics, divergence), NaN samples after its end, and its state and inputs at its
+    own end (x_end, ...) bitwise the last sample of its run alone saved at every step, also where
+    the end is not a saved sample (save_every = 7) and with metrics only."""
+    loop, cmds, fails, t_final = _horizon_batch()
+    every = 7
+    ds = simulate(loop, cmds, fails, t_final=t_final, dt=0.005, save_every=every, divergence_bound=5.0, lanes=lanes)
+    met = simulate(loop, cmds, fails, t_final=t_final, dt=0.005, save="metrics", divergence_bound=5.0, lanes=lanes)
+    assert float(ds.time[-1]) == pytest.approx(5.985) and ds.attrs["t_final_s"] == pytest.approx(6.0)
+    assert ds.diverged.values.tolist() == [0] * 9 + [1] and ds.t_final.attrs["units"] == "s"
+    for i, t in enumerate(t_final):
+        one = simulate(loop, cmds[i], fails[i], t_final=t, dt=0.005, save_every=every, divergence_bound=5.0)
+        exact = simulate(loop, cmds[i], fails[i], t_final=t, dt=0.005, divergence_bound=5.0)
+        T = one.time.size
+        assert float(ds.t_final[i]) == float(one.attrs["t_final_s"])
+        for v in ("x", "x_m", "e_delta", "theta", "lambda_hat", "u", "u_c", "r"):
+            np.testing.assert_array_equal(ds[v][i, :T].values, one[v][0].values, err_msg=f"{v} {i}")
+            assert np.isnan(ds[v][i, T:].values).all(), (v, i)
+        for v in ("error_rms", "error_max", "error_final", "saturated_fraction", "diverged", "t_diverged",
+                  "metrics_from"):  # fmt: skip
+            np.testing.assert_array_equal(ds[v][i].values, one[v][0].values, err_msg=f"{v} {i}")
+            np.testing.assert_array_equal(met[v][i].values, one[v][0].values, err_msg=f"{v} {i}")
+        for v in ("x", "x_m", "e_delta", "theta", "lambda_hat", "u", "u_c"):
+            want = exact[v][0, -1].values if i < 9 else np.full(exact[v][0, -1].shape, np.nan)
+            np.testing.assert_array_equal(ds[f"{v}_end"][i].values, want, err_msg=f"{v}_end {i}")
+            np.testing.assert_array_equal(met[f"{v}_end"][i].values, want, err_msg=f"{v}_end {i}")
+    assert np.isnan(ds.error_rms[3]) and float(ds.saturated_fraction[:9].max()) > 0.05  # metrics after its end
+
+
+def test_horizon_per_scenario_is_checked():
+    loop, cmds, fails, _ = _horizon_batch()
+    with pytest.raises(ModelError, match="t_final has 3 horizons for a batch of 10; give 1 or 10"):
+        simulate(loop, cmds, fails, t_final=[1.0, 2.0, 3.0], dt=0.01)
+    with pytest.raises(ModelError, match=r"t_final = -1.0 s must be a positive time"):
+        simulate(loop, cmds[:2], fails[:2], t_final=[1.0, -1.0], dt=0.01)
+    with pytest.raises(ModelError, match="t_final = nan s must be a positive time"):
+        simulate(loop, cmds[:2], fails[:2], t_final=[np.nan, 1.0], dt=0.01)
+    with pytest.raises(ModelError, match=r"t_final = 0.004 s is shorter than one step \(dt = 0.01 s\)"):
+        simulate(loop, cmds[:2], fails[:2], t_final=[1.0, 0.004], dt=0.01)
+    with pytest.raises(ModelError, match=r"t_final has shape \(2, 1\)"):
+        simulate(loop, cmds[:2], fails[:2], t_final=[[1.0], [2.0]], dt=0.01)
+    with pytest.raises(ModelError, match="must be a time"):
+        simulate(loop, cmds[:2], fails[:2], t_final="long", dt=0.01)
+    ds = simulate(loop, cmds[0], fails[0], t_final=[1.0, 2.004], dt=0.01)  # rounded, as one horizon is; broadcast
+    assert ds.t_final.values.tolist() == [1.0, 2.0] and ds.time.size == 201
+    assert "x_end" not in simulate(loop, cmds[0], fails[0], t_final=1.0, dt=0.01)

@@ -69,12 +69,16 @@ def trajectory_dataset(
     dt: float,
     nsteps: int,
     save_every: int = 1,
+    k_end: Array | None = None,
 ) -> xr.Dataset:
     """The trajectory Dataset of a batch from the arrays of :func:`allocate` (filled by a run).
 
     ``loop0`` names the states, inputs and commands; ``schedules`` and ``fails`` are each
     scenario's command and failures, ``t_metric`` (s) where its metrics start; the samples are
     every ``save_every``-th of ``nsteps`` steps of ``dt`` s (none when ``out["Y"]`` holds none).
+    ``k_end``: each scenario's own last step (a horizon per scenario; ``nsteps`` is the longest),
+    which adds ``t_final`` and the state and inputs at each end (``x_end``, ...; from ``out``'s
+    ``Y_end``, ``U_end``, ``UC_end``) and makes the command samples after an end NaN.
     Variables: :func:`vadapt.sim.simulate.simulate`'s, units in their ``units`` attributes.
     """
     lay = loop0.layout
@@ -91,6 +95,12 @@ def trajectory_dataset(
         "metrics_from": np.asarray(t_metric, dtype=float),
         "saturated_fraction": out["sat_steps"] / count[:, None],
     }
+    t_end = nsteps * dt if k_end is None else np.asarray(k_end)[:, None] * dt
+    if k_end is not None:
+        Y = out["Y_end"]
+        data |= {"t_final": t_end[:, 0], "x_end": Y[:, lay.x], "x_m_end": Y[:, lay.x_m],
+                 "e_delta_end": Y[:, lay.e_delta], "theta_end": lay.theta_of(Y), "lambda_hat_end": Y[:, lay.lambda_hat],
+                 "u_end": out["U_end"], "u_c_end": out["UC_end"]}  # fmt: skip
     if n_save:
         time = np.arange(n_save) * dt * save_every
         Y = out["Y"]
@@ -102,12 +112,14 @@ def trajectory_dataset(
             "lambda_hat": Y[..., lay.lambda_hat],
             "u": out["U"],
             "u_c": out["UC"],
-            "r": command_samples(schedules, time + 0.5 * dt, nsteps * dt),
+            "r": command_samples(schedules, time + 0.5 * dt, t_end),
         }
+        if k_end is not None:  # no command after a scenario's end, as no state
+            data["r"][np.arange(n_save)[None, :] * save_every > np.asarray(k_end)[:, None]] = np.nan
     plant = loop0.plant
     labels = (tuple(plant.state_names), tuple(plant.input_names), tuple(loop0.command_names),
               tuple(plant.state_units), tuple(plant.input_units), tuple(loop0.law.reference.command_units))  # fmt: skip
-    ds = filled(_template(labels, met.shape[0], n_save, float(dt), int(save_every)), data)
+    ds = filled(_template(labels, met.shape[0], n_save, float(dt), int(save_every), k_end is not None), data)
     ds.attrs |= {
         "dt_s": dt,
         "t_final_s": nsteps * dt,
@@ -127,13 +139,22 @@ _SAMPLES = {"x": ("scenario", "time", "state"), "x_m": ("scenario", "time", "sta
             "u_c": ("scenario", "time", "input"), "r": ("scenario", "time", "command")}  # fmt: skip
 
 
+# with a horizon per scenario: each one, and the state and inputs at each scenario's end
+_ENDS = {"t_final": ("scenario",), "x_end": ("scenario", "state"), "x_m_end": ("scenario", "state"),
+         "e_delta_end": ("scenario", "state"), "theta_end": ("scenario", "input", "regressor"),
+         "lambda_hat_end": ("scenario", "input"), "u_end": ("scenario", "input"),
+         "u_c_end": ("scenario", "input")}  # fmt: skip
+
+
 @functools.lru_cache(maxsize=64)
-def _template(labels: tuple[tuple[str, ...], ...], size: int, n_save: int, dt: float, save_every: int) -> xr.Dataset:
+def _template(labels: tuple[tuple[str, ...], ...], size: int, n_save: int, dt: float, save_every: int,
+              ends: bool = False) -> xr.Dataset:  # fmt: skip
     """An empty trajectory Dataset (coordinates, variables with their units, no data) for
     :func:`trajectory_dataset` to copy with its data: building the coordinates, their indexes and
     the units once per structure, batch size and time grid (``n_save`` samples, every ``save_every``-th step of
     ``dt`` s), not per run (it took most of a single
-    scenario's Python time). ``labels``: the state, input and command names, then their units.
+    scenario's Python time). ``labels``: the state, input and command names, then their units;
+    ``ends``: with the variables of a horizon per scenario (``t_final``, ``x_end``, ...).
 
     The copies share its coordinates, so their arrays are read-only (the name indexes are
     immutable anyway); data, attributes and the Dataset itself are each copy's own.
@@ -146,8 +167,15 @@ def _template(labels: tuple[tuple[str, ...], ...], size: int, n_save: int, dt: f
         "input": pd.Index(list(inputs), name="input"),
         "command": pd.Index(list(command), name="command"),
         "regressor": pd.Index([*state, *command, "1"], name="regressor"),
-    } | {k: v for k, v in unit_coords.items() if n_save or k != "theta_units"}
+    } | {k: v for k, v in unit_coords.items() if n_save or ends or k != "theta_units"}
     dims = dict(_METRICS)
+    if ends:
+        dims |= {k: (d, float) for k, d in _ENDS.items()}
+        attrs["t_final"] = {"units": "s", "long_name": "horizon of the scenario"}
+        for k in _ENDS:
+            if k != "t_final":
+                base = attrs[k.removesuffix("_end")]
+                attrs[k] = {"units": base["units"], "long_name": f"{base['long_name']} at the scenario's end"}
     if n_save:
         coords["time"] = ("time", np.arange(n_save) * dt * save_every, attrs["time"])
         dims |= {k: (d, float) for k, d in _SAMPLES.items()}
@@ -185,6 +213,12 @@ def filled(template: xr.Dataset, data: dict[str, np.ndarray]) -> xr.Dataset:
 
 
 def command_samples(schedules: Sequence[Schedule], t: Array, t_end: float) -> Array:
-    """Each schedule's command at the times ``t`` (s; clipped to ``t_end``): ``(scenarios, times, l)``."""
-    t = np.minimum(np.asarray(t, dtype=float), t_end)
-    return np.stack([s(t) for s in schedules])
+    """Each schedule's command at the times ``t`` (s; clipped to ``t_end``): ``(scenarios, times, l)``.
+
+    ``t_end`` is one end, or one per schedule (``(scenarios, 1)``)."""
+    t = np.asarray(t, dtype=float)
+    if np.ndim(t_end) == 0:
+        t = np.minimum(t, t_end)
+        return np.stack([s(t) for s in schedules])
+    ends = np.asarray(t_end, dtype=float).reshape(-1).tolist()
+    return np.stack([s(np.minimum(t, e)) for s, e in zip(schedules, ends, strict=True)])

@@ -207,7 +207,7 @@ def simulate(
     command: Command | Sequence[Command],
     failures: Sequence[ParameterChange] | Sequence[Sequence[ParameterChange]] | None = None,
     *,
-    t_final: float,
+    t_final: float | Sequence[float],
     dt: float,
     save: Save = "full",
     save_every: int = 1,
@@ -228,7 +228,10 @@ def simulate(
     Parameters
     ----------
     loop, command, failures : one scenario's pieces, or lists (one per scenario).
-    t_final, dt : horizon and step (s). ``t_final`` is rounded to a whole number of steps.
+    t_final, dt : horizon and step (s). ``t_final`` is rounded to a whole number of steps; one
+        horizon, or one per scenario (a sequence): the batch then runs to the longest in one
+        kernel call, each scenario ending at its own horizon (its state, metrics and inputs
+        frozen from there on; see Returns).
     save : ``"full"`` keeps trajectories (every ``save_every``-th step), ``"metrics"`` only the
         per-scenario metrics (for large batches).
     divergence_bound : a scenario whose plant-state norm exceeds this (plant-state units, > 0;
@@ -267,7 +270,12 @@ def simulate(
         ``x``, ``x_m``, ``e_delta``, ``theta``, ``lambda_hat``, ``u``, ``u_c``, ``r`` (full save) and
         ``diverged``, ``t_diverged``, ``error_rms``, ``error_max``, ``error_final``,
         ``saturated_fraction`` (always), ``input_delay``, ``input_gain`` (when the input path is not
-        the identity: :func:`~vadapt.sim.result.with_input_path`). Units: a ``units`` attribute on
+        the identity: :func:`~vadapt.sim.result.with_input_path`). With a horizon per scenario,
+        ``time`` runs to the longest and a scenario's samples after its own end are NaN; then
+        ``t_final`` (``scenario``; s) holds each horizon and ``x_end``, ``x_m_end``,
+        ``e_delta_end``, ``theta_end``, ``lambda_hat_end``, ``u_end``, ``u_c_end`` each scenario's
+        state and inputs at its own end (also with ``save="metrics"``, and where the end is not
+        a saved sample), bitwise those of a run to that horizon alone. Units: a ``units`` attribute on
         each, per-element coordinates ``state_units``, ``input_units``, ``command_units``,
         ``theta_units`` (:mod:`vadapt.sim.trajectory`). ``ds.vadapt.plot()`` draws it.
 
@@ -289,10 +297,10 @@ def simulate(
     >>> round(float(ds.x.sel(state="alpha")[0, -1]), 3)      # alpha follows delta_c = 0.1 rad
     0.1
     """
-    if not (np.isfinite(t_final) and t_final > 0):
-        raise ModelError(f"t_final = {t_final} s must be a positive time")
     if not (np.isfinite(dt) and dt > 0):
         raise StepSizeError(f"dt = {dt} s is not a positive step; give dt > 0 in seconds")
+    ends = np.ndim(t_final) == 1  # a horizon per scenario
+    steps = _horizon_steps(t_final, dt)
     if save_every < 1:
         raise ModelError("save_every must be >= 1 (save every k-th step)")
     divergence_bound = kernel.divergence_bound_checked(divergence_bound)
@@ -301,7 +309,7 @@ def simulate(
     loops = _as_batch(loop, ClosedLoop)
     commands = _as_batch(command, (Schedule, *Command.__args__))  # type: ignore[attr-defined]
     fails = _failure_batch(failures)
-    per_scenario = [np.size(input_delay) if np.ndim(input_delay) == 1 else 1]
+    per_scenario = [np.size(input_delay) if np.ndim(input_delay) == 1 else 1, steps.size]
     per_scenario += [np.shape(v)[0] if np.ndim(v) == 2 else 1 for v in (input_gain, input_hold, y0)]
     size = max(len(loops), len(commands), len(fails), *per_scenario)
     loops = _broadcast("loop", loops, size)
@@ -313,10 +321,10 @@ def simulate(
     for lp in loops:
         if lp.layout != lay:
             raise ModelError("every loop of a batch must have the same n, m and l")
-    nsteps = round(t_final / dt)
-    if nsteps < 1:
-        raise ModelError(f"t_final = {t_final:g} s is shorter than one step (dt = {dt:g} s)")
-    t_final = nsteps * dt
+    if steps.size not in (1, size):
+        raise ModelError(f"t_final has {steps.size} horizons for a batch of {size}; give 1 or {size} (s)")
+    k_end = np.broadcast_to(steps, (size,)).copy()  # each scenario's last step
+    nsteps = int(k_end.max())
     method = get_solver(solver)
     path = input_path(size, lay.m, dt, input_delay, input_gain, input_hold)
     if y0 is not None:
@@ -325,7 +333,7 @@ def simulate(
             raise ModelError(f"y0 has shape {y0.shape}; give {lay.size} finite values (the closed-loop state "
                              "[x, x_m, e_Delta, Theta, lambda_hat, actuators]) or one row per scenario")  # fmt: skip
         path["y0"] = np.broadcast_to(y0.reshape(-1, lay.size), (size, lay.size))
-    schedules = [c.to_schedule(t_final, lay.l) for c in commands]
+    schedules = [c.to_schedule(k * dt, lay.l) for c, k in zip(commands, k_end.tolist(), strict=True)]
     segments = _segments(loops, fails)
     if check_dt:
         todo: dict[int, tuple[ClosedLoop, list, list]] = {}  # per loop: its scenarios' segments, command values
@@ -344,7 +352,7 @@ def simulate(
     limits.check(f"a full trajectory of {size} scenario(s) x {n_save} saved steps (x, u; save_every = {save_every})",
                  size * n_save * (lay.size + 2 * lay.m) * 8 * 2 / 1e9, "max_memory_gb", "GB")  # fmt: skip
     out = allocate(size, n_save, lay)
-    path["k_end"] = np.full(size, nsteps, dtype=np.int64)  # each scenario's last step
+    path["k_end"] = k_end
     for start in range(0, size, chunk):
         stop = min(size, start + chunk)
         _run_chunk(
@@ -352,8 +360,34 @@ def simulate(
             dt, nsteps, save_every, divergence_bound, {k: v[start:stop] for k, v in out.items()}, lanes,
             {k: v[start:stop] for k, v in path.items()}, method, bool(specialize_gains),
         )  # fmt: skip
-    ds = trajectory_dataset(loops[0], out, schedules, fails, t_metric, dt, nsteps, save_every)
+    ds = trajectory_dataset(loops[0], out, schedules, fails, t_metric, dt, nsteps, save_every, k_end if ends else None)
     return with_input_path(ds, path["delay"] * dt, path["gain"])
+
+
+def _horizon_steps(t_final: float | Sequence[float], dt: float) -> np.ndarray:
+    """The number of steps of each horizon ``t_final`` (s; one, or one per scenario), each
+    rounded to a whole number of steps ``dt``, as a 1-d int64 array.
+
+    Raises
+    ------
+    ModelError
+        A horizon that is not a positive finite time or is shorter than one step, or ``t_final``
+        not a number or a 1-d sequence of numbers.
+    """
+    try:
+        t = np.asarray(t_final, dtype=float)
+    except (TypeError, ValueError):
+        raise ModelError(f"t_final = {t_final!r} must be a time (s) or one per scenario") from None
+    if t.ndim > 1 or t.size == 0:
+        raise ModelError(f"t_final has shape {t.shape}; give one horizon (s) or one per scenario")
+    t = t.reshape(-1)
+    steps = np.rint(t / dt)
+    for value, k in zip(t.tolist(), steps.tolist(), strict=True):  # each value given, once
+        if not (math.isfinite(value) and value > 0):
+            raise ModelError(f"t_final = {value} s must be a positive time")
+        if k < 1:
+            raise ModelError(f"t_final = {value:g} s is shorter than one step (dt = {dt:g} s)")
+    return steps.astype(np.int64)
 
 
 def input_path(size: int, m: int, dt: float, delay, gain, hold) -> dict[str, np.ndarray]:
