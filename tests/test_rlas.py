@@ -190,8 +190,10 @@ def test_rlas_skill_on_the_design_model_is_the_closed_form():
 
 
 def _last_theta(case, t_final: float, dt: float = 0.05, r_c: float = 1.0) -> np.ndarray:
-    """Theta (m x p) at the last saved sample of a constant command, saved as the iteration saves."""
-    ds = simulate(case.loop, Constant(r_c), [], t_final=t_final, dt=dt, save_every=max(1, round(t_final / dt / 200)))
+    """Theta (m x p) at the last saved sample of a constant command under the case's failures,
+    saved as the iteration saves (about 200 samples)."""
+    ds = simulate(case.loop, Constant(r_c), list(case.failures), t_final=t_final, dt=dt,
+                  save_every=max(1, round(t_final / dt / 200)))  # fmt: skip
     return ds.theta.isel(scenario=0, time=-1).values
 
 
@@ -310,8 +312,8 @@ def test_theta_xc_batch_is_each_case_alone(monkeypatch):
     """fig 2-1 for a batch of one-state loops with slow and fast adaptation and several commands:
     two converge, two do not within 3 runs (their second runs have other horizons), one diverges
     (x_m = r_c = 1500 is past the divergence bound of 1e3) and one the step check refuses (its
-    RLAS at r_c = 1e4 is too fast for dt). Each run of the iteration is one batched simulation per
-    horizon, a refused batch again case by case; each case gets what it gets alone (bit for bit:
+    RLAS at r_c = 1e4 is too fast for dt). Each run of the iteration is one batched simulation, each
+    case to its own horizon, a refused batch again case by case; each case gets what it gets alone (bit for bit:
     the lanes of the batched kernel equal the one-lane kernel), and each run's estimate is
     Theta - Theta* at the end of a simulation of that case alone, with the RLAS's slow time
     constant in closed form (roots of s^2 - a s + gamma/2, a = -2 + theta_xc, gamma = Gamma (2 r_c^2 + 1))."""
@@ -330,8 +332,8 @@ def test_theta_xc_batch_is_each_case_alone(monkeypatch):
     monkeypatch.setattr(rlas_module, "simulate", counted)
     batch = estimate_theta_xc_batch([c for c, _, _ in mixed], [r for _, r, _ in mixed], dt=0.05, max_iter=3)
     monkeypatch.undo()
-    # run 1 of all five together; run 2: the two fast ones (120 s) together, each slow one alone; run 3: the slow
-    assert [n for _, n in calls] == [5, 1, 2, 1, 1, 1] and calls[2][0] == 120.0
+    # run 1 of all five together; run 2: the four that did not diverge (the fast ones to 120 s); run 3: the slow
+    assert [n for _, n in calls] == [5, 4, 2] and calls[1][0][1:3] == [120.0, 120.0]
     assert [e.converged for e in batch] == [False, True, True, False, False]
     assert "diverged (run 1, 60 s)" in batch[3].reason and batch[3].sensitivity == []
     for (case, r_c, gamma), got in zip(mixed, batch, strict=True):
@@ -355,7 +357,7 @@ def test_theta_xc_batch_is_each_case_alone(monkeypatch):
     refused = estimate_theta_xc_batch([fast, *(c for c, _, _ in mixed)], [1e4, *(r for _, r, _ in mixed)], dt=0.05,
                                       max_iter=3)  # fmt: skip
     monkeypatch.undo()
-    assert [n for _, n in calls[:7]] == [6, 1, 1, 1, 1, 1, 1]  # run 1 refused together: again case by case
+    assert [n for _, n in calls] == [6, 1, 1, 1, 1, 1, 1, 4, 2]  # run 1 refused together: again case by case
     with pytest.raises(StepSizeError) as alone:
         estimate_theta_xc(fast, 1e4, dt=0.05, max_iter=3)
     assert isinstance(refused[0], StepSizeError) and str(refused[0]) == str(alone.value)
@@ -378,3 +380,41 @@ def test_mismatch_text_of_an_undefined_mismatch():
     assert mismatch_text(0.012345, ".3g", percent=True) == "1.23 %"
     assert mismatch_text(0.012345, ".2g", percent=True) == "1.2 %"
     assert mismatch_text(0.012345) == "1.2%" and mismatch_text(0.5, ".0%") == "50%"
+
+
+def test_theta_xc_batch_over_failure_times_runs_together():
+    """Cases whose failures (a loss of effectiveness, a bias) come at different times, and so have
+    runs of other horizons from the first (60 s after each last failure), run together: one
+    batched simulation per run of the iteration, each case bitwise as alone, each run's estimate
+    Theta - Theta* at the end of a simulation of that case alone to that run's horizon."""
+    from vadapt.analysis import rlas as rlas_module
+    from vadapt.analysis.rlas import estimate_theta_xc_batch
+    from vadapt.plants.failures import ParameterChange
+    from vadapt.sim.case import FailureCase
+
+    base = _one_state_case(1e-2).loop
+    cases = [FailureCase(base, (ParameterChange(t, Lambda=np.array([lam]), f=np.array([0.1])),))
+             for t, lam in ((1.0, 0.5), (7.35, 0.7), (15.55, 0.4), (0.0, 0.9))]  # fmt: skip
+    calls = []
+
+    def counted(*args, **kw):
+        calls.append(kw["t_final"])
+        return simulate(*args, **kw)
+
+    monkeypatch = pytest.MonkeyPatch()
+    monkeypatch.setattr(rlas_module, "simulate", counted)
+    batch = estimate_theta_xc_batch(cases, [1.0] * 4, dt=0.05, max_iter=3)
+    monkeypatch.undo()
+    assert [e.history[0]["t_final_s"] for e in batch] == pytest.approx([61.0, 67.35, 75.55, 60.0], rel=1e-15)
+    assert len(calls) == max(len(e.history) for e in batch) and len(calls[0]) == 4
+    assert len(calls[1]) > 1  # the later runs (horizons from each RLAS) together too
+    for case, got in zip(cases, batch, strict=True):
+        alone = estimate_theta_xc(case, 1.0, dt=0.05, max_iter=3)
+        assert (got.converged, got.reason, got.history, got.saturated) == (
+            alone.converged, alone.reason, alone.history, alone.saturated)  # fmt: skip
+        np.testing.assert_array_equal(got.theta_xc, alone.theta_xc)
+        np.testing.assert_array_equal(got.theta_end, alone.theta_end)
+        for run in got.history:
+            theta = _last_theta(case, run["t_final_s"])
+            assert run["theta_xc"] == (theta - case.theta_star)[:, :1].ravel().tolist()
+        np.testing.assert_array_equal(got.theta_end, _last_theta(case, got.history[-1]["t_final_s"]))

@@ -374,11 +374,13 @@ def estimate_theta_xc_batch(
     """:func:`estimate_theta_xc` of several cases, each iteration one batched simulation.
 
     Iteration ``k`` of every case still iterating runs in one :func:`~vadapt.sim.simulate.simulate`
-    call per step ``dt`` and horizon (the horizons of later runs depend on each case's RLAS, so
-    the cases that share one run together); a case that has converged, diverged or stopped drops
-    out. Each case's estimate is the one it gets alone: the lanes of the batched kernel are
-    independent, and bitwise equal to the one-lane kernel of a single scenario. A batch the
-    simulator refuses runs again case by case, so only the cases it refuses alone get its error.
+    call per step ``dt``, each case to its own horizon (a horizon per scenario: the batch runs
+    to the longest and each lane ends at its own, so cases whose failure times differ, and the
+    later runs, whose horizons depend on each case's RLAS, still run together); a case that has
+    converged, diverged or stopped drops out. Each case's estimate is the one it gets alone: the
+    lanes of the batched kernel are independent, bitwise equal to the one-lane kernel of a single
+    scenario, and each ends as a run to its horizon would. A batch the simulator refuses runs
+    again case by case, so only the cases it refuses alone get its error.
 
     Parameters
     ----------
@@ -407,12 +409,13 @@ def estimate_theta_xc_batch(
     out: list[ThetaXcEstimate | VadaptError] = [run.est for run in runs]
     active = list(range(len(cases)))
     for k in range(max_iter):
-        groups: dict[tuple[float, float], list[int]] = {}
+        groups: dict[float, list[int]] = {}
         for i in active:
-            groups.setdefault((runs[i].dt, runs[i].horizon), []).append(i)
+            groups.setdefault(runs[i].dt, []).append(i)
         going = []
-        for (step, horizon), idx in groups.items():
-            ends = _constant_runs([runs[i].case for i in idx], [runs[i].r_c for i in idx], horizon, step)
+        for step, idx in groups.items():
+            ends = _constant_runs([runs[i].case for i in idx], [runs[i].r_c for i in idx],
+                                  [runs[i].horizon for i in idx], step)  # fmt: skip
             for i, end in zip(idx, ends, strict=True):
                 try:
                     if isinstance(end, VadaptError):
@@ -432,20 +435,27 @@ def estimate_theta_xc_batch(
     return out
 
 
-def _constant_runs(cases: Sequence[FailureCase], r_c: Sequence, horizon: float,
+def _constant_runs(cases: Sequence[FailureCase], r_c: Sequence, horizons: Sequence[float],
                    dt: float) -> list[tuple[bool, Array, Array, Array] | VadaptError]:  # fmt: skip
-    """One run of fig 2-1 for each case (the constant command under the case's failures, to
-    ``horizon`` s), in one batched simulation: whether it diverged, and ``Theta``, ``u_c`` and
-    ``u`` at its last sample; or the simulator's error. A refused batch runs again case by case."""
+    """One run of fig 2-1 for each case (the constant command under the case's failures, to its
+    own horizon, s), in one batched simulation: whether it diverged, and ``Theta``, ``u_c`` and
+    ``u`` at its last sample; or the simulator's error. A refused batch runs again case by case.
+
+    The last sample is that of about 200 over the run (every ``round(horizon / dt / 200)``-th
+    step), up to that many steps less one before the horizon; each case's lane ends there."""
+    ends = []
+    for horizon in horizons:
+        every = max(1, round(horizon / dt / 200))
+        ends.append(round(horizon / dt) // every * every * dt)
     try:
         ds = simulate([c.loop for c in cases], [Constant(r) for r in r_c], [list(c.failures) for c in cases],
-                      t_final=horizon, dt=dt, save="full", save_every=max(1, round(horizon / dt / 200)))  # fmt: skip
+                      t_final=ends, dt=dt, save="metrics")  # fmt: skip
     except VadaptError as exc:
         if len(cases) == 1:
             return [exc]
-        return [end for c, r in zip(cases, r_c, strict=True) for end in _constant_runs([c], [r], horizon, dt)]
+        return [end for c, r, h in zip(cases, r_c, horizons, strict=True) for end in _constant_runs([c], [r], [h], dt)]
     diverged = ds["diverged"].values
-    theta, u_c, u = (ds[v].values[:, -1] for v in ("theta", "u_c", "u"))  # (scenario, time, ...): the last sample
+    theta, u_c, u = (ds[v].values for v in ("theta_end", "u_c_end", "u_end"))  # at each case's last sample
     return [(bool(diverged[j]), theta[j], u_c[j], u[j]) for j in range(len(cases))]
 
 
