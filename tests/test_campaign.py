@@ -559,6 +559,46 @@ def test_batched_stl_equals_rtamt(formula):
         assert len(set(np.round(one_by_one, 12))) > 1  # not a constant formula
 
 
+def test_margin_spec_checks_free_inputs_at_the_converged_gains_of_a_chunk(monkeypatch):
+    """The transport after failure 1 (rank(B Lambda) = 5 < 10: every input free) with theta_xc =
+    "zero": the margin rows of a chunk over the failure time check every input's limits at the
+    gains the loop converges to, from one batched fig 2-1 iteration for the chunk, as ``vadapt
+    margins`` does for each scenario (``converged_gains``, ``predicted_margins``) alone."""
+    import vadapt as va
+    from vadapt.analysis import rlas as rlas_module
+    from vadapt.analysis.margins import converged_gains, predicted_margins
+    from vadapt.campaign.execute import simulate_params
+
+    base = tomllib.loads(Path(va.example("transport_failure1")).read_text())
+    doc = {"name": "free inputs", "scenario": "x", "set": {"simulation.t_final": 8.0, "command.amplitude": 0.01},
+           "space": {"failures.0.time": {"grid": [6.0, 7.25]}},
+           "specs": {"dm": {"kind": "margin", "required_s": 0.05, "theta_xc": "zero"}},
+           "run": {"chunk": 2}}  # fmt: skip
+    campaign = parse_campaign(doc, base)
+    runs = simulate_params(campaign, campaign.parameters, ["a", "b"])
+    (dm,) = campaign.specs
+    calls, real = [], rlas_module.estimate_theta_xc_batch
+    monkeypatch.setattr(
+        rlas_module, "estimate_theta_xc_batch", lambda c, *a, **k: calls.append(len(c)) or real(c, *a, **k)
+    )
+    rows = dm.evaluate_many(runs)
+    monkeypatch.undo()
+    assert calls == [2]  # one iteration for the chunk
+    for run, row in zip(runs, rows, strict=True):
+        sc = run.scenario
+        dc = list(sc.rlas.delta_c)
+        assert dc == [0.0, 0.01, 0.0, 0.0]
+        theta_eq, why = converged_gains(sc.case, dc, dt=sc.dt)
+        assert why == "" and theta_eq.shape == (10, 10)
+        alone = predicted_margins(sc.case, dc, np.zeros((10, 5)), theta_eq=theta_eq)
+        assert alone.saturation_note == ""  # every input checked
+        assert row.robustness == alone.adaptive.delay_margin_s - 0.05
+        assert row.detail.startswith(f"delay margin {alone.adaptive.delay_margin_s:.4g} s")
+        assert "not checked" not in row.detail
+        blind = predicted_margins(sc.case, dc, np.zeros((10, 5)))  # the fixed inputs only, as before
+        assert "were not checked" in blind.saturation_note
+
+
 def test_report_draws_category_labels_as_plain_text(tmp_path):
     """A '$' in a categorical value is a dollar sign, not matplotlib math-text (which crashed)."""
     from vadapt.campaign.report import render_report

@@ -69,7 +69,7 @@ import numpy as np
 from scipy.linalg import null_space
 
 from vadapt.control.commands import Constant
-from vadapt.errors import ModelError
+from vadapt.errors import ModelError, VadaptError
 from vadapt.models.validation import Array
 from vadapt.sim.case import FailureCase
 from vadapt.sim.closed_loop import ClosedLoop
@@ -228,6 +228,7 @@ def converged_gains(case: FailureCase, r_c: float | Sequence[float], *, dt: floa
     simulation of ``r_c`` under the case's failures repeated with longer horizons until its
     ``theta_xc`` settles. The asymptote's command depends on them through ``nu`` only, not on the
     ``theta_xc`` a margin is linearised with (module docstring), so they serve any ``theta_xc``.
+    This is :func:`converged_gains_batch` of one case.
 
     Returns
     -------
@@ -235,15 +236,38 @@ def converged_gains(case: FailureCase, r_c: float | Sequence[float], *, dt: floa
         The converged gains; ``None`` where none are needed or the iteration did not converge.
     why : str
         Where ``theta_eq`` is ``None`` although needed, why (one sentence); else ``""``.
-    """
-    if not free_inputs(case) or case.loop.law.gains.modification.kind == "sigma":
-        return None, ""
-    from vadapt.analysis.rlas import estimate_theta_xc
 
-    est = estimate_theta_xc(case, r_c, dt=dt)
-    if not est.converged:
-        return None, f"the fig 2-1 run that gives the converged gains did not converge ({est.reason})"
-    return est.theta_end, ""
+    Raises
+    ------
+    VadaptError
+        What the simulator refuses (a step outside the solver's stability region, a limit).
+    """
+    (out,) = converged_gains_batch([case], [r_c], dt=dt)
+    if isinstance(out, VadaptError):
+        raise out
+    return out
+
+
+def converged_gains_batch(cases: Sequence[FailureCase], r_c: Sequence[float | Sequence[float]], *,
+                          dt: float | Sequence[float]) -> list[tuple[Array | None, str] | VadaptError]:  # fmt: skip
+    """:func:`converged_gains` of several cases, the fig 2-1 runs of those that need them in one
+    :func:`~vadapt.analysis.rlas.estimate_theta_xc_batch` (without the mode sensitivities); per
+    case, in order, ``(theta_eq, why)`` or the error that :func:`converged_gains` raises for it."""
+    from vadapt.analysis.rlas import estimate_theta_xc_batch
+
+    steps = np.broadcast_to(np.asarray(dt, dtype=float), (len(cases),)).tolist()
+    out: list[tuple[Array | None, str] | VadaptError] = [(None, "")] * len(cases)
+    need = [i for i, c in enumerate(cases) if free_inputs(c) and c.loop.law.gains.modification.kind != "sigma"]
+    ests = estimate_theta_xc_batch([cases[i] for i in need], [r_c[i] for i in need], dt=[steps[i] for i in need],
+                                   sensitivity=False)  # fmt: skip
+    for i, est in zip(need, ests, strict=True):
+        if isinstance(est, VadaptError):
+            out[i] = est
+        elif not est.converged:
+            out[i] = (None, f"the fig 2-1 run that gives the converged gains did not converge ({est.reason})")
+        else:
+            out[i] = (est.theta_end, "")
+    return out
 
 
 def operating_input(case: FailureCase, r_c: Array, theta_eq: Array | None = None) -> Array:

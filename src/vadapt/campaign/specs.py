@@ -561,10 +561,31 @@ class DelayMargin(AtOperatingPoint):
         return spec
 
     def evaluate(self, trace: Trace) -> Evaluation:
-        """``delay margin - required_s`` (s); detail: the margin, its crossover and the phase margin."""
+        """``delay margin - required_s`` (s); detail: the margin, its crossover and the phase margin.
+
+        Where ``rank(B Lambda) < m`` leaves inputs free, their limits are checked at the gains
+        the loop converges to (:func:`~vadapt.analysis.margins.converged_gains`), as ``vadapt
+        margins`` does: those of the iteration when ``theta_xc`` is iterated, else (``"zero"``,
+        or the scenario's ``rlas.theta_xc``) of a fig 2-1 run for them alone."""
         return self.evaluate_many([trace])[0]
 
-    def _judge(self, sc: Scenario, point: OperatingPoint | VadaptError) -> Evaluation:
+    def evaluate_many(self, traces: Sequence[Trace]) -> list[Evaluation]:
+        """:meth:`evaluate` of every trace, the operating points iterated together, and the fig
+        2-1 runs for the converged gains where ``theta_xc`` is not iterated in one batch."""
+        from vadapt.analysis.margins import converged_gains_batch
+
+        scenarios = [t.scenario for t in traces]
+        points = _operating_points(scenarios, self.delta_c, self.theta_xc)
+        todo = [i for i, p in enumerate(points) if not isinstance(p, VadaptError) and "theta_end" not in p[2]]
+        gains = converged_gains_batch([scenarios[i].case for i in todo], [points[i][0] for i in todo],
+                                      dt=[scenarios[i].dt for i in todo])  # fmt: skip
+        eq = dict(zip(todo, gains, strict=True))
+        return [self._judge(sc, point, eq.get(i)) for i, (sc, point) in enumerate(zip(scenarios, points, strict=True))]
+
+    def _judge(self, sc: Scenario, point: OperatingPoint | VadaptError,
+               gains: tuple[np.ndarray | None, str] | VadaptError | None = None) -> Evaluation:  # fmt: skip
+        """``point``'s evaluation; ``gains``: :func:`~vadapt.analysis.margins.converged_gains` where
+        the point does not carry the iteration's ``theta_end``."""
         from vadapt.analysis.margins import predicted_margins
 
         try:
@@ -574,11 +595,16 @@ class DelayMargin(AtOperatingPoint):
             if info.get("converged") is False:  # a margin about an unconverged theta_xc proves nothing
                 return Evaluation(math.nan, "no predicted margin: the theta_xc estimate (fig 2-1) did not converge"
                                   + (" (the simulation diverged)" if info["diverged"] else ""))  # fmt: skip
-            th_end = info.get("theta_end")  # the fig 2-1 run's gains: the asymptote's commands (rank B Lambda < m)
+            th_end, why = info.get("theta_end"), ""  # the fig 2-1 run's gains: the asymptote's commands
+            if th_end is None and gains is not None:  # theta_xc not iterated: a run for the gains alone
+                if isinstance(gains, VadaptError):
+                    raise gains
+                th_end, why = gains
             pred = predicted_margins(sc.case, dc, theta, theta_eq=None if th_end is None else np.array(th_end))
         except VadaptError as exc:
             return Evaluation(math.nan, f"no predicted margin: {exc}")
-        mg, note = pred.adaptive, (f"; {pred.saturation_note}" if pred.saturation_note else "")
+        note = "; ".join(part for part in (pred.saturation_note, why) if part)
+        mg, note = pred.adaptive, (f"; {note}" if note else "")
         if not mg.stable:
             return Evaluation(-self.required_s, "undelayed loop unstable (margin 0 s)" + note)
         return Evaluation(float(mg.delay_margin_s) - self.required_s,
