@@ -50,6 +50,13 @@ def _run(campaign: Path, out: Path, address: str) -> list[str]:
             "--scheduler", address]  # fmt: skip
 
 
+@pytest.fixture(autouse=True)
+def _no_periodic_progress(monkeypatch):
+    """The campaign runs below print their error as the one stderr line; a periodic progress line
+    (every 10 s, which a loaded machine reaches before the cluster is lost) is not what is tested."""
+    monkeypatch.setenv("VADAPT_PROGRESS_INTERVAL_S", "1e9")
+
+
 def _one_line(stderr: str, *names: str) -> None:
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in stderr, stderr
