@@ -12,6 +12,7 @@ import control as ct
 import numpy as np
 import pytest
 import strict_json
+from scipy.optimize import brentq
 
 import vadapt as va
 from vadapt.analysis.margins import (
@@ -107,6 +108,25 @@ def test_uniform_delay_margin_with_two_crossings_in_one_grid_interval():
     mg = loop_margins(L, "test")
     assert mg.delay_margin_all_inputs_s == pytest.approx(np.pi / 2.02, rel=1e-9)
     assert mg.delay_margin_s == pytest.approx(np.pi / 2.02, rel=1e-9)
+
+
+def test_uniform_delay_margin_when_one_locus_leaves_as_another_enters():
+    """L = diag(l1, l2), l1 = 2 / (s (s + 1)) (crossover w1 = sqrt((sqrt(17) - 1) / 2), margin
+    (pi - pi/2 - atan(w1)) / w1 = 0.5401 s) and l2 a lightly damped peak whose modulus rises through 1
+    at 1.004 w1: within one grid interval l1 leaves the unit circle as l2 enters it, so the count of
+    eigenvalues outside it does not change. L is diagonal: the same delay at both inputs has the
+    smaller channel margin. Following the count alone gave 1.03 s, about twice the margin."""
+    s = ct.tf("s")
+    w1 = np.sqrt((np.sqrt(17.0) - 1.0) / 2.0)
+    peak = lambda wp: 0.5 * (s**2 + wp * s + wp**2) / (s**2 + 0.1 * wp * s + wp**2)  # noqa: E731
+    rising = lambda wp: brentq(lambda w: abs(peak(wp)(1j * w)) - 1.0, 0.3 * wp, wp)  # noqa: E731
+    wp = brentq(lambda wp: rising(wp) - 1.004 * w1, 1.0, 3.0)
+    L = ct.append(ct.ss(2 / (s * (s + 1))), ct.ss(peak(wp)))
+    L.input_labels, L.output_labels = ["du_p_a", "du_p_b"], ["du_a", "du_b"]
+    mg = loop_margins(L, "test")
+    expected = (np.pi / 2 - np.arctan(w1)) / w1
+    assert mg.delay_margin_s == pytest.approx(expected, rel=1e-9)
+    assert mg.delay_margin_all_inputs_s == pytest.approx(expected, rel=1e-9)
 
 
 def _scalar_mrac_closed_form(r_c: float, theta_xc: float) -> tuple[float, float]:

@@ -507,15 +507,18 @@ def uniform_delay_margin(L, omega: Array) -> float:
 
     At ``s = j w`` that needs an eigenvalue ``l`` of ``L(jw)`` on the unit circle, and then
     ``l e^{-j w tau} = -1``: ``tau = (angle(l) + pi mod 2 pi) / w``, the phase margin of that
-    eigenvalue over ``w`` (the SISO formula, per characteristic locus). The frequencies where an
-    eigenvalue crosses the unit circle are where the count of eigenvalues outside it changes on the
-    grid ``omega`` (rad/s), refined by bisection (no eigenvalue tracking needed); every eigenvalue
-    on the circle there counts (two loci can cross at one frequency: ``L = R(phi) / s`` with a
-    rotation ``R`` has ``e^{+/- j phi} / s``, margins ``pi/2 -/+ phi``), and an interval whose count
-    changes more than once is searched again past the first crossing. Two crossings that cancel
-    within one grid interval (a locus leaving and one entering) are not seen: the grid must be fine
-    beside the loci's spacing (:func:`loop_margins` uses 400 points over the poles' decades +/- 3).
+    eigenvalue over ``w`` (the SISO formula, per characteristic locus). The loci are followed over
+    the grid ``omega`` (rad/s): the eigenvalues at each point are matched to those at the previous
+    one (the assignment of least total distance), and each interval where a locus's modulus
+    passes 1 is refined by bisection to that locus's crossing, for every locus that crosses there.
+    So a locus leaving the circle where another enters within one interval is seen (the count of
+    eigenvalues outside it does not change there), and every eigenvalue on the circle at a crossing counts (two loci can
+    cross at one frequency: ``L = R(phi) / s`` with a rotation ``R`` has ``e^{+/- j phi} / s``,
+    margins ``pi/2 -/+ phi``). Loci that swap places within one interval can still be matched
+    wrongly: the grid must be fine beside the loci's spacing (:func:`loop_margins` uses 400 points
+    over the poles' decades +/- 3).
     """
+    from scipy.optimize import linear_sum_assignment
 
     A, B, C, D = (np.asarray(M, dtype=float) for M in (L.A, L.B, L.C, L.D))
     eye = np.eye(A.shape[0])
@@ -523,27 +526,32 @@ def uniform_delay_margin(L, omega: Array) -> float:
     def eig(w: float) -> Array:
         return np.linalg.eigvals(C @ np.linalg.solve(1j * w * eye - A, B) + D)
 
-    def outside(w: float) -> int:
-        return int(np.sum(np.abs(eig(w)) > 1.0))
+    lam = [eig(float(w)) for w in omega]
+    tracked = [lam[0]]
+    for nxt in lam[1:]:  # reorder each point's eigenvalues to follow the previous point's
+        _, col = linear_sum_assignment(np.abs(tracked[-1][:, None] - nxt[None, :]))
+        tracked.append(nxt[col])
+    out = np.abs(np.array(tracked)) > 1.0  # (points, loci): outside the unit circle
 
-    counts = [outside(w) for w in omega]
+    def outside(w: float, near: complex) -> bool:
+        """Whether the eigenvalue at ``w`` nearest ``near`` (the locus followed) is outside the circle."""
+        e = eig(w)
+        return bool(abs(e[np.argmin(np.abs(e - near))]) > 1.0)
+
     best = np.inf
-    for k in np.flatnonzero(np.diff(counts)):
-        start, c_lo, c_end = float(omega[k]), counts[k], counts[k + 1]
-        while True:
-            lo, hi = start, float(omega[k + 1])
-            for _ in range(60):
-                mid = np.sqrt(lo * hi)
-                lo, hi = (mid, hi) if outside(mid) == c_lo else (lo, mid)
-            w = np.sqrt(lo * hi)
-            lam = eig(w)
-            gap = np.abs(np.abs(lam) - 1.0)
-            on = lam[gap <= max(1e-6, float(gap.min()))]
-            best = min(best, float((np.remainder(np.angle(on) + np.pi, 2 * np.pi) / w).min()))
-            c_lo = outside(hi)
-            if c_lo == c_end or hi >= float(omega[k + 1]):
-                break
-            start = hi
+    for i, k in zip(*np.nonzero(out[1:] != out[:-1]), strict=True):  # locus k crosses in (w_i, w_i+1)
+        w0, w1 = float(omega[i]), float(omega[i + 1])
+        lo, hi = w0, w1
+        for _ in range(60):
+            mid = np.sqrt(lo * hi)
+            f = np.log(mid / w0) / np.log(w1 / w0)  # followed from the interval's ends
+            near = (1 - f) * tracked[i][k] + f * tracked[i + 1][k]
+            lo, hi = (mid, hi) if outside(mid, near) == out[i, k] else (lo, mid)
+        w = np.sqrt(lo * hi)
+        e = eig(w)
+        gap = np.abs(np.abs(e) - 1.0)
+        on = e[gap <= max(1e-6, float(gap.min()))]  # every eigenvalue on the circle there
+        best = min(best, float((np.remainder(np.angle(on) + np.pi, 2 * np.pi) / w).min()))
     return best
 
 
