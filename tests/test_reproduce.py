@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import sys
 import types
 
@@ -64,6 +65,8 @@ def _chapter_files(folder, specs: dict[str, tuple[int, bool]]) -> dict[str, str]
     """Chapter modules as files (a worker process imports them by name): name -> (rows, fails)."""
     for name, (n, fail) in specs.items():
         (folder / f"{name}.py").write_text(_FAKE.format(name=name, n=n, fail=fail))
+        sys.modules.pop(name, None)  # a rewritten module is imported again
+    importlib.invalidate_caches()
     return {f"chapter{k}": name for k, name in enumerate(specs)}
 
 
@@ -99,6 +102,16 @@ def test_a_failing_chapter_keeps_the_others(tmp_path, monkeypatch):
     assert sorted(p.name for p in (tmp_path / "par" / "summary").iterdir()) == ["chapter0.json", "chapter2.json"]
     with pytest.raises(ScenarioError, match="bad_b refused"):
         rep.reproduce("all", tmp_path / "seq")
-    assert sorted(p.name for p in (tmp_path / "seq" / "summary").iterdir()) == ["chapter0.json"]
+    assert sorted(p.name for p in (tmp_path / "seq" / "summary").iterdir()) == ["chapter0.json", "chapter2.json"]
+    monkeypatch.setattr(rep, "CHAPTERS", _chapter_files(src, {"bad_a": (2, False), "bad_b": (1, False),
+                                                             "bad_c": (2, False)}))  # fmt: skip
+    rep.reproduce("all", tmp_path / "seq")  # chapter 1 passes now: its rows are in the summary
+    assert "bad_b-0" in (tmp_path / "seq" / "summary.md").read_text()
+    monkeypatch.setattr(rep, "CHAPTERS", _chapter_files(src, {"bad_a": (2, False), "bad_b": (1, True),
+                                                             "bad_c": (2, False)}))  # fmt: skip
+    with pytest.raises(ScenarioError, match="bad_b refused"):
+        rep.reproduce("fig1-1", tmp_path / "seq")  # chapter 1 alone fails again: no stale rows of it
+    text = (tmp_path / "seq" / "summary.md").read_text()
+    assert "bad_b-0" not in text and "bad_a-1" in text and "bad_c-1" in text
     with pytest.raises(ScenarioError, match="jobs = 0"):
         rep.reproduce("all", tmp_path / "seq", jobs=0)

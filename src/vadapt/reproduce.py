@@ -7,7 +7,7 @@ figure therefore replaces that chapter's rows and keeps the others of an earlier
 Chapters are independent, so ``jobs > 1`` runs them in that many worker processes at once (a
 first run is mostly numba compiling each loop structure's kernel, one core per compile). Each
 chapter's file is written as soon as it finishes, so a chapter that fails, or an interrupted run,
-keeps the chapters that finished.
+keeps the chapters that finished; a chapter that fails does not stop the others.
 """
 
 from __future__ import annotations
@@ -122,7 +122,8 @@ def reproduce(target: str, out_dir: Path, *, jobs: int = 1) -> tuple[list[Summar
     ------
     ScenarioError
         On an unknown ``target`` or ``jobs < 1``. An error of a chapter is raised after the other
-        chapters finished and were saved, with ``summary.md`` rebuilt from what finished.
+        chapters finished and were saved, with ``summary.md`` rebuilt from what finished: the
+        failed chapter has no rows (those of an earlier run are removed when it starts again).
     """
     if jobs < 1:
         raise ScenarioError(f"jobs = {jobs}: give at least 1 chapter at a time")
@@ -138,13 +139,15 @@ def reproduce(target: str, out_dir: Path, *, jobs: int = 1) -> tuple[list[Summar
             _save_chapter(out_dir / "summary" / f"{chapter}.json", *result)
             bar.advance(note=f"{chapter}: {len(result[1])} figures")
 
+        for chapter in chapters:  # rows of an earlier run are not this run's: a chapter that fails has none
+            (out_dir / "summary" / f"{chapter}.json").unlink(missing_ok=True)
         if jobs == 1:
-            try:
-                for chapter in chapters:
-                    bar.update(bar.done, note=f"running {chapter}")
+            for chapter in chapters:
+                bar.update(bar.done, note=f"running {chapter}")
+                try:
                     finished(chapter, _run_chapter(CHAPTERS[chapter], out_dir))
-            except Exception as exc:
-                failed = exc
+                except Exception as exc:  # the others run and are kept; the first error is raised
+                    failed = failed or exc
         else:
             from vadapt.progress import enabled
 
