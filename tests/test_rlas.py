@@ -78,6 +78,9 @@ def test_spec_limits():
     a1 = get_spec("mil-f-8785c-A1", n_alpha=20.0)  # CAP 0.28..3.6 1/(s^2 g)
     assert a1.omega_min == pytest.approx(np.sqrt(0.28 * 20.0))
     assert a1.zeta_max == 1.30
+    for lower, upper in (("mil-f-8785c-a1", "mil-f-8785c-A1"), ("mil-f-8785c-iii-c1", "mil-f-8785c-III-C1"),
+                         ("mil-f-8785c-ii-l-c2", "mil-f-8785c-II-L-C2")):  # fmt: skip
+        assert get_spec(lower, n_alpha=20.0) == get_spec(upper, n_alpha=20.0)  # either case, as before
 
 
 def test_theorem_2_2_mismatch_falls_below_5_percent(sp):

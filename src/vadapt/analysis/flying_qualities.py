@@ -473,13 +473,13 @@ def get_spec(name: str, *, n_alpha: float | None = None, tau_max: float | None =
         spec = THESIS_3_10
     elif (
         name.startswith("mil-f-8785c-")
-        and name[-2:-1] in ("A", "B", "C")
-        and name[-1:] in ("1", "2", "3")
-        and (len(name) == 14 or (name[12:-3] in AIRPLANE_CLASSES and name[-3] == "-"))
-    ):  # mil-f-8785c-C1 or mil-f-8785c-III-C1
+        and (rest := name[12:].upper())[-2:-1] in ("A", "B", "C")
+        and rest[-1:] in ("1", "2", "3")
+        and (len(rest) == 2 or (rest[:-3] in AIRPLANE_CLASSES and rest[-3] == "-"))
+    ):  # mil-f-8785c-C1 or mil-f-8785c-III-C1 (either case, as the lateral specs)
         if n_alpha is None:
             raise ScenarioError(f"spec {name!r} needs n_alpha (g/rad) to turn CAP into omega_n")
-        spec = mil_f_8785c(name[-2], int(name[-1]), n_alpha, name[12:-3] or None)
+        spec = mil_f_8785c(rest[-2], int(rest[-1]), n_alpha, rest[:-3] or None)
     else:
         raise ScenarioError(
             f"unknown spec {name!r}; use 'thesis-3.10', 'mil-f-8785c-[<class>-]<A|B|C><1|2|3>' (class "
