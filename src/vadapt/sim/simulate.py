@@ -257,8 +257,9 @@ def simulate(
         the only one today) or a :class:`~vadapt.sim.solver.Solver`.
     specialize_gains : compile the kernel with the gains' values written in as constants
         (:func:`vadapt.sim.kernel.step_source`'s ``specialize``), where that is faster
-        (:func:`vadapt.sim.kernel.specializes_gains`: AVX2, NEON; on AVX-512 the generic kernel
-        serves). It costs one compile (seconds; 10-15 s for chapter 5, cached on disk) per set
+        (:func:`vadapt.sim.kernel.specializes_gains`: where gains are read once before the lane
+        loop, as on AVX2, NEON and SSE; where they are read per use, as on AVX-512, the generic
+        kernel serves). It costs one compile (seconds; 10-15 s for chapter 5, cached on disk) per set
         of gain values: for many scenarios of one design (a failure campaign with fixed gains),
         not for a loop over gain designs. Results are RK4 to rounding, not bitwise the generic
         kernel's.
