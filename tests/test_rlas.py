@@ -193,10 +193,10 @@ def test_rlas_skill_on_the_design_model_is_the_closed_form():
 
 
 def _last_theta(case, t_final: float, dt: float = 0.05, r_c: float = 1.0) -> np.ndarray:
-    """Theta (m x p) at the last saved sample of a constant command under the case's failures,
-    saved as the iteration saves (about 200 samples)."""
-    ds = simulate(case.loop, Constant(r_c), list(case.failures), t_final=t_final, dt=dt,
-                  save_every=max(1, round(t_final / dt / 200)))  # fmt: skip
+    """Theta (m x p) at ``t_final`` (s, rounded to whole steps) of a constant command under the
+    case's failures, where the iteration reads each run."""
+    ds = simulate(case.loop, Constant(r_c), list(case.failures), t_final=t_final, dt=dt)
+    assert abs(float(ds.time[-1]) - t_final) <= dt / 2
     return ds.theta.isel(scenario=0, time=-1).values
 
 

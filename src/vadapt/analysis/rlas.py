@@ -439,23 +439,17 @@ def _constant_runs(cases: Sequence[FailureCase], r_c: Sequence, horizons: Sequen
                    dt: float) -> list[tuple[bool, Array, Array, Array] | VadaptError]:  # fmt: skip
     """One run of fig 2-1 for each case (the constant command under the case's failures, to its
     own horizon, s), in one batched simulation: whether it diverged, and ``Theta``, ``u_c`` and
-    ``u`` at its last sample; or the simulator's error. A refused batch runs again case by case.
-
-    The last sample is that of about 200 over the run (every ``round(horizon / dt / 200)``-th
-    step), up to that many steps less one before the horizon; each case's lane ends there."""
-    ends = []
-    for horizon in horizons:
-        every = max(1, round(horizon / dt / 200))
-        ends.append(round(horizon / dt) // every * every * dt)
+    ``u`` at its horizon (each case's lane ends there); or the simulator's error. A refused batch
+    runs again case by case."""
     try:
         ds = simulate([c.loop for c in cases], [Constant(r) for r in r_c], [list(c.failures) for c in cases],
-                      t_final=ends, dt=dt, save="metrics")  # fmt: skip
+                      t_final=list(horizons), dt=dt, save="metrics")  # fmt: skip
     except VadaptError as exc:
         if len(cases) == 1:
             return [exc]
         return [end for c, r, h in zip(cases, r_c, horizons, strict=True) for end in _constant_runs([c], [r], [h], dt)]
     diverged = ds["diverged"].values
-    theta, u_c, u = (ds[v].values for v in ("theta_end", "u_c_end", "u_end"))  # at each case's last sample
+    theta, u_c, u = (ds[v].values for v in ("theta_end", "u_c_end", "u_end"))  # at each case's horizon
     return [(bool(diverged[j]), theta[j], u_c[j], u[j]) for j in range(len(cases))]
 
 
