@@ -25,7 +25,7 @@ import numpy as np
 from scipy.linalg import null_space
 from scipy.optimize import minimize
 
-from vadapt.analysis.flying_qualities import ModeSpec
+from vadapt.analysis.flying_qualities import ModeSpec, select_modes
 from vadapt.analysis.lyapunov import lyapunov_weights
 from vadapt.analysis.modes import modal_table
 from vadapt.analysis.rlas import rlas
@@ -167,8 +167,9 @@ def worst_modes(
     """The worst RLAS (2.15) over the admissible set, by sampling then SLSQP from the best sample.
 
     For each quantity of :func:`mode_summary` (and, with ``spec``, the spec margin of
-    :meth:`vadapt.analysis.flying_qualities.ModeSpec.margin`) returns the worst value, the ``Theta_xc`` where it
-    occurs and the modes there.
+    :meth:`vadapt.analysis.flying_qualities.ModeSpec.margin` over the modes the spec judges,
+    :func:`~vadapt.analysis.flying_qualities.select_modes`: its axis, and any zero mode beyond the
+    RLAS's structural ones) returns the worst value, the ``Theta_xc`` where it occurs and the modes there.
     """
     r_c = aset.omega_mc[aset.n : aset.p - 1]
 
@@ -177,8 +178,8 @@ def worst_modes(
 
     def quantity(z: Array, name: str) -> float:
         m = model(z)
-        if name == "margin":
-            return spec.margin(m.modes)
+        if name == "margin":  # the modes the spec judges, as vadapt rlas and the campaign spec judge them
+            return spec.margin(select_modes(spec, m.matrix, m.n, m.state_names, structural_zeros=m.structural_zeros))
         return mode_summary(m.eigenvalues)[name]
 
     names = dict(_WORST) | ({"margin": 1.0} if spec is not None else {})
