@@ -266,9 +266,12 @@ def _check_loop(loop: ClosedLoop, theorem: str, r_max: float, K_max: float) -> N
             "adapt, so their gain error stays out of V (4.20) and K_max does not bound it: adapt every entry"
         )
     if g.modification.kind != "none":
+        why = ("keeps V_dot <= -e_u^T Q e_u only while Theta* lies inside its bound, which the theorem's "
+               "bounds do not check" if g.modification.kind == "projection"
+               else "can raise V, so V(t0) bounds no gain error")  # fmt: skip
         raise ModelError(
             f"Theorem {theorem} needs V_dot = -e_u^T Q e_u (4.20), the unmodified law (4.19); the "
-            f"{g.modification.kind} modification can raise V, so V(t0) bounds no gain error: remove it"
+            f"{g.modification.kind} modification {why}: remove it"
         )
     if not np.allclose(g.B_s, plant.B):
         raise ModelError(f"Theorem {theorem} assumes the law's B_s equals the plant's B_p")
