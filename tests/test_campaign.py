@@ -592,8 +592,9 @@ def test_margin_spec_checks_free_inputs_at_the_converged_gains_of_a_chunk(monkey
         assert why == "" and theta_eq.shape == (10, 10)
         alone = predicted_margins(sc.case, dc, np.zeros((10, 5)), theta_eq=theta_eq)
         assert alone.saturation_note == ""  # every input checked
-        assert row.robustness == alone.adaptive.delay_margin_s - 0.05
-        assert row.detail.startswith(f"delay margin {alone.adaptive.delay_margin_s:.4g} s")
+        same = alone.adaptive.delay_margin_all_inputs_s  # the same delay at every input, what the spec judges
+        assert row.robustness == same - 0.05
+        assert row.detail.startswith(f"delay margin, same delay at every input {same:.4g} s")
         assert "not checked" not in row.detail
         blind = predicted_margins(sc.case, dc, np.zeros((10, 5)))  # the fixed inputs only, as before
         assert "were not checked" in blind.saturation_note

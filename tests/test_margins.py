@@ -497,3 +497,54 @@ def test_transport_row_checks_every_input_at_the_converged_gains():
     blind = predicted_margins(tp.case, dc)
     assert "were not checked" in blind.saturation_note
     assert mg.adaptive.delay_margin_s == pytest.approx(blind.adaptive.delay_margin_s, rel=1e-12)
+
+
+def test_margin_spec_judges_the_same_delay_at_every_input_and_names_its_crossover():
+    """Transport after failure 1, delta_c = 0.01 on E, theta_xc = 0 (docs/margins.md): the spec judges
+    the same delay at every input, which a 10th-order Pade delay on all ten inputs brackets (stable at
+    0.99 of it, unstable at 1.01), and its detail's loop-at-a-time margin is the one of the crossover
+    it names, tau = PM / w_c (PM in rad); t1's margin with t4's crossover and phase margin did not meet it."""
+    import dataclasses
+    import re
+
+    from vadapt.campaign.specs import Trace
+
+    tp = va.load_scenario(va.example("transport_failure1"))
+    dc = (0.0, 0.01, 0.0, 0.0)
+    sc = dataclasses.replace(tp, rlas=dataclasses.replace(tp.rlas, delta_c=dc))
+    (spec,) = parse_specs({"m": {"kind": "margin", "required_s": 0.04, "theta_xc": "zero"}}, [])
+    ev = spec.evaluate(Trace(sc, np.zeros(1), {}, 0.0, 1.0, np.inf, 0.0, 0.0, 0.0, 0.0, 0.0, 1e3))
+    tau = ev.robustness + 0.04
+    L = ct.minreal(predicted_margins(sc.case, list(dc)).loop, verbose=False)
+
+    def worst_pole(t: float) -> float:
+        num, den = ct.pade(t, 10)
+        delay = ct.append(*[ct.tf2ss(ct.tf(num, den))] * 10)
+        return float(ct.feedback(ct.series(delay, L), np.eye(10)).poles().real.max())
+
+    assert worst_pole(0.99 * tau) < 0 < worst_pole(1.01 * tau)
+    num = r"([-\d.e+]+)"
+    got = re.search(
+        rf"loop at a time {num} s at (\w+)'s gain crossover {num} rad/s \(phase margin {num} deg", ev.detail
+    )
+    assert got is not None, ev.detail
+    dm, w, pm = float(got[1]), float(got[3]), float(got[4])
+    assert dm == pytest.approx(np.deg2rad(pm % 360.0) / w, rel=2e-3)
+    assert tau < dm and f"same delay at every input {tau:.4g} s" in ev.detail
+
+
+def test_margin_spec_without_a_gain_crossover_says_unbounded(severe, monkeypatch):
+    """L = 0.5 / (s + 1): |L| <= 0.5, no gain crossover, the closed loop stable (pole -1.5): the delay
+    margin is unbounded, and the spec says so instead of formatting a missing crossover."""
+    from types import SimpleNamespace
+
+    import vadapt.analysis.margins as margins
+    from vadapt.campaign.specs import Trace
+
+    L = ct.ss([[-1.0]], [[1.0]], [[0.5]], [[0.0]], inputs=["du_p_a"], outputs=["du_a"])
+    mg = loop_margins(L, "adaptive")
+    assert mg.stable and mg.crossovers == () and mg.delay_margin_s == np.inf
+    monkeypatch.setattr(margins, "predicted_margins", lambda *a, **k: SimpleNamespace(adaptive=mg, saturation_note=""))
+    (spec,) = parse_specs({"m": {"kind": "margin", "required_s": 0.1, "theta_xc": "zero"}}, [])
+    ev = spec.evaluate(Trace(severe, np.zeros(1), {}, 0.0, 1.0, np.inf, 0.0, 0.0, 0.0, 0.0, 0.0, 1e3))
+    assert ev.robustness == np.inf and ev.detail == "delay margin unbounded (no gain crossover)"

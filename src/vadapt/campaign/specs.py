@@ -30,7 +30,7 @@ import re
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import xarray as xr
@@ -42,6 +42,9 @@ from vadapt.campaign import CampaignError, Table
 from vadapt.errors import VadaptError
 from vadapt.scenario import Scenario
 from vadapt.strict_json import dumps
+
+if TYPE_CHECKING:
+    from vadapt.analysis.margins import LoopMargins
 
 
 @dataclass(frozen=True)
@@ -535,7 +538,9 @@ _last_points = threading.local()  # _operating_points' last batch, per thread (a
 class DelayMargin(AtOperatingPoint):
     """The predicted time-delay margin of the adaptive loop at the plant input is at least ``required_s``.
 
-    Robustness: ``delay margin - required_s`` (s), the margin of
+    Robustness: ``delay margin - required_s`` (s), the margin of the same delay at every input
+    (``delay_margin_all_inputs_s``, :func:`~vadapt.analysis.margins.uniform_delay_margin`; a
+    computational delay delays every input; for one input the loop's margin) of
     :func:`~vadapt.analysis.margins.predicted_margins` at the RLAS operating point of ``delta_c``
     (default: the scenario's ``[rlas] delta_c``); an undelayed loop that is unstable counts as a
     margin of 0 s. ``theta_xc`` as for ``rlas``. An operating point that saturates an input has
@@ -607,13 +612,27 @@ class DelayMargin(AtOperatingPoint):
         mg, note = pred.adaptive, (f"; {note}" if note else "")
         if not mg.stable:
             return Evaluation(-self.required_s, "undelayed loop unstable (margin 0 s)" + note)
-        return Evaluation(float(mg.delay_margin_s) - self.required_s,
-                          f"delay margin {mg.delay_margin_s:.4g} s at {mg.crossover_rad_s:.4g} rad/s, "
-                          f"phase margin {mg.phase_margin_deg:.4g} deg" + note)  # fmt: skip
+        return Evaluation(float(mg.delay_margin_all_inputs_s) - self.required_s, _delay_detail(mg) + note)
 
     def describe(self) -> str:
         """One line."""
         return f"predicted time-delay margin at the plant input >= {self.required_s:g} s (theta_xc: {self.theta_xc})"
+
+
+def _delay_detail(mg: LoopMargins) -> str:
+    """The delay margin the ``margin`` spec judges (the same delay at every input) and the loop-at-a-time
+    one with the gain crossover that sets it (channel, rad/s, its phase margin in deg), with units."""
+
+    def text(v: float) -> str:
+        return f"{v:.4g} s" if np.isfinite(v) else "unbounded (no gain crossover)"
+
+    worst = min(mg.crossovers, key=lambda c: c.delay_margin_s, default=None)
+    at = "" if worst is None else (f" at {worst.channel}'s gain crossover {worst.frequency_rad_s:.4g} rad/s "
+                                   f"(phase margin {worst.phase_margin_deg:.4g} deg there)")  # fmt: skip
+    if mg.disk is None:  # one input: the same-delay margin is the loop's
+        return f"delay margin {text(mg.delay_margin_s)}{at}"
+    return (f"delay margin, same delay at every input {text(mg.delay_margin_all_inputs_s)}; loop at a time "
+            f"{text(mg.delay_margin_s)}{at}")  # fmt: skip
 
 
 class _QuietRtamt(logging.Filter):
