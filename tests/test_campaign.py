@@ -467,7 +467,7 @@ def _check_structure(text: str, specs: list[str]) -> _Page:
     for section in ("verdict", "run", "maps", "distributions", "worst"):
         assert section in page.links and section in page.ids
     verdict = page.tables["verdict-table"]
-    assert verdict[0] == ["spec", "requirement", "verdict", "passed", "pass rate", "worst robustness",
+    assert verdict[0] == ["spec", "requirement", "verdict", "passed", "pass rate", "not verified", "worst robustness",
                           "worst scenario"]  # fmt: skip
     assert [row[0] for row in verdict[1:]] == specs
     assert all(row[2] in ("pass", "FAIL") for row in verdict[1:])
@@ -660,3 +660,23 @@ def test_operating_point_specs_of_a_chunk_equal_each_scenario_alone(monkeypatch)
         fq.evaluate(runs[refused[0]])
     with pytest.raises(StepSizeError, match=re.escape(str(alone.value))):
         fq.evaluate_many(runs)
+
+
+def test_report_lists_the_scenarios_a_spec_could_not_verify():
+    """A NaN robustness (not computed) is a failing verdict the report counts and explains per
+    scenario: the detail, or an ``rlas`` spec's ``not_verified`` reason; rows with a robustness
+    and rows that were not flown (listed under "Not flown") are left out."""
+    import pandas as pd
+
+    from vadapt.campaign.report import _not_verified
+    from vadapt.campaign.specs import DelayMargin, RlasModes
+
+    df = pd.DataFrame({"scenario": [0, 1, 2, 3], "rejected": ["", "", "no trim", ""],
+                       "robustness.s": [0.1, np.nan, np.nan, np.nan],
+                       "detail.s": ["delay margin 0.2 s", "not verified: why 1", "no trim",
+                                    '{"modes": [], "not_verified": "not verified: why 3"}']})  # fmt: skip
+    text = _not_verified(DelayMargin("s"), df)
+    assert text.startswith("<p>2 scenarios not verified (no robustness: not computed, counted as failed):</p>")
+    assert "<td>1</td><td>not verified: why 1</td>" in text and "<td>3</td><td>not verified: why 3</td>" in text
+    assert "no trim" not in text and "0.2 s" not in text
+    assert _not_verified(RlasModes("s"), df.iloc[:1]) == ""

@@ -368,6 +368,38 @@ def test_saturation_check_with_a_dead_actuator_follows_the_simulation():
     assert np.abs(ds.x[0].values - 0.3).max() < 1e-12
 
 
+def test_margin_spec_is_not_verified_where_free_inputs_go_unchecked():
+    """The dead actuator above at r = 0.5: the loop converges to u2 = 3 r = 1.5, beyond its limit 1
+    (the closed form of the test above). With the fig 2-1 run for the converged gains cut short by
+    the step limit, the campaign ``margin`` spec cannot check u2: it gave the delay margin of the
+    unclipped loop as a pass, with a note. It is not verified (NaN: a failing verdict, the reason
+    in the detail); with the gains known the saturation is found; at r = 0.3 (u2 = 0.9) it passes
+    with the margin ``predicted_margins`` gives at those gains."""
+    import math
+    from types import SimpleNamespace
+
+    from vadapt.analysis.margins import converged_gains
+    from vadapt.campaign.specs import DelayMargin
+    from vadapt.limits import Limits, using
+
+    case = _redundant_case([1.0, 3.0], [1.0, 0.0], [1.0, 1.0])
+    spec, sc, theta = DelayMargin("dm", required_s=0.01, theta_xc="zero"), SimpleNamespace(case=case), np.zeros((2, 1))
+    with using(Limits(max_steps=300)):  # runs of at most 3 s at dt = 0.01 s: the iteration stops unconverged
+        cut = converged_gains(case, 0.5, dt=0.01)
+    assert cut[0] is None and "did not converge" in cut[1] and "step limit" in cut[1]
+    row = spec._judge(sc, ([0.5], theta, {}), cut)
+    assert math.isnan(row.robustness), row
+    assert row.detail.startswith("not verified: the fig 2-1 run that gives the converged gains did not converge")
+    assert "of u2 is set by the transient" in row.detail
+    assert "(unchecked: delay margin, same delay at every input " in row.detail
+    row = spec._judge(sc, ([0.5], theta, {}), converged_gains(case, 0.5, dt=0.01))
+    assert math.isnan(row.robustness) and "saturates input u2 (u = 1.5" in row.detail
+    gains = converged_gains(case, 0.3, dt=0.01)
+    row = spec._judge(sc, ([0.3], theta, {}), gains)
+    mg = predicted_margins(case, 0.3, theta, theta_eq=gains[0]).adaptive
+    assert row.robustness == mg.delay_margin_all_inputs_s - 0.01 > 0 and "not verified" not in row.detail
+
+
 def test_saturation_check_of_redundant_actuators_follows_the_simulation():
     """Both actuators healthy (rank 1 < 2: the same column), Gamma_u = diag(1, 1e-3): Theta*'s
     minimum-norm split is u = [r/2, r/2], which at r = 0.8 puts u2 = 0.4 beyond its 0.3 limit, while the

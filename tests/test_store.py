@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import strict_json
@@ -191,11 +192,14 @@ def _unconverged_theta_xc_columns(tmp_path, spec: str) -> dict:
 
 
 def test_rlas_spec_never_passes_on_an_unconverged_theta_xc(tmp_path):
-    """A diverging scenario: the rlas spec fails."""
+    """A diverging scenario: the rlas spec is not verified (NaN, a failing verdict), and says why."""
     cols = _unconverged_theta_xc_columns(tmp_path, '[specs.fq]\nkind = "rlas"\ntheta_xc = "auto"')
-    assert bool(cols["diverged"][0]) and cols["robustness.fq"][0] <= -1.0 and not cols["pass.fq"][0]
+    assert bool(cols["diverged"][0]) and np.isnan(cols["robustness.fq"][0]) and not cols["pass.fq"][0]
     detail = strict_json.loads(cols["detail.fq"][0])
     assert detail["theta_xc_converged"] is False and detail["diverged"] is True
+    assert detail["not_verified"] == (
+        "not verified: the theta_xc estimate (fig 2-1) did not converge (the simulation diverged)"
+    )
 
 
 def test_margin_spec_never_passes_on_an_unconverged_theta_xc(tmp_path):

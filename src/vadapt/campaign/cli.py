@@ -61,13 +61,17 @@ def run(
     console.print(f"{summary.scenarios} scenarios in {out}: {summary.computed} run in {seconds:.1f} s, "
                   f"{summary.resumed} already done")  # fmt: skip
     table = Table(title="verdict per spec")
-    for col in ("spec", "passed", "pass rate", "worst robustness"):
+    for col in ("spec", "passed", "pass rate", "not verified", "worst robustness"):
         table.add_column(col)
     for spec in camp.specs:
-        passed = df[f"pass.{spec.name}"]
+        passed, rob = df[f"pass.{spec.name}"], df[f"robustness.{spec.name}"]
+        worst = f"{rob.min():.4g} {camp.units(spec)}" if rob.notna().any() else "n/a (none verified)"
         table.add_row(spec.name, f"{int(passed.sum())} / {len(df)}", f"{100 * passed.mean():.1f} %",
-                      f"{df[f'robustness.{spec.name}'].min():.4g} {camp.units(spec)}")  # fmt: skip
+                      str(int(rob.isna().sum())), worst)  # fmt: skip
     console.print(table)
+    if any(df[f"robustness.{s.name}"].isna().any() for s in camp.specs):
+        console.print("not verified: robustness NaN (not computed; counted as failed): the detail.<spec> column "
+                      "of the results says why (vadapt report RESULTS lists them)")  # fmt: skip
 
 
 @campaign_app.command("search")

@@ -391,6 +391,34 @@ def _rlas_table(spec: RlasModes, rows: pd.DataFrame, campaign: Campaign) -> str:
     return _table(header, out, raw=True)
 
 
+#: The columns of the overall verdict's table.
+VERDICT_COLUMNS = ["spec", "requirement", "verdict", "passed", "pass rate", "not verified", "worst robustness",
+                   "worst scenario"]  # fmt: skip
+#: The not-verified scenarios a report lists per spec (the results keep every one).
+NOT_VERIFIED_SHOWN = 20
+
+
+def _not_verified(spec: Spec, df: pd.DataFrame) -> str:
+    """The scenarios of flown runs where ``spec`` has no robustness (NaN: not computed, counted as
+    failed), each with why (the detail; an ``rlas`` spec's ``not_verified`` reason); "" if none."""
+    gone = df[df[f"robustness.{spec.name}"].isna() & ((df.rejected == "") if "rejected" in df else True)]
+    if gone.empty:
+        return ""
+
+    def why(detail: str) -> str:
+        try:
+            info = json.loads(detail)
+        except ValueError:
+            return detail
+        return info.get("not_verified", detail) if isinstance(info, dict) else detail
+
+    rows = [[str(int(r.scenario)), html.escape(why(r[f"detail.{spec.name}"]))]
+            for _, r in gone.head(NOT_VERIFIED_SHOWN).iterrows()]  # fmt: skip
+    more = f" (the first {NOT_VERIFIED_SHOWN} shown; the results hold all)" if len(gone) > NOT_VERIFIED_SHOWN else ""
+    head = f"<p>{len(gone)} scenarios not verified (no robustness: not computed, counted as failed){more}:</p>"
+    return head + _table(["scenario", "why"], rows, raw=True)
+
+
 def _worst_cases(campaign: Campaign, df: pd.DataFrame, histories: pd.DataFrame | None, worst: int) -> str:
     parts = []
     for spec in campaign.specs:
@@ -406,6 +434,7 @@ def _worst_cases(campaign: Campaign, df: pd.DataFrame, histories: pd.DataFrame |
                        "modal table below" if plotted else html.escape(r[f"detail.{spec.name}"])]
                       for i, (_, r) in enumerate(rows.iterrows())]  # fmt: skip
         parts.append(_table(header, table_rows, raw=True))
+        parts.append(_not_verified(spec, df))
         if isinstance(spec, RlasModes):
             flown = rows[rows.rejected == ""] if "rejected" in rows else rows  # a rejected row has no modes
             parts.append(_rlas_table(spec, flown, campaign))
@@ -453,7 +482,7 @@ def render_report(results: str | Path, out: str | Path, *, worst: int = 3) -> Pa
         k = rob.fillna(np.inf).idxmin()
         verdicts.append([f'<a href="#spec-{_slug(spec.name)}">{html.escape(spec.name)}</a>',
                          html.escape(spec.describe()), _verdict(bool(passed.all())),
-                         f"{int(passed.sum())} / {n}", f"{100 * passed.mean():.1f} %",
+                         f"{int(passed.sum())} / {n}", f"{100 * passed.mean():.1f} %", str(int(rob.isna().sum())),
                          html.escape(_num(rob[k], _unit(campaign.units(spec)))),
                          _link(int(df.scenario[k]), spec.name)])  # fmt: skip
     all_pass = all(bool(df[f"pass.{s.name}"].all()) for s in campaign.specs)
@@ -491,7 +520,7 @@ def render_report(results: str | Path, out: str | Path, *, worst: int = 3) -> Pa
 scenario links to its plot.</p>
 {
         _table(
-            ["spec", "requirement", "verdict", "passed", "pass rate", "worst robustness", "worst scenario"],
+            VERDICT_COLUMNS,
             verdicts,
             raw=True,
             table_id="verdict-table",

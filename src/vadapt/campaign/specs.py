@@ -444,8 +444,9 @@ class RlasModes(AtOperatingPoint):
         """Smallest RLAS margin (:meth:`~vadapt.analysis.flying_qualities.ModeSpec.margins`, -); detail: JSON.
 
         An iterated ``theta_xc`` that did not converge (for example because the simulation diverged),
-        or whose run ends with an input saturated (the RLAS assumes inactive limits), caps the
-        margin at -1, as an unstable mode: such a scenario never passes.
+        or whose run ends with an input saturated (the RLAS assumes inactive limits), leaves the
+        spec not verified: robustness NaN, a failing verdict, and ``not_verified`` in the detail
+        says why (the modes are those of a point the loop does not sit at).
 
         The detail is the modal table; each mode's row carries its smallest margin (``None``: no
         limit of the spec applies to it).
@@ -473,18 +474,31 @@ class RlasModes(AtOperatingPoint):
         rows = [{k: v for k, v in md.as_dict().items() if k != "eigenvalue"} | {"margin": row["margin"]}
                 for md, row in zip(modes, verdict["modes"], strict=True)]  # fmt: skip
         margin, extra = limits.margin(modes), {}
-        if info.get("converged") is False:  # the modes of an unconverged theta_xc prove nothing: never a pass
-            margin = min(margin, -1.0)
+        if info.get("converged") is False:  # the modes of an unconverged theta_xc prove nothing: not verified
             extra = {"theta_xc_converged": False, "diverged": info["diverged"], "reason": info["reason"]}
         if info.get("saturated_inputs"):  # nor do those of a saturated operating point (the RLAS has no limits)
-            margin = min(margin, -1.0)
             extra["saturated_inputs"] = info["saturated_inputs"]
+        if extra:
+            extra["not_verified"] = _rlas_unverified(info)
+            margin = math.nan
         detail = dumps({"spec": limits.name, "delta_c": dc, "modes": rows} | extra)
         return Evaluation(margin, detail)
 
     def describe(self) -> str:
         """One line."""
         return f"RLAS modes meet {self.spec or 'the scenario spec'} (theta_xc: {self.theta_xc})"
+
+
+def _rlas_unverified(info: dict) -> str:
+    """Why the RLAS modes at the operating point of ``info`` (:func:`choose_theta_xc`'s) verify nothing."""
+    why = []
+    if info.get("converged") is False:
+        why.append("the theta_xc estimate (fig 2-1) did not converge" + (" (the simulation diverged)"
+                                                                         if info["diverged"] else ""))  # fmt: skip
+    if info.get("saturated_inputs"):
+        why.append(f"the run of the constant command ends with {', '.join(info['saturated_inputs'])} saturated "
+                   "(the RLAS (2.15) assumes inactive limits: lower delta_c)")  # fmt: skip
+    return "not verified: " + "; ".join(why)
 
 
 OperatingPoint = tuple[list[float], np.ndarray, dict]  # delta_c (command units), theta_xc (m x n), information
@@ -544,7 +558,11 @@ class DelayMargin(AtOperatingPoint):
     :func:`~vadapt.analysis.margins.predicted_margins` at the RLAS operating point of ``delta_c``
     (default: the scenario's ``[rlas] delta_c``); an undelayed loop that is unstable counts as a
     margin of 0 s. ``theta_xc`` as for ``rlas``. An operating point that saturates an input has
-    no linear margin: robustness NaN, the reason in the detail.
+    no linear margin: robustness NaN, the reason in the detail. Where ``rank(B Lambda) < m`` leaves
+    inputs free and the gains the loop converges to are not known (the fig 2-1 run for them did
+    not converge), those inputs' limits are unchecked and the margin may be that of a loop whose
+    limits are active: the spec is not verified (robustness NaN, a failing verdict; the detail
+    starts with ``not verified:``, says why and gives the unchecked margin).
     """
 
     required_s: float = 0.0
@@ -608,11 +626,14 @@ class DelayMargin(AtOperatingPoint):
             pred = predicted_margins(sc.case, dc, theta, theta_eq=None if th_end is None else np.array(th_end))
         except VadaptError as exc:
             return Evaluation(math.nan, f"no predicted margin: {exc}")
-        note = "; ".join(part for part in (pred.saturation_note, why) if part)
-        mg, note = pred.adaptive, (f"; {note}" if note else "")
+        mg = pred.adaptive
+        found = _delay_detail(mg) if mg.stable else "undelayed loop unstable (margin 0 s)"
+        if pred.saturation_note:  # free inputs whose limits were not checked: the margin may be of a clipped loop
+            because = "; ".join(part for part in (why, pred.saturation_note) if part)
+            return Evaluation(math.nan, f"not verified: {because} (unchecked: {found})")
         if not mg.stable:
-            return Evaluation(-self.required_s, "undelayed loop unstable (margin 0 s)" + note)
-        return Evaluation(float(mg.delay_margin_all_inputs_s) - self.required_s, _delay_detail(mg) + note)
+            return Evaluation(-self.required_s, found)
+        return Evaluation(float(mg.delay_margin_all_inputs_s) - self.required_s, found)
 
     def describe(self) -> str:
         """One line."""
