@@ -680,3 +680,22 @@ def test_report_lists_the_scenarios_a_spec_could_not_verify():
     assert "<td>1</td><td>not verified: why 1</td>" in text and "<td>3</td><td>not verified: why 3</td>" in text
     assert "no trim" not in text and "0.2 s" not in text
     assert _not_verified(RlasModes("s"), df.iloc[:1]) == ""
+
+
+def test_every_scenario_fails_within_its_horizon_before_anything_runs():
+    """A space over both the horizon and the failure time: each dimension alone, checked at scenario
+    0's other values, is fine, but scenario 3 (t_final 2 s, failure at 4 s) fails after its horizon
+    (metrics that count from the failure would have no step). It stopped the run there, mid-way; it is
+    refused when the file is read, naming the scenario. The same space with failures within every
+    horizon is accepted."""
+    from vadapt.experiments.chapter3 import example_path
+
+    base = tomllib.loads(Path(example_path()).read_text())
+    doc = {"name": "horizons", "scenario": "x",
+           "space": {"simulation.t_final": {"grid": [6.0, 2.0]}, "failures.0.time": {"grid": [1.0, 4.0]}}}  # fmt: skip
+    with pytest.raises(CampaignError, match=re.escape(
+        "scenario 3 (simulation.t_final = 2.0, failures.0.time = 4.0): failures.0.time = 4 s is not before "
+        "simulation.t_final = 2 s; every scenario's failures must happen within its horizon")):  # fmt: skip
+        parse_campaign(doc, base)
+    doc["space"]["failures.0.time"]["grid"] = [1.0, 1.5]
+    assert parse_campaign(doc, base).size == 4

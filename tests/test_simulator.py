@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -335,12 +337,35 @@ def test_metrics_summed_in_the_step_equal_those_of_the_saved_trajectory():
 
 
 def test_empty_horizon_and_late_metrics():
+    """A start of the metrics after the horizon (of any scenario; the horizon as rounded to whole
+    steps), or a default start (the first failure) after it, left every error metric NaN without a
+    word: refused in one line. A start at the horizon counts its last step: the RMS and the peak are
+    then ||x - x_m|| at the final sample."""
+    loop = _loop(False)
     with pytest.raises(ModelError, match="shorter than one step"):
-        simulate(_loop(False), Constant(0.1), t_final=0.001, dt=0.01)
-    ds = simulate(_loop(False), Constant(0.1), t_final=1.0, dt=0.01, metrics_from=5.0)
-    assert np.isnan(ds.error_rms[0]) and np.isnan(ds.error_max[0])
+        simulate(loop, Constant(0.1), t_final=0.001, dt=0.01)
+    late = r"^metrics_from = 5 s is after the horizon t_final = 1 s, so no step would be counted and every error"
+    with pytest.raises(ModelError, match=late + r" metric would be NaN: give metrics_from <= "):
+        simulate(loop, Constant(0.1), t_final=1.0, dt=0.01, metrics_from=5.0)
+    with pytest.raises(ModelError, match=r"metrics_from = 1.002 s is after the horizon t_final = 1 s"):
+        simulate(loop, Constant(0.1), t_final=1.004, dt=0.01, metrics_from=1.002)  # 100 steps: 1 s
+    with pytest.raises(ModelError, match=r"^metrics_from = 5 s of scenario 0 is after the horizon t_final = 2 s"):
+        simulate([loop, loop], Constant(0.1), t_final=[2.0, 6.0], dt=0.01, metrics_from=5.0)
+    late = r"^the first failure of scenario 1 at t = 3 s is after the horizon t_final = 2 s, and the error metrics"
+    with pytest.raises(ModelError, match=late + " count from it"):
+        simulate(loop, Constant(0.1), [[ParameterChange(0.5, Lambda=0.5)], [ParameterChange(3.0, Lambda=0.5)]],
+                 t_final=2.0, dt=0.01)  # fmt: skip
+    for bad in (math.nan, [1.0, 2.0, 3.0], [[1.0]]):
+        with pytest.raises(ModelError, match="give one finite time"):
+            simulate([loop, loop], Constant(0.1), t_final=2.0, dt=0.01, metrics_from=bad)
+    ds = simulate([loop, loop], Constant(0.1), t_final=[2.0, 6.0], dt=0.01, metrics_from=[2.0, 5.0])
+    e_end = np.linalg.norm(ds.x[0, 200].values - ds.x_m[0, 200].values)  # scenario 0's sample at its horizon
+    assert float(ds.error_rms[0]) == pytest.approx(e_end, rel=1e-12)
+    assert float(ds.error_max[0]) == pytest.approx(e_end, rel=1e-12)
+    for key, value in trajectory_metrics(ds, 5.0, 1).items():
+        assert float(ds[key][1]) == pytest.approx(value, rel=1e-12), key
     with pytest.raises(ModelError, match="lanes = 0"):
-        simulate(_loop(False), Constant(0.1), t_final=1.0, dt=0.01, lanes=0)
+        simulate(loop, Constant(0.1), t_final=1.0, dt=0.01, lanes=0)
 
 
 def test_kernel_step_is_textbook_rk4_on_the_whole_state():

@@ -352,6 +352,7 @@ def parse_campaign(data: dict, base: dict) -> Campaign:
           limits)  # fmt: skip
     for dim in dims:
         _check_dimension(probe, dim)
+    _check_horizons(probe)
     specs = parse_specs(top.get("specs", None, kind=dict), probe.signals)
     top.done()
     return Campaign(name, description, base, dims, samples, seed, chunk, sample_dt, specs, data, limits,
@@ -373,6 +374,36 @@ def _check_dimension(probe: Campaign, dim: Dimension) -> None:
             continue
         except VadaptError as exc:
             raise CampaignError(f"key '{where}' = {value!r}: {exc}") from None
+
+
+def _check_horizons(probe: Campaign) -> None:
+    """Every scenario's failures inside its horizon, where the space sets ``simulation.t_final`` or a
+    failure's ``time``: :func:`_check_dimension` judges one dimension at a time, so a short horizon
+    of one dimension met a late failure of another only when that scenario was built, mid-run
+    (the campaign stopped there). Checked here for every scenario, before any runs (the first one
+    that fails is named)."""
+    keys = [d.key for d in probe.dimensions if d.key == "simulation.t_final"
+            or (d.key.startswith("failures.") and d.key.endswith(".time"))]  # fmt: skip
+    if not keys:
+        return
+
+    def number(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+    for i, params in enumerate(probe.parameters):
+        data = probe.scenario_data({k: params[k] for k in keys})
+        sim, fails = data.get("simulation", {}), data.get("failures", [])
+        t_final = sim.get("t_final", 30.0) if isinstance(sim, dict) else None
+        if not (number(t_final) and isinstance(fails, list)):
+            continue  # the scenario's reader says what is wrong with it
+        for j, f in enumerate(fails):
+            t = f.get("time") if isinstance(f, dict) else None
+            if number(t) and t >= t_final:
+                shown = ", ".join(f"{k} = {params[k]!r}" for k in keys)
+                raise CampaignError(f"scenario {i} ({shown}): failures.{j}.time = {t:g} s is not before "
+                                    f"simulation.t_final = {t_final:g} s; every scenario's failures must happen "
+                                    "within its horizon: narrow the space's failure times or raise its "
+                                    "t_final")  # fmt: skip
 
 
 def load_campaign(path: str | Path, *, base: str | Path | None = None) -> Campaign:

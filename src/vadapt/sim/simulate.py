@@ -237,7 +237,8 @@ def simulate(
     divergence_bound : a scenario whose plant-state norm exceeds this (plant-state units, > 0;
         ``inf``: never) or whose state turns non-finite stops and is flagged ``diverged``.
     metrics_from : start time (s) of the error metrics; default the first failure's time (0 if
-        none).
+        none); one, or one per scenario; within each scenario's horizon (a later start would
+        leave the metrics without a step: refused).
     chunk : scenarios per kernel call (bounds memory).
     lanes : scenarios integrated together, SIMD-style, by one thread (see :mod:`vadapt.sim.kernel`);
         each lane count compiles its own kernel. Default: the CPU's (:data:`vadapt.sim.kernel.LANES`),
@@ -283,7 +284,8 @@ def simulate(
     Raises
     ------
     ModelError
-        On a bad horizon, batch, loop, solver, divergence bound or input path (a negative delay,
+        On a bad horizon, batch, loop, solver, divergence bound, metrics start (after the
+        horizon, or the first failure after it without ``metrics_from``) or input path (a negative delay,
         or one that is not a whole number of steps: the message names the nearest);
         :class:`~vadapt.errors.StepSizeError` when ``dt`` is outside the solver's stability
         region for the fastest mode (unless ``check_dt=False``).
@@ -345,10 +347,7 @@ def simulate(
         for lp, segs, values in todo.values():  # the fastest of all the loop's command values (no RLAS: any)
             r_big = fastest_command(lp, np.concatenate(values))[1] if lp.law.gains.adaptive else values[0][0]
             check_segments_step(lp, r_big, segs, dt, method)
-    if metrics_from is None:
-        t_metric = np.array([min((f.time for f in fl), default=0.0) for fl in fails])
-    else:
-        t_metric = np.broadcast_to(np.asarray(metrics_from, dtype=float), (size,)).copy()
+    t_metric = _metrics_start(metrics_from, fails, k_end * dt, dt)
     n_save = nsteps // save_every + 1 if save == "full" else 0
     limits.check(f"a full trajectory of {size} scenario(s) x {n_save} saved steps (x, u; save_every = {save_every})",
                  size * n_save * (lay.size + 2 * lay.m) * 8 * 2 / 1e9, "max_memory_gb", "GB")  # fmt: skip
@@ -363,6 +362,43 @@ def simulate(
         )  # fmt: skip
     ds = trajectory_dataset(loops[0], out, schedules, fails, t_metric, dt, nsteps, save_every, k_end if ends else None)
     return with_input_path(ds, path["delay"] * dt, path["gain"])
+
+
+def _metrics_start(metrics_from: float | Sequence[float] | None, fails: Sequence[Sequence[ParameterChange]],
+                   horizon: np.ndarray, dt: float) -> np.ndarray:  # fmt: skip
+    """Each scenario's start of the error metrics (s): ``metrics_from`` (one, or one per scenario)
+    or its first failure's time (0 if none), checked to be a time within its ``horizon`` (s).
+
+    Raises
+    ------
+    ModelError
+        A start that is not a finite time, the wrong number of them, or one after the scenario's
+        horizon, where no step would be counted and every error metric would be NaN.
+    """
+    size = horizon.size
+    if metrics_from is None:
+        t_metric = np.array([min((f.time for f in fl), default=0.0) for fl in fails])
+    else:
+        try:
+            t = np.asarray(metrics_from, dtype=float)
+        except (TypeError, ValueError):
+            raise ModelError(f"metrics_from = {metrics_from!r} must be a time (s) or one per scenario") from None
+        if t.ndim > 1 or t.size not in (1, size) or not np.all(np.isfinite(t)):
+            raise ModelError(f"metrics_from = {metrics_from!r}: give one finite time (s) or one per scenario "
+                             f"({size})")  # fmt: skip
+        t_metric = np.broadcast_to(t.reshape(-1), (size,)).copy()
+    late = np.flatnonzero(t_metric > horizon + 1e-9 * dt)  # the kernel counts the steps t >= t_metric - 1e-9 dt
+    if late.size:
+        i = int(late[0])
+        which = f" of scenario {i}" if size > 1 else ""
+        if metrics_from is None:
+            raise ModelError(f"the first failure{which} at t = {t_metric[i]:g} s is after the horizon t_final = "
+                             f"{horizon[i]:g} s, and the error metrics count from it, so none would be computed: "
+                             "give a t_final past the failure, or metrics_from (s) within the horizon")  # fmt: skip
+        raise ModelError(f"metrics_from = {t_metric[i]:g} s{which} is after the horizon t_final = {horizon[i]:g} s, "
+                         "so no step would be counted and every error metric would be NaN: give metrics_from <= "
+                         "t_final (s), or a longer t_final")  # fmt: skip
+    return t_metric
 
 
 def _horizon_steps(t_final: float | Sequence[float], dt: float) -> np.ndarray:
