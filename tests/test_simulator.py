@@ -662,3 +662,44 @@ def test_horizon_per_scenario_is_checked():
     ds = simulate(loop, cmds[0], fails[0], t_final=[1.0, 2.004], dt=0.01)  # rounded, as one horizon is; broadcast
     assert ds.t_final.values.tolist() == [1.0, 2.0] and ds.time.size == 201
     assert "x_end" not in simulate(loop, cmds[0], fails[0], t_final=1.0, dt=0.01)
+
+
+THREADED = """
+import json, threading, numba, numpy as np, vadapt as va
+sc = va.load_scenario(va.example("short_period_severe"))
+amps = [0.05, 0.1, 0.15, 0.2]
+def run(a):
+    ds = va.simulate([sc.loop] * 8, va.Step(a, 0.1), sc.failures, t_final=5.0, dt=sc.dt, save="metrics")
+    return ds.error_rms.values
+got = {}
+def worker(i):
+    for _ in range(3):
+        got[i] = run(amps[i])
+threads = [threading.Thread(target=worker, args=(i,)) for i in range(4)]
+[t.start() for t in threads]
+[t.join() for t in threads]
+same = all(np.array_equal(got[i], run(amps[i])) for i in range(4))
+print(json.dumps({"layer": numba.threading_layer(), "same": same, "runs": len(got)}))
+"""
+
+
+def test_simulate_from_several_threads_on_a_layer_that_is_not_thread_safe():
+    """numba's workqueue layer aborted the process ("Concurrent access") when two Python threads ran
+    simulate at once: the calls into the parallel kernel are serialised there, and each thread gets
+    the numbers of a serial run, bitwise. The omp layer (the default) is thread safe: no lock."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    import numba
+
+    env = os.environ | {"NUMBA_THREADING_LAYER": "workqueue", "NUMBA_NUM_THREADS": "2"}
+    res = subprocess.run([sys.executable, "-c", THREADED], env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert json.loads(res.stdout.splitlines()[-1]) == {"layer": "workqueue", "same": True, "runs": 4}
+    from vadapt.sim.simulate import _SERIAL, parallel_guard
+
+    simulate(_loop(False), Constant(0.1), t_final=0.1, dt=0.01)  # the layer is chosen by the first call
+    layer = numba.threading_layer()
+    assert (parallel_guard() is _SERIAL) == (layer == "workqueue"), layer

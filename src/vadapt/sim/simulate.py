@@ -18,7 +18,9 @@ in the state come from :class:`vadapt.models.layout.StateLayout`.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import threading
 from collections.abc import Sequence
 from typing import Literal
 
@@ -290,6 +292,12 @@ def simulate(
         :class:`~vadapt.errors.StepSizeError` when ``dt`` is outside the solver's stability
         region for the fastest mode (unless ``check_dt=False``).
 
+    Notes
+    -----
+    Safe to call from several Python threads at once: on numba's ``workqueue`` threading layer,
+    which is not thread safe, the calls into the parallel kernel take turns (:func:`parallel_guard`);
+    on ``omp`` (the default where an OpenMP runtime is found) and ``tbb`` they run together.
+
     Examples
     --------
     >>> import vadapt as va
@@ -545,15 +553,36 @@ def _run_group(loops, schedules, segs, t_metric, dt, nsteps, save_every, bound, 
     threads = numba.get_num_threads()
     numba.set_num_threads(max(1, min(threads, -(-B // int(lanes)))))
     try:
-        rk4(
-            y0, float(dt), int(nsteps), int(save_every),
-            m, l, int(lanes), lay.size + kernel.out_rows(m, nd)["size"], rows["size"], seg_t, seg_q, par, cmd_t,
-            cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound), path["delay"], path["hold"],
-            path["k_end"], out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
-            out["Y_end"], out["U_end"], out["UC_end"],
-        )  # fmt: skip
+        with parallel_guard():
+            rk4(
+                y0, float(dt), int(nsteps), int(save_every),
+                m, l, int(lanes), lay.size + kernel.out_rows(m, nd)["size"], rows["size"], seg_t, seg_q, par, cmd_t,
+                cmd_v, np.ascontiguousarray(t_metric, dtype=float), float(bound), path["delay"], path["hold"],
+                path["k_end"], out["Y"], out["U"], out["UC"], out["metrics"], out["sat_steps"], out["t_div"],
+                out["Y_end"], out["U_end"], out["UC_end"],
+            )  # fmt: skip
     finally:
         numba.set_num_threads(threads)
+
+
+_SERIAL = threading.Lock()  # serialises calls into the parallel kernel where the threading layer needs it
+
+
+def parallel_guard() -> contextlib.AbstractContextManager:
+    """What a call into the parallel kernel (``parallel=True``) holds while it runs.
+
+    numba's ``workqueue`` threading layer is not thread safe: two Python threads in a parallel
+    region at once make it abort the whole process ("Concurrent access has been detected"). There
+    the calls are serialised with a lock; the ``omp`` and ``tbb`` layers are thread safe (numba's
+    threading-layer documentation) and run lock-free. Before the first parallel call of the process
+    numba has not chosen its layer yet (``numba.threading_layer()`` raises): such a call holds the
+    lock too, so no two first calls race into a layer that turns out to be ``workqueue``.
+    """
+    try:
+        layer = numba.threading_layer()
+    except ValueError:  # not initialised: the first parallel call chooses the layer
+        return _SERIAL
+    return _SERIAL if layer == "workqueue" else contextlib.nullcontext()
 
 
 def save_trajectory(ds: xr.Dataset, path: str) -> None:
