@@ -151,8 +151,11 @@ def test_theta_set_after_a_late_failure_starts_from_v_at_the_failure(sp):
 
 
 def test_predicted_frequency_content_matches_fft_of_simulation(sp):
-    """A small step after settling: predicted peak frequency and energy of e and delta_ad vs the FFT."""
-    level, step, t_step = 0.1, 0.002, 120.0
+    """A small step after settling: predicted peak frequency and energy of each signal (e_alpha in
+    rad, e_q in rad/s, delta_ad_delta in rad, each alone: the energy summed states of different
+    units) vs the FFT and the time-domain integral of y^2 of the simulation. The model is first order
+    in step / delta_c: at 0.002 rad the energy of the small e_alpha is 5.5 % off, at 0.001 rad half that."""
+    level, step, t_step = 0.1, 0.001, 120.0
     theta_c = settled_gain_error(sp.case, level, dt=sp.dt, t_settle=t_step)
     pred = content(command_response(sp.case, level, theta_c=theta_c), [step],
                    actuator_bandwidth=20.0, structural_modes=[12.6])  # fmt: skip
@@ -164,17 +167,22 @@ def test_predicted_frequency_content_matches_fft_of_simulation(sp):
     signals = {"e": (ds.x - ds.x_m)[0].values[k], "delta_ad": np.einsum("tip,tp->ti", ds.theta[0].values[k], omega)}
     size = 2**16
     w = 2 * np.pi * np.fft.rfftfreq(size, sp.dt)
-    for name, y in signals.items():
+    names = {"e": [f"e_{s}" for s in sp.loop.plant.state_names], "delta_ad": ["delta_ad_delta"]}
+    assert sorted(pred) == sorted(["e_alpha", "e_q", "delta_ad_delta", "u_delta"])
+    units = {"e_alpha": ("rad", "rad^2 s"), "e_q": ("rad/s", "(rad/s)^2 s"), "delta_ad_delta": ("rad", "rad^2 s")}
+    for group, y in signals.items():
         y = y - y[-1]
-        Y = np.sqrt((np.abs(np.fft.rfft(y, n=size, axis=0)) ** 2).sum(axis=1))
-        peak = w[1:][np.argmax(Y[1:])]
-        assert pred[name]["peak_frequency_rad_s"] == pytest.approx(peak, rel=0.05), name
-        assert pred[name]["energy"] == pytest.approx((y**2).sum() * sp.dt, rel=0.05), name
+        for j, name in enumerate(names[group]):
+            Y = np.abs(np.fft.rfft(y[:, j], n=size))
+            peak = w[1:][np.argmax(Y[1:])]
+            assert pred[name]["group"] == group and (pred[name]["unit"], pred[name]["energy_unit"]) == units[name]
+            assert pred[name]["peak_frequency_rad_s"] == pytest.approx(peak, rel=0.05), name
+            assert pred[name]["energy"] == pytest.approx((y[:, j] ** 2).sum() * sp.dt, rel=0.05), name
 
 
 def test_frequency_check_flags_bandwidth_and_structural_modes(sp):
     case = command_response(sp.case, 0.1, theta_c=settled_gain_error(sp.case, 0.1, dt=sp.dt))
-    peak = content(case, [0.01], actuator_bandwidth=20.0, structural_modes=[])["delta_ad"]["peak_frequency_rad_s"]
+    peak = content(case, [0.01], actuator_bandwidth=20.0, structural_modes=[])["delta_ad_delta"]["peak_frequency_rad_s"]
     slow = frequency_check([case], [0.01], actuator_bandwidth=0.5 * peak, structural_modes=[peak, 50.0 * peak],
                            command_bandwidth=6.0)  # fmt: skip
     assert not slow["actuator_ok"]

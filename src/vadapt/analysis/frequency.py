@@ -16,8 +16,9 @@ The ``[e; delta_a]`` block is the RLAS; ``B Lambda Theta_c`` feeds it from the c
 actuator command ``u = K_nom_x x + K_nom_r r + delta_ad``.
 
 A step ``a`` in the command (within the envelope) leaves a decaying transient ``y(t) - y(inf)``
-whose Fourier transform is ``(G(jw) - G(0)) a / (jw)`` (:func:`transient_spectrum`); its peak is
-the dominant frequency, and its energy above a bandwidth follows from Parseval. :func:`bode`
+whose Fourier transform is ``(G(jw) - G(0)) a / (jw)`` (:func:`transient_spectrum`); per signal
+its peak is the dominant frequency, and its energy above a bandwidth follows from Parseval
+(:func:`content`, each signal in its own unit). :func:`bode`
 gives the Bode data of ``G`` (drawn by ``vadapt.experiments.beyond``).
 """
 
@@ -35,15 +36,18 @@ from vadapt.control.commands import Constant
 from vadapt.models.validation import Array
 from vadapt.sim.case import FailureCase
 from vadapt.sim.simulate import simulate
+from vadapt.sim.trajectory import NOT_GIVEN
 
 
 @dataclass(frozen=True)
 class CommandResponse:
-    """The RLAS at one command level, driven by a command perturbation (module docstring)."""
+    """The RLAS at one command level, driven by a command perturbation (module docstring); each
+    output's name and unit (``e_<state>``: the state's, ``delta_ad_<input>``, ``u_<input>``: the input's)."""
 
     system: ct.StateSpace
     model: RLAS
     outputs: tuple[str, ...]
+    units: tuple[str, ...] = ()
 
     def rows(self, prefix: str) -> list[int]:
         """Output rows whose name starts with ``prefix`` (``"e_"``, ``"delta_ad_"``, ``"u_"``)."""
@@ -87,7 +91,9 @@ def command_response(case: FailureCase, r_c, *, theta_c: Array) -> CommandRespon
     D = np.vstack([np.zeros((n, l)), Kr, law.nominal.K_r + Kr])
     names = (*[f"e_{s}" for s in loop.plant.state_names], *[f"delta_ad_{s}" for s in loop.plant.input_names],
              *[f"u_{s}" for s in loop.plant.input_names])  # fmt: skip
-    return CommandResponse(ct.ss(A, B, C, D), model, names)
+    plant = loop.plant
+    units = (*plant.state_units, *plant.input_units, *plant.input_units)
+    return CommandResponse(ct.ss(A, B, C, D), model, names, tuple(u or NOT_GIVEN for u in units))
 
 
 def transient_spectrum(
@@ -126,30 +132,51 @@ def content(
     command_bandwidth: float | None = None,
     omega: Array | None = None,
 ) -> dict:
-    """Predicted content of the transient after a step ``step`` for ``e``, ``delta_ad`` and ``u``.
+    """Predicted content of the transient after a step ``step`` of each output signal, one at a time.
 
-    Per signal group: the peak frequency (rad/s), the energy ``int y^2 dt = (1/pi) int |Y|^2 dw``
-    (Parseval; units^2 s), the fraction of it above ``actuator_bandwidth`` (rad/s) and the level
-    at each structural-mode frequency (rad/s) relative to the peak (dB).
+    Per signal (``e_<state>``, ``delta_ad_<input>``, ``u_<input>``: :attr:`CommandResponse.outputs`):
+    its ``unit``, the peak frequency of its spectrum (rad/s), its energy ``int y^2 dt = (1/pi)
+    int |Y|^2 dw`` (Parseval) in ``energy_unit`` (the signal's unit squared times s), the fraction
+    of that energy above ``actuator_bandwidth`` (rad/s; dimensionless) and the level at each
+    structural-mode frequency (rad/s) relative to the signal's own peak (dB). Each signal is taken
+    alone: states of different units (``alpha`` in rad, ``q`` in rad/s) are never summed.
+
+    Returns
+    -------
+    dict
+        Output name -> ``{"group": "e" | "delta_ad" | "u", "unit", "peak_frequency_rad_s", "energy",
+        "energy_unit", "energy_fraction_above_bandwidth", "structural_level_db"}``.
     """
     omega = default_grid(resp, [actuator_bandwidth, *structural_modes]) if omega is None else omega
     Y = transient_spectrum(resp, step, omega, command_bandwidth=command_bandwidth)
+    units = resp.units or (NOT_GIVEN,) * len(resp.outputs)
+    above = omega >= actuator_bandwidth
     out = {}
-    for group in ("e_", "delta_ad_", "u_"):
-        rows = resp.rows(group)
-        power = (Y[rows] ** 2).sum(axis=0)
-        energy = trapezoid(power, omega) / np.pi
-        above = omega >= actuator_bandwidth
-        amp = np.sqrt(power)
-        above_energy = trapezoid(power[above], omega[above]) / np.pi
-        levels = np.interp(np.asarray(structural_modes, dtype=float), omega, amp) / amp.max()
-        out[group.rstrip("_")] = {
-            "peak_frequency_rad_s": float(omega[np.argmax(amp)]),
-            "energy": float(energy),
-            "energy_fraction_above_bandwidth": float(above_energy / energy) if energy > 0 else 0.0,
-            "structural_level_db": (20 * np.log10(levels)).tolist(),
-        }
+    for group in ("e", "delta_ad", "u"):
+        for row in resp.rows(group + "_"):
+            amp = Y[row]
+            power = amp**2
+            energy = trapezoid(power, omega) / np.pi
+            above_energy = trapezoid(power[above], omega[above]) / np.pi
+            levels = np.interp(np.asarray(structural_modes, dtype=float), omega, amp) / amp.max()
+            unit = units[row]
+            out[resp.outputs[row]] = {
+                "group": group,
+                "unit": unit,
+                "peak_frequency_rad_s": float(omega[np.argmax(amp)]),
+                "energy": float(energy),
+                "energy_unit": _energy_unit(unit),
+                "energy_fraction_above_bandwidth": float(above_energy / energy) if energy > 0 else 0.0,
+                "structural_level_db": (20 * np.log10(levels)).tolist(),
+            }
     return out
+
+
+def _energy_unit(unit: str) -> str:
+    """The unit of ``int y^2 dt`` for a signal ``y`` in ``unit``."""
+    if unit in ("1", "-"):
+        return "s"
+    return f"({unit})^2 s" if any(c in unit for c in "/* ") else f"{unit}^2 s"
 
 
 def frequency_check(
@@ -165,22 +192,25 @@ def frequency_check(
     """Check a command envelope: one :class:`CommandResponse` per command level, steps up to
     ``step`` shaped by ``command_bandwidth`` (rad/s; :func:`transient_spectrum`).
 
-    The actuator passes when, at every level, ``u`` and ``delta_ad`` peak below
-    ``actuator_bandwidth`` (rad/s) with at most ``energy_limit`` of their transient energy above
-    it. A structural mode (rad/s) is excited when ``e``, ``delta_ad`` or ``u`` is within
-    ``threshold_db`` of its peak level there at some level.
+    The actuator passes when, at every level, every ``u`` and ``delta_ad`` signal peaks below
+    ``actuator_bandwidth`` (rad/s) with at most ``energy_limit`` of its transient energy above
+    it. A structural mode (rad/s) is excited when an ``e``, ``delta_ad`` or ``u`` signal is within
+    ``threshold_db`` of its own peak level there at some level. ``levels`` holds, per command
+    level, :func:`content`'s signals under ``signals``.
     """
     rows = []
     for case in cases:
         c = content(case, step, actuator_bandwidth=actuator_bandwidth, structural_modes=structural_modes,
                     command_bandwidth=command_bandwidth)  # fmt: skip
-        rows.append({"r_c": case.model.r_c.tolist(), "rlas_modes": [md.as_dict() for md in case.model.modes]} | c)
-    inputs = [row[g] for row in rows for g in ("delta_ad", "u")]
+        rows.append({"r_c": case.model.r_c.tolist(), "rlas_modes": [md.as_dict() for md in case.model.modes],
+                     "signals": c})  # fmt: skip
+    signals = [s for row in rows for s in row["signals"].values()]
+    inputs = [s for s in signals if s["group"] in ("delta_ad", "u")]
     actuator_ok = all(s["peak_frequency_rad_s"] < actuator_bandwidth and
                       s["energy_fraction_above_bandwidth"] <= energy_limit for s in inputs)  # fmt: skip
     structural = []
     for k, ws in enumerate(structural_modes):
-        level = max(row[g]["structural_level_db"][k] for row in rows for g in ("e", "delta_ad", "u"))
+        level = max(s["structural_level_db"][k] for s in signals)
         structural.append({"frequency_rad_s": float(ws), "max_level_db": level, "excited": bool(level > threshold_db)})
     return {"actuator_bandwidth_rad_s": float(actuator_bandwidth), "actuator_ok": bool(actuator_ok),
             "command_bandwidth_rad_s": command_bandwidth, "step": np.atleast_1d(step).tolist(),

@@ -208,8 +208,10 @@ def frequency_example(sc: Scenario, out_dir: Path) -> tuple[list[SummaryRow], li
              for lv in LEVELS]  # fmt: skip
     chk = frequency_check(cases, [STEP], actuator_bandwidth=ACTUATOR_BANDWIDTH, structural_modes=STRUCTURAL,
                           command_bandwidth=COMMAND_BANDWIDTH)  # fmt: skip
-    peaks = ", ".join(f"{lv['delta_ad']['peak_frequency_rad_s']:.2f}" for lv in chk["levels"])
-    frac = max(lv[g]["energy_fraction_above_bandwidth"] for lv in chk["levels"] for g in ("delta_ad", "u"))
+    peaks = ", ".join("/".join(f"{s['peak_frequency_rad_s']:.2f}" for s in lv["signals"].values()
+                               if s["group"] == "delta_ad") for lv in chk["levels"])  # fmt: skip
+    frac = max(s["energy_fraction_above_bandwidth"] for lv in chk["levels"] for s in lv["signals"].values()
+               if s["group"] in ("delta_ad", "u"))  # fmt: skip
     struct = ", ".join(f"{s['frequency_rad_s']:g} rad/s: {s['max_level_db']:.1f} dB "
                        f"({'excited' if s['excited'] else 'not excited'})" for s in chk["structural"])  # fmt: skip
     sim = step_fft(sc, LEVELS[1], 0.002)
