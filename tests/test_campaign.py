@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 import os
 import re
 import shutil
@@ -699,3 +700,34 @@ def test_every_scenario_fails_within_its_horizon_before_anything_runs():
         parse_campaign(doc, base)
     doc["space"]["failures.0.time"]["grid"] = [1.0, 1.5]
     assert parse_campaign(doc, base).size == 4
+
+
+def test_search_counts_the_simulations_it_could_not_verify():
+    """A NaN robustness (not computed) is neither the worst nor a pass: the search's outcome counts
+    them apart, and with none verified its worst robustness is NaN (shown as n/a), not a number."""
+    from vadapt.campaign.search import _Objective
+
+    obj = _Objective.__new__(_Objective)  # outcome() reads the evaluations only
+    obj.params, obj.values = [{"a": k} for k in range(4)], [0.5, np.nan, -0.2, np.nan]
+    o = obj.outcome("m")
+    assert (o.params, o.robustness, o.not_verified, o.first_violation) == ({"a": 2}, -0.2, 2, 3)
+    obj.values = [np.nan] * 4
+    o = obj.outcome("m")
+    assert np.isnan(o.robustness) and o.not_verified == 4 and o.first_violation is None
+
+
+def test_worst_scenario_file_takes_the_method_with_a_robustness(tmp_path):
+    """The optimiser verified nothing (NaN), the random baseline found -0.3: the file is the random
+    one's (min() compared -0.3 < nan, false, and kept the NaN)."""
+    from vadapt.campaign.search import Outcome, SearchResult, write_worst
+    from vadapt.campaign.specs import Divergence
+    from vadapt.experiments.chapter3 import example_path
+
+    base = tomllib.loads(Path(example_path()).read_text())
+    doc = {"name": "w", "scenario": "x", "space": {"failures.0.lambda_alpha": {"uniform": [-1.0, 0.0]}}}
+    campaign = parse_campaign(doc, base)
+    opt = Outcome("differential evolution", {"failures.0.lambda_alpha": -0.1}, math.nan, np.full(3, np.inf), 3)
+    rnd = Outcome("uniform random", {"failures.0.lambda_alpha": -0.9}, -0.3, np.array([0.2, -0.3, -0.3]))
+    path = write_worst(campaign, SearchResult(Divergence("divergence"), 0, opt, rnd), tmp_path / "w.toml")
+    text = path.read_text()
+    assert "found by uniform random" in text and "lambda_alpha = -0.9" in text

@@ -6,6 +6,7 @@ same commands (``campaign run ...``, ``report ...``) on their own.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -107,12 +108,20 @@ def search(
         return
     units = camp.units(result.spec)
     table = Table(title=f"worst case of {spec} ({result.spec.describe()}), {seconds:.1f} s")
-    for col in ("method", "simulations", "worst robustness", "first violation at"):
+    for col in ("method", "simulations", "worst robustness", "first violation at", "not verified"):
         table.add_column(col)
     for o in (result.optimiser, result.random):
         hit = "none found" if o.first_violation is None else f"simulation {o.first_violation}"
-        table.add_row(o.method, str(o.evaluations), f"{o.robustness:.4g} {units}", hit)
+        worst = f"{o.robustness:.4g} {units}" if math.isfinite(o.robustness) else "n/a (none verified)"
+        table.add_row(o.method, str(o.evaluations), worst, hit, str(o.not_verified))
     console.print(table)
+    if result.optimiser.not_verified or result.random.not_verified:
+        console.print("not verified: simulations without a robustness (NaN: not computed, a failure in a "
+                      "campaign run; the search does not steer towards them): run the campaign over the space "
+                      "to see why")  # fmt: skip
+    if not any(math.isfinite(o.robustness) for o in (result.optimiser, result.random)):
+        console.print(f"no simulation of the search was verified: {path} holds the first scenario it evaluated")
+        return
     console.print(f"worst scenario written to {path} (replay: vadapt simulate {path})")
 
 

@@ -41,6 +41,7 @@ class Outcome:
     params: dict[str, Any]
     robustness: float
     history: np.ndarray
+    not_verified: int = 0  # simulations without a robustness (NaN: not computed; a campaign fails them)
 
     @property
     def evaluations(self) -> int:
@@ -69,7 +70,8 @@ class SearchResult:
 
         def one(o: Outcome) -> dict:
             return {"method": o.method, "evaluations": o.evaluations, "worst_robustness": o.robustness,
-                    "first_violation_at": o.first_violation, "worst_params": o.params}  # fmt: skip
+                    "first_violation_at": o.first_violation, "worst_params": o.params,
+                    "not_verified": o.not_verified}  # fmt: skip
 
         return {"spec": self.spec.name, "kind": self.spec.kind, "robustness_units": self.units,
                 "seed": self.seed, "optimiser": one(self.optimiser), "random": one(self.random)}  # fmt: skip
@@ -123,9 +125,12 @@ class _Objective:
         return np.nan_to_num(np.clip(rob, -_CAP, _CAP), nan=_CAP)
 
     def outcome(self, method: str) -> Outcome:
-        energy = np.nan_to_num(np.asarray(self.values, dtype=float), nan=np.inf)
+        """The worst evaluated scenario (lowest robustness; NaN, not verified, is counted apart)."""
+        values = np.asarray(self.values, dtype=float)
+        energy = np.nan_to_num(values, nan=np.inf)
         k = int(np.argmin(energy))
-        return Outcome(method, self.params[k], float(self.values[k]), np.minimum.accumulate(energy))
+        return Outcome(method, self.params[k], float(self.values[k]), np.minimum.accumulate(energy),
+                       int(np.isnan(values).sum()))  # fmt: skip
 
 
 def _problem(campaign: Campaign, spec: str) -> tuple[Campaign, list[Dimension], dict[str, Any]]:
@@ -207,9 +212,15 @@ def worst_case(campaign: Campaign, spec: str, budget: int, *, seed: int = 0,
     return SearchResult(chosen, seed, opt, rnd, campaign.units(chosen))
 
 
+def _worst_key(robustness: float) -> float:
+    """Sort key of a robustness, lowest first: NaN (not verified) after every number (``min`` of
+    ``(nan, -1)`` compared ``-1 < nan``, false, and kept the NaN)."""
+    return math.inf if math.isnan(robustness) else robustness
+
+
 def write_worst(campaign: Campaign, result: SearchResult, path: str | Path) -> Path:
     """Write the worst scenario found as a scenario TOML file that ``vadapt simulate`` replays."""
-    worst = min((result.optimiser, result.random), key=lambda o: o.robustness)
+    worst = min((result.optimiser, result.random), key=lambda o: _worst_key(o.robustness))
     data = campaign.scenario_data(worst.params)
     shown = ", ".join(f"{k} = {v!r}" for k, v in worst.params.items())
     data["name"] = f"{campaign.name}: worst case of spec {result.spec.name}"
