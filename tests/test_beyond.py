@@ -313,3 +313,28 @@ def test_design_verification_row_of_a_window_before_the_failure(tmp_path):
     mismatch = np.linalg.norm(late.e_sim - late.e_rlas) / np.linalg.norm(late.e_sim)
     shown = re.fullmatch(r".*, (\S+) % at t1 = 15 s", text)
     assert shown is not None and float(shown.group(1)) == pytest.approx(100 * mismatch, rel=5e-3)
+
+
+def test_frequency_content_refuses_what_it_cannot_compute_and_has_no_peak_without_a_transient(sp):
+    """A structural mode beyond a given grid got the grid's end level (np.interp holds it), 0 rad/s
+    an infinite spectrum, a zero bandwidth an empty check: each refused in one line."""
+    from vadapt.errors import ModelError
+
+    case = command_response(sp.case, 0.1, theta_c=np.zeros((1, 4)))
+    grid = np.logspace(-2, 1, 200)
+    with pytest.raises(ModelError, match=r"structural mode 31.4 rad/s lies outside the frequency grid \[0.01, 10\]"):
+        content(case, [0.01], actuator_bandwidth=20.0, structural_modes=[31.4], omega=grid)
+    with pytest.raises(ModelError, match="omega must be increasing finite frequencies > 0"):
+        content(case, [0.01], actuator_bandwidth=20.0, structural_modes=[], omega=np.r_[0.0, grid])
+    with pytest.raises(ModelError, match="must be finite frequencies > 0"):
+        content(case, [0.01], actuator_bandwidth=0.0, structural_modes=[12.6])
+    with pytest.raises(ModelError, match=r"step = \[0.01, 0.02\] must be 1 finite command changes"):
+        content(case, [0.01, 0.02], actuator_bandwidth=20.0, structural_modes=[])
+    # Theta_c = 0: the loop matches the model exactly (module docstring), so e has no transient at all:
+    # no peak frequency (NaN, not the grid's first point), levels -inf dB (a 0/0 division gave NaN)
+    got = content(case, [0.01], actuator_bandwidth=20.0, structural_modes=[5.0], omega=grid)
+    assert set(got) == {"e_alpha", "e_q", "delta_ad_delta", "u_delta"}
+    for name in ("e_alpha", "e_q"):
+        assert np.isnan(got[name]["peak_frequency_rad_s"]) and got[name]["energy"] == 0.0, got[name]
+        assert got[name]["structural_level_db"] == [-np.inf]
+    assert got["delta_ad_delta"]["energy"] > 0 and np.isfinite(got["delta_ad_delta"]["structural_level_db"][0])

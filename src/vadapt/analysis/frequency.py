@@ -24,6 +24,7 @@ gives the Bode data of ``G`` (drawn by ``vadapt.experiments.beyond``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -33,6 +34,7 @@ from scipy.integrate import trapezoid
 
 from vadapt.analysis.rlas import RLAS, rlas, theta_xc_readout
 from vadapt.control.commands import Constant
+from vadapt.errors import ModelError
 from vadapt.models.validation import Array
 from vadapt.sim.case import FailureCase
 from vadapt.sim.simulate import simulate
@@ -110,6 +112,11 @@ def transient_spectrum(
     """
     a = np.atleast_1d(np.asarray(step, dtype=float))
     omega = np.asarray(omega, dtype=float)
+    if omega.ndim != 1 or omega.size < 2 or not np.all(np.isfinite(omega) & (omega > 0)) or np.any(np.diff(omega) <= 0):
+        raise ModelError("omega must be increasing finite frequencies > 0 (rad/s), at least two: the transient's "
+                         "spectrum is infinite at 0 rad/s")  # fmt: skip
+    if a.shape != (resp.system.ninputs,) or not np.all(np.isfinite(a)):
+        raise ModelError(f"step = {a.tolist()} must be {resp.system.ninputs} finite command changes (command units)")
     G = ct.frequency_response(resp.system, omega).complex
     G0 = resp.system.dcgain().reshape(G.shape[0], G.shape[1])
     F = 1.0 if command_bandwidth is None else 1.0 / (1.0 + 1j * omega / command_bandwidth)
@@ -135,7 +142,8 @@ def content(
     """Predicted content of the transient after a step ``step`` of each output signal, one at a time.
 
     Per signal (``e_<state>``, ``delta_ad_<input>``, ``u_<input>``: :attr:`CommandResponse.outputs`):
-    its ``unit``, the peak frequency of its spectrum (rad/s), its energy ``int y^2 dt = (1/pi)
+    its ``unit``, the peak frequency of its spectrum (rad/s; NaN for a signal without a transient,
+    whose levels are then -inf dB), its energy ``int y^2 dt = (1/pi)
     int |Y|^2 dw`` (Parseval) in ``energy_unit`` (the signal's unit squared times s), the fraction
     of that energy above ``actuator_bandwidth`` (rad/s; dimensionless) and the level at each
     structural-mode frequency (rad/s) relative to the signal's own peak (dB). Each signal is taken
@@ -147,7 +155,16 @@ def content(
         Output name -> ``{"group": "e" | "delta_ad" | "u", "unit", "peak_frequency_rad_s", "energy",
         "energy_unit", "energy_fraction_above_bandwidth", "structural_level_db"}``.
     """
-    omega = default_grid(resp, [actuator_bandwidth, *structural_modes]) if omega is None else omega
+    modes = np.asarray(structural_modes, dtype=float).reshape(-1)
+    if not (np.isfinite(actuator_bandwidth) and actuator_bandwidth > 0) or not np.all(np.isfinite(modes) & (modes > 0)):
+        raise ModelError(f"actuator_bandwidth = {actuator_bandwidth!r} and structural_modes = {modes.tolist()} must "
+                         "be finite frequencies > 0 (rad/s)")  # fmt: skip
+    omega = default_grid(resp, [actuator_bandwidth, *modes]) if omega is None else np.asarray(omega, dtype=float)
+    outside = modes[(modes < omega.min()) | (modes > omega.max())]
+    if outside.size:  # np.interp would hold the grid's end value there: a level not computed
+        raise ModelError(f"structural mode {outside[0]:g} rad/s lies outside the frequency grid "
+                         f"[{omega.min():.4g}, {omega.max():.4g}] rad/s: widen omega, or leave it out for the "
+                         "default grid")  # fmt: skip
     Y = transient_spectrum(resp, step, omega, command_bandwidth=command_bandwidth)
     units = resp.units or (NOT_GIVEN,) * len(resp.outputs)
     above = omega >= actuator_bandwidth
@@ -158,16 +175,19 @@ def content(
             power = amp**2
             energy = trapezoid(power, omega) / np.pi
             above_energy = trapezoid(power[above], omega[above]) / np.pi
-            levels = np.interp(np.asarray(structural_modes, dtype=float), omega, amp) / amp.max()
+            quiet = not amp.max() > 0  # no transient at all: no peak, every level -inf dB
+            levels = np.zeros(modes.size) if quiet else np.interp(modes, omega, amp) / amp.max()
             unit = units[row]
             out[resp.outputs[row]] = {
                 "group": group,
                 "unit": unit,
-                "peak_frequency_rad_s": float(omega[np.argmax(amp)]),
+                "peak_frequency_rad_s": math.nan if quiet else float(omega[np.argmax(amp)]),
                 "energy": float(energy),
                 "energy_unit": _energy_unit(unit),
                 "energy_fraction_above_bandwidth": float(above_energy / energy) if energy > 0 else 0.0,
-                "structural_level_db": (20 * np.log10(levels)).tolist(),
+                "structural_level_db": (
+                    20 * np.log10(levels, where=levels > 0, out=np.full(modes.size, -np.inf))
+                ).tolist(),
             }
     return out
 
@@ -206,7 +226,7 @@ def frequency_check(
                      "signals": c})  # fmt: skip
     signals = [s for row in rows for s in row["signals"].values()]
     inputs = [s for s in signals if s["group"] in ("delta_ad", "u")]
-    actuator_ok = all(s["peak_frequency_rad_s"] < actuator_bandwidth and
+    actuator_ok = all(not s["peak_frequency_rad_s"] >= actuator_bandwidth and  # NaN: no transient at all
                       s["energy_fraction_above_bandwidth"] <= energy_limit for s in inputs)  # fmt: skip
     structural = []
     for k, ws in enumerate(structural_modes):
