@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -421,3 +423,20 @@ def test_theta_xc_batch_over_failure_times_runs_together():
             theta = _last_theta(case, run["t_final_s"])
             assert run["theta_xc"] == (theta - case.theta_star)[:, :1].ravel().tolist()
         np.testing.assert_array_equal(got.theta_end, _last_theta(case, got.history[-1]["t_final_s"]))
+
+
+def test_verify_refuses_windows_it_cannot_fill(sp):
+    """A given trajectory shorter than the last window cut it short without a word (the mismatch of a
+    one-sample window); a window length <= 0 s or no window start makes no verification: refused."""
+    import vadapt as va
+    from vadapt.errors import ModelError
+
+    ds = va.simulate(sp.loop, va.Constant(0.1), list(sp.failures), t_final=6.0, dt=sp.dt)
+    args = {"dt": sp.dt, "theta_xc": [[0.0, 0.0]]}
+    with pytest.raises(ModelError, match=r"the trajectory ends at t = 6 s, before the last window ends \(9 s"):
+        va.verify(sp.case, 0.1, t1=[1.0, 4.0], window=5.0, trajectory=ds, **args)
+    for t1, window in (([1.0], 0.0), ([], 5.0), ([-1.0], 1.0), ([1.0], math.nan)):
+        with pytest.raises(ModelError, match="give window start times >= 0 s"):
+            va.verify(sp.case, 0.1, t1=t1, window=window, **args)
+    res = va.verify(sp.case, 0.1, t1=[1.0], window=5.0, trajectory=ds, **args)  # inside: as before
+    assert res.windows[0].time[-1] == pytest.approx(6.0)

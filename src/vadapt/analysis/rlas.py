@@ -813,6 +813,9 @@ def verify(
     ------
     MatchingError
         When the failed plant has no ideal gains (the RLAS is not defined).
+    ModelError
+        Window starts that are not times >= 0 s, a window length <= 0 s, or a ``trajectory`` that
+        ends before the last window does.
     VerdictError
         When the simulation diverged before the last window ends.
 
@@ -824,6 +827,16 @@ def verify(
     >>> bool(res.relative_mismatch[0] < 0.05)
     True
     """
+    starts = np.asarray(t1, dtype=float).reshape(-1)
+    if not (np.isfinite(window) and window > 0) or not starts.size or not np.all(np.isfinite(starts) & (starts >= 0)):
+        raise ModelError(f"t1 = {starts.tolist()} and window = {window!r}: give window start times >= 0 s (at "
+                         "least one) and a window length > 0 s")  # fmt: skip
+    if trajectory is not None:  # a shorter run would cut the last windows short without a word
+        time = trajectory.time.values
+        end, need = float(time[-1]), float(starts.max()) + window
+        if end < need - 0.5 * (float(time[1] - time[0]) if time.size > 1 else dt):  # within half a sample
+            raise ModelError(f"the trajectory ends at t = {end:g} s, before the last window ends ({need:g} s = max(t1) "
+                             "+ window): simulate to that horizon, or give earlier t1 or a shorter window")  # fmt: skip
     if theta_xc is None:
         theta_xc = estimate_theta_xc(case, r_c, dt=dt).theta_xc
     model = rlas(case, r_c, theta_xc=theta_xc)
