@@ -42,9 +42,32 @@ def test_reconverge_ignores_the_transient_of_a_later_command_step():
     assert "t_reconverge = 1.40 s" in ev.detail and "5-10 s" in ev.detail
     rc = reconvergence(t, e, 5.0, 0.05, 10.0)
     assert rc.time == pytest.approx(1.40, abs=1e-9) and rc.window_end == 10.0
-    # still out of tolerance when the command changes: not re-converged, robustness min(4 - 5, 0)
+    # still out of tolerance when the command changes: not re-converged, robustness 4 - 5
     stuck = spec.evaluate(_trace(np.where(t >= 5.0, 0.1, 0.0), t, 5.0))
     assert stuck.robustness == pytest.approx(-1.0) and "not back within tolerance by t = 10 s" in stuck.detail
     assert np.isinf(reconvergence(t, np.where(t >= 5.0, 0.1, 0.0), 5.0, 0.05, 10.0).time)
     never = spec.evaluate(_trace(np.full(t.size, 0.01), t, 5.0))
     assert never.robustness == pytest.approx(4.0)
+
+
+def test_reconverge_and_envelope_are_not_verified_beyond_what_was_simulated():
+    """Still out of tolerance when the command changes 5 s after the failure, with within = 8 s:
+    it may yet be back in time, so the spec is undecided (NaN, not verified), where it said 0, a
+    number. An envelope whose window ends after the horizon (failure at 5 s + until 40 s > 40 s)
+    checked the bound on part of its window only and could pass: not verified either."""
+    from vadapt.campaign.specs import Envelope
+
+    t = np.round(np.arange(0.0, 40.0 + 1e-9, 0.05), 10)
+    spec = Reconverge("rc", "e_norm", tolerance=0.05, within=8.0)
+    stuck = spec.evaluate(_trace(np.where(t >= 5.0, 0.1, 0.0), t, 5.0))
+    assert np.isnan(stuck.robustness)
+    assert stuck.detail.startswith("not verified: not back within tolerance by t = 10 s, 5 s after the failure, before")
+    small = _trace(np.full(t.size, 0.01), t, 5.0)
+    for spec in (Envelope("env", "e_norm", 0.05, 0.0, 40.0), Envelope("env", "e_norm", 0.05, 0.0, 35.0)):
+        one, many = spec.evaluate(small), spec.evaluate_many([small])[0]  # the batched path says the same
+        assert one.detail == many.detail and np.array_equal(one.robustness, many.robustness, equal_nan=True)
+    late = Envelope("env", "e_norm", 0.05, 0.0, 40.0).evaluate(small)
+    assert np.isnan(late.robustness) and late.detail == (
+        "not verified: the window ends at t = 45 s, after the horizon 40 s: raise simulation.t_final or lower until"
+    )
+    assert Envelope("env", "e_norm", 0.05, 0.0, 35.0).evaluate(small).robustness == pytest.approx(0.04)

@@ -243,8 +243,20 @@ class Envelope(Spec):
             )
         return spec
 
+    def _cut(self, trace: Trace) -> Evaluation | None:
+        """Not verified where a finite ``until`` ends the window after the horizon (the bound would
+        be checked on part of it only); else None."""
+        end = trace.t_fail + self.until
+        if math.isfinite(end) and end > trace.t_final + 1e-9:
+            return Evaluation(math.nan, f"not verified: the window ends at t = {end:g} s, after the horizon "
+                              f"{trace.t_final:g} s: raise simulation.t_final or lower until")  # fmt: skip
+        return None
+
     def evaluate(self, trace: Trace) -> Evaluation:
-        """``bound - max |signal|`` over the window."""
+        """``bound - max |signal|`` over the window (NaN, not verified, where it ends after the horizon)."""
+        cut = self._cut(trace)
+        if cut is not None:
+            return cut
         t = trace.time - trace.t_fail
         window = (t >= self.delay - 1e-9) & (t <= self.until + 1e-9)
         if not window.any():
@@ -265,9 +277,10 @@ class Envelope(Spec):
         s = np.where(window, np.abs(sig), -np.inf)
         k = np.argmax(s, axis=1)
         peak, at, inside = s[np.arange(len(traces)), k].tolist(), time[k].tolist(), window.any(axis=1).tolist()
-        return [Evaluation(self.bound - v, f"max |{self.signal}| = {v:.4g} at t = {t:.2f} s")
-                if w else Evaluation(math.nan, f"window starts after the horizon {tr.t_final:g} s")
-                for v, t, w, tr in zip(peak, at, inside, traces, strict=True)]  # fmt: skip
+        out = [Evaluation(self.bound - v, f"max |{self.signal}| = {v:.4g} at t = {t:.2f} s")
+               if w else Evaluation(math.nan, f"window starts after the horizon {tr.t_final:g} s")
+               for v, t, w, tr in zip(peak, at, inside, traces, strict=True)]  # fmt: skip
+        return [self._cut(tr) or e for tr, e in zip(traces, out, strict=True)]
 
     def describe(self) -> str:
         """One line."""
@@ -319,7 +332,9 @@ class Reconverge(Spec):
         return cls(name, _signal(t, signals), _positive(t, "tolerance"), _positive(t, "within"))
 
     def evaluate(self, trace: Trace) -> Evaluation:
-        """``within - t_reconverge``; not back before the window ends: ``min(within - window, 0)``.
+        """``within - t_reconverge``; not back before the window ends: ``within - window`` (<= 0),
+        or, where the window is shorter than ``within``, not verified (NaN: it may yet be back in
+        time; the detail says so).
 
         The window runs from the failure to the first later change of the scenario's command
         (the horizon if none), so the transients of later command steps do not count.
@@ -330,7 +345,11 @@ class Reconverge(Spec):
         rc = reconvergence(trace.time, trace.signals[self.signal], trace.t_fail, self.tolerance, t_next)
         window = f"window {trace.t_fail:g}-{t_next:g} s, to the next command change"
         if np.isinf(rc.time):
-            return Evaluation(min(self.within - (t_next - trace.t_fail), 0.0),
+            if t_next - trace.t_fail < self.within - 1e-9:  # it may yet be back in time: undecided
+                return Evaluation(math.nan, f"not verified: not back within tolerance by t = {t_next:g} s, "
+                                  f"{t_next - trace.t_fail:g} s after the failure, before within = {self.within:g} s "
+                                  f"ends ({window}): lower within or move the next command change")  # fmt: skip
+            return Evaluation(self.within - (t_next - trace.t_fail),
                               f"not back within tolerance by t = {t_next:g} s ({window})")  # fmt: skip
         return Evaluation(self.within - rc.time, f"t_reconverge = {rc.time:.2f} s ({window})")
 
