@@ -337,10 +337,9 @@ def test_metrics_summed_in_the_step_equal_those_of_the_saved_trajectory():
 
 
 def test_empty_horizon_and_late_metrics():
-    """A start of the metrics after the horizon (of any scenario; the horizon as rounded to whole
-    steps), or a default start (the first failure) after it, left every error metric NaN without a
-    word: refused in one line. A start at the horizon counts its last step: the RMS and the peak are
-    then ||x - x_m|| at the final sample."""
+    """A metrics_from after the horizon (of any scenario; the horizon as rounded to whole steps) left
+    every error metric NaN without a word: refused in one line. A start at the horizon counts its
+    last step: the RMS and the peak are then ||x - x_m|| at the final sample."""
     loop = _loop(False)
     with pytest.raises(ModelError, match="shorter than one step"):
         simulate(loop, Constant(0.1), t_final=0.001, dt=0.01)
@@ -351,10 +350,10 @@ def test_empty_horizon_and_late_metrics():
         simulate(loop, Constant(0.1), t_final=1.004, dt=0.01, metrics_from=1.002)  # 100 steps: 1 s
     with pytest.raises(ModelError, match=r"^metrics_from = 5 s of scenario 0 is after the horizon t_final = 2 s"):
         simulate([loop, loop], Constant(0.1), t_final=[2.0, 6.0], dt=0.01, metrics_from=5.0)
-    late = r"^the first failure of scenario 1 at t = 3 s is after the horizon t_final = 2 s, and the error metrics"
-    with pytest.raises(ModelError, match=late + " count from it"):
-        simulate(loop, Constant(0.1), [[ParameterChange(0.5, Lambda=0.5)], [ParameterChange(3.0, Lambda=0.5)]],
-                 t_final=2.0, dt=0.01)  # fmt: skip
+    # by default from the first failure: a run that ends before it has no metrics after it (documented NaN)
+    ds = simulate(loop, Constant(0.1), [[ParameterChange(0.5, Lambda=0.5)], [ParameterChange(3.0, Lambda=0.5)]],
+                  t_final=2.0, dt=0.01, save="metrics")  # fmt: skip
+    assert np.isfinite(ds.error_rms[0]) and np.isnan(ds.error_rms[1]) and float(ds.metrics_from[1]) == 3.0
     for bad in (math.nan, [1.0, 2.0, 3.0], [[1.0]]):
         with pytest.raises(ModelError, match="give one finite time"):
             simulate([loop, loop], Constant(0.1), t_final=2.0, dt=0.01, metrics_from=bad)

@@ -238,9 +238,10 @@ def simulate(
         per-scenario metrics (for large batches).
     divergence_bound : a scenario whose plant-state norm exceeds this (plant-state units, > 0;
         ``inf``: never) or whose state turns non-finite stops and is flagged ``diverged``.
-    metrics_from : start time (s) of the error metrics; default the first failure's time (0 if
-        none); one, or one per scenario; within each scenario's horizon (a later start would
-        leave the metrics without a step: refused).
+    metrics_from : start time (s) of the error metrics; one, or one per scenario, within each
+        scenario's horizon (a later start would leave the metrics without a step: refused).
+        Default the first failure's time (0 if none): a run that ends before its first failure
+        has no metrics after it (``error_rms``, ``error_max``, ``error_final`` NaN).
     chunk : scenarios per kernel call (bounds memory).
     lanes : scenarios integrated together, SIMD-style, by one thread (see :mod:`vadapt.sim.kernel`);
         each lane count compiles its own kernel. Default: the CPU's (:data:`vadapt.sim.kernel.LANES`),
@@ -286,8 +287,8 @@ def simulate(
     Raises
     ------
     ModelError
-        On a bad horizon, batch, loop, solver, divergence bound, metrics start (after the
-        horizon, or the first failure after it without ``metrics_from``) or input path (a negative delay,
+        On a bad horizon, batch, loop, solver, divergence bound, ``metrics_from`` (after the
+        horizon) or input path (a negative delay,
         or one that is not a whole number of steps: the message names the nearest);
         :class:`~vadapt.errors.StepSizeError` when ``dt`` is outside the solver's stability
         region for the fastest mode (unless ``check_dt=False``).
@@ -374,14 +375,15 @@ def simulate(
 
 def _metrics_start(metrics_from: float | Sequence[float] | None, fails: Sequence[Sequence[ParameterChange]],
                    horizon: np.ndarray, dt: float) -> np.ndarray:  # fmt: skip
-    """Each scenario's start of the error metrics (s): ``metrics_from`` (one, or one per scenario)
-    or its first failure's time (0 if none), checked to be a time within its ``horizon`` (s).
+    """Each scenario's start of the error metrics (s): ``metrics_from`` (one, or one per scenario),
+    checked to be a time within its ``horizon`` (s), or its first failure's time (0 if none; a run
+    that ends before its failure has no metrics after it: NaN, see :func:`simulate`).
 
     Raises
     ------
     ModelError
-        A start that is not a finite time, the wrong number of them, or one after the scenario's
-        horizon, where no step would be counted and every error metric would be NaN.
+        A ``metrics_from`` that is not a finite time, the wrong number of them, or one after the
+        scenario's horizon, where no step would be counted and every error metric would be NaN.
     """
     size = horizon.size
     if metrics_from is None:
@@ -395,17 +397,13 @@ def _metrics_start(metrics_from: float | Sequence[float] | None, fails: Sequence
             raise ModelError(f"metrics_from = {metrics_from!r}: give one finite time (s) or one per scenario "
                              f"({size})")  # fmt: skip
         t_metric = np.broadcast_to(t.reshape(-1), (size,)).copy()
-    late = np.flatnonzero(t_metric > horizon + 1e-9 * dt)  # the kernel counts the steps t >= t_metric - 1e-9 dt
-    if late.size:
-        i = int(late[0])
-        which = f" of scenario {i}" if size > 1 else ""
-        if metrics_from is None:
-            raise ModelError(f"the first failure{which} at t = {t_metric[i]:g} s is after the horizon t_final = "
-                             f"{horizon[i]:g} s, and the error metrics count from it, so none would be computed: "
-                             "give a t_final past the failure, or metrics_from (s) within the horizon")  # fmt: skip
-        raise ModelError(f"metrics_from = {t_metric[i]:g} s{which} is after the horizon t_final = {horizon[i]:g} s, "
-                         "so no step would be counted and every error metric would be NaN: give metrics_from <= "
-                         "t_final (s), or a longer t_final")  # fmt: skip
+        late = np.flatnonzero(t_metric > horizon + 1e-9 * dt)  # the kernel counts the steps t >= t_metric - 1e-9 dt
+        if late.size:
+            i = int(late[0])
+            which = f" of scenario {i}" if size > 1 else ""
+            raise ModelError(f"metrics_from = {t_metric[i]:g} s{which} is after the horizon t_final = "
+                             f"{horizon[i]:g} s, so no step would be counted and every error metric would be NaN: "
+                             "give metrics_from <= t_final (s), or a longer t_final")  # fmt: skip
     return t_metric
 
 
