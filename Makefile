@@ -1,8 +1,9 @@
 # make demo: set up .venv and reproduce the thesis (figures + out/summary.md)
-# make test: set up .venv with test extras, lint, run the tests
+# make test: set up .venv with test extras, lint, run the tests (TEST_WORKERS pytest processes, default one per core)
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
+TEST_WORKERS ?= auto
 
 .PHONY: demo test lint bench clean
 
@@ -22,7 +23,7 @@ lint: $(VENV)/.installed
 	$(BIN)/ruff format --check src tests
 
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 bench: $(VENV)/.installed
 	$(BIN)/vadapt bench --out docs/

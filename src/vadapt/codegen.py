@@ -25,8 +25,8 @@ import sys
 import tempfile
 from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
-from types import ModuleType
 
+import filelock
 import llvmlite
 import llvmlite.binding as ll
 import numpy as np
@@ -471,7 +471,7 @@ def fingerprint(*parts: object) -> str:
     return h.hexdigest()
 
 
-_LOADED: dict[tuple[str, str], ModuleType] = {}  # per process, by generated source
+_LOADED: dict[tuple[str, str, str], Entry] = {}  # per process, by generated source and entry
 
 
 def _python(fn: object) -> object:
@@ -486,41 +486,75 @@ def count(k: int, noun: str) -> str:
     return f"{k} {noun}{'' if k == 1 else 's'}"
 
 
-def compile_source(prefix: str, source: str, depends: tuple = (), what: str = "") -> ModuleType:
-    """Import generated ``source`` as a module (written once to the cache folder, by content hash).
+class Entry:
+    """The entry point of a generated module (a numba dispatcher, as :attr:`dispatcher`), called as it.
+
+    Its first call compiles the machine code for the arguments' types, or loads it from numba's
+    cache, while holding the module's lock (:func:`compile_source`), then runs without the lock:
+    processes that share the cache folder (Dask workers, test workers, several ``vadapt`` runs)
+    and need the same kernel compile it once, the others wait for it and load it from the cache.
+    """
+
+    __slots__ = ("_lock", "dispatcher")
+
+    def __init__(self, dispatcher, lock: filelock.BaseFileLock) -> None:
+        self.dispatcher = dispatcher
+        self._lock: filelock.BaseFileLock | None = lock
+
+    def __call__(self, *args):
+        if self._lock is not None:
+            disp = self.dispatcher
+            with self._lock:
+                disp.compile(tuple(disp.typeof_pyval(a) for a in args))
+            self._lock = None
+        return self.dispatcher(*args)
+
+
+def compile_source(prefix: str, source: str, depends: tuple = (), what: str = "", *, entry: str) -> Entry:
+    """The function ``entry`` of generated ``source`` imported as a module (written once to the cache
+    folder, by content hash), as an :class:`Entry`.
 
     ``depends`` are the compiled functions the source calls: their source goes into the hash (as a
     comment in the module), since numba's cache does not notice when a callee changes. ``what``
     names the structure compiled in the first-compile line (its dimensions, lanes, saturation),
     so two kernels of one run print two different lines.
+
+    Writing the file, importing it (which compiles, or loads from numba's cache, any function the
+    source declares with an explicit signature) and the entry's first compile happen under an
+    inter-process lock per module (a file ``<module>.lock`` next to it): of several processes
+    starting from an empty cache, one compiles and the others load what it cached, and none
+    reads a file another is writing (the source is written to a temporary file, then renamed;
+    numba writes its cache files the same way).
     """
-    if (prefix, source) in _LOADED:
-        return _LOADED[prefix, source]
+    if (prefix, source, entry) in _LOADED:
+        return _LOADED[prefix, source, entry]
     stamp = hashlib.sha256("".join(inspect.getsource(_python(f)) for f in depends).encode()).hexdigest()
     text = f"{source}\n# depends on {stamp}\n"
     name = f"_vadapt_{prefix}_{hashlib.sha256(text.encode()).hexdigest()[:20]}"
     path = cache_dir() / f"{name}.py"
-    if not path.exists() or path.read_text() != text:
-        lines = text.count("\n")
-        of = f" ({what})" if what else ""
-        if lines > LONG_SOURCE:  # compiling takes seconds to minutes: say so, once per structure
-            print(f"vadapt: compiling a {prefix} kernel of {lines} generated lines for this model structure{of} "
-                  f"(once; cached in {cache_dir()})", file=sys.stderr, flush=True)  # fmt: skip
-        else:
-            from vadapt.progress import message
+    lock = filelock.FileLock(path.with_suffix(".lock"))
+    with lock:
+        if not path.exists() or path.read_text() != text:
+            lines = text.count("\n")
+            of = f" ({what})" if what else ""
+            if lines > LONG_SOURCE:  # compiling takes seconds to minutes: say so, once per structure
+                print(f"vadapt: compiling a {prefix} kernel of {lines} generated lines for this model structure{of} "
+                      f"(once; cached in {cache_dir()})", file=sys.stderr, flush=True)  # fmt: skip
+            else:
+                from vadapt.progress import message
 
-            message(f"compiling the {prefix} kernel for this loop structure{of} with numba (first use, a few "
-                    f"seconds; cached in {path.parent} for later runs)")  # fmt: skip
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)  # atomic: concurrent processes never see half a file
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    _LOADED[prefix, source] = module
-    return module
+                message(f"compiling the {prefix} kernel for this loop structure{of} with numba (first use, a few "
+                        f"seconds; cached in {path.parent} for later runs)")  # fmt: skip
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(text)
+            os.replace(tmp, path)  # atomic: a process never sees half a file
+        spec = importlib.util.spec_from_file_location(name, path)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    _LOADED[prefix, source, entry] = out = Entry(getattr(module, entry), lock)
+    return out
 
 
 _named_cpu_features()

@@ -377,7 +377,7 @@ class AdaptiveLaw:
         kind = self.saturation.kind
         what = f"{count(n, 'state')}, {count(m, 'input')}, {count(self.l, 'command')}, "
         what += f"{'no' if kind == 'none' else kind} saturation; the one-lane law"
-        return compile_source("law", source, (clip, ellipse_scale), what).evaluate, pack.values
+        return compile_source("law", source, (clip, ellipse_scale), what, entry="evaluate"), pack.values
 
     def evaluate(self, x: ArrayLike, r: ArrayLike, state: Array) -> tuple[Array, Array, Array]:
         """Return ``(u, u_c, d state/dt)`` for plant state ``x``, command ``r``, law ``state``.

@@ -240,7 +240,7 @@ def _compiled(loop: ClosedLoop, w: Wiring, reads: tuple[str, ...]) -> _Compiled:
         *("    " + line for line in "\n".join(body).split("\n")),
         "",
     ])  # fmt: skip
-    fn = compile_source("jsbsim", source, (clip, ellipse_scale, rate_limit, wide_kernel)).flight_step
+    fn = compile_source("jsbsim", source, (clip, ellipse_scale, rate_limit, wide_kernel), entry="flight_step")
     out = _Compiled(fn, pk.values, cfg, offsets, gain, len(reads), N + 2 * m + len(reads),
                     {k: N + v for k, v in rep.items()}, R + rows["size"])  # fmt: skip
     if len(_MEMO) >= 32:

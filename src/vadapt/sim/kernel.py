@@ -57,6 +57,17 @@ from vadapt.sim.solver import RK4, Solver
 # scenarios per generated step, from the CPU's vector unit (a compile-time constant: fixed strides vectorise)
 LANES = vector_target().lanes
 
+# step(buf, par, h)'s signature, written into the generated source so that step is compiled, or
+# loaded from numba's cache, when the module is imported, before the driver rk4_batch that calls
+# it. numba links a copy of a callee into its caller's machine code (linkonce_odr, optimised again
+# with the caller), and the JIT linker binds the call to a definition of that symbol already
+# loaded in the process. Compiled lazily, step was loaded on its own (as the driver's callee) only
+# in the process that compiled the driver, which then called it; a process loading the driver
+# from the cache called the driver's copy, whose machine code differs (other fused multiply-adds)
+# and moved results in the last bits. Loaded first in every process, the one step is called in
+# every process (tests/test_kernel_cache.py).
+STEP_SIGNATURE = "void(float64[::1], float64[::1], float64)"
+
 
 # names of the step's multiples of h; RK4's h, h/2, h/3, h/6 are always defined
 _H = {1.0: "h", 0.5: "h2", 1.0 / 3.0: "h3", 1.0 / 6.0: "h6"}
@@ -266,7 +277,8 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         f"NU = {nd}  # stage inputs per lane and step (S m)",
         "",
         "",
-        '@nb.njit(cache=True, fastmath={"contract"})  # fused multiply-adds',
+        # compiled (or loaded from the cache) on import, before the driver: see STEP_SIGNATURE
+        f'@nb.njit("{STEP_SIGNATURE}", cache=True, fastmath={{"contract"}})  # fused multiply-adds',
         "def step(buf, par, h):",
         f"    wide_kernel({width})  # {width}-bit vectors, aligned spills",
         *("    " + line for line in head),
@@ -379,7 +391,8 @@ def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None,
         module = f"{source}\n{imports}\n\n\n@nb.njit(parallel=True, cache=True)\n{_driver_source()}"
         what = f"{structure(loop)}; {count(int(lanes), 'lane')}" + (", input delay" if delay else "")
         what += "; specialised to these gains: a new gain value compiles again" if specialize else ""
-        fn = compile_source("batch", module, (clip, ellipse_scale, rate_limit, wide_kernel, claim), what).rk4_batch
+        depends = (clip, ellipse_scale, rate_limit, wide_kernel, claim)
+        fn = compile_source("batch", module, depends, what, entry="rk4_batch")
         if len(_SOURCES) >= 64:  # bounded: a long search over many gain values
             _SOURCES.pop(next(iter(_SOURCES)))
         _SOURCES[key] = (fn, pk.values)
