@@ -490,24 +490,28 @@ class Entry:
     """The entry point of a generated module (a numba dispatcher, as :attr:`dispatcher`), called as it.
 
     Its first call compiles the machine code for the arguments' types, or loads it from numba's
-    cache, while holding the module's lock (:func:`compile_source`), then runs without the lock:
-    processes that share the cache folder (Dask workers, test workers, several ``vadapt`` runs)
-    and need the same kernel compile it once, the others wait for it and load it from the cache.
+    cache, while holding the module's lock (the file ``lock``, see :func:`compile_source`), then
+    runs without the lock: processes that share the cache folder (Dask workers, test workers,
+    several ``vadapt`` runs) and need the same kernel compile it once, the others wait for it and
+    load it from the cache. A pickled copy compiles without the lock (its process may not see
+    this cache folder).
     """
 
-    __slots__ = ("_lock", "dispatcher")
+    __slots__ = ("dispatcher", "lock")
 
-    def __init__(self, dispatcher, lock: filelock.BaseFileLock) -> None:
-        self.dispatcher = dispatcher
-        self._lock: filelock.BaseFileLock | None = lock
+    def __init__(self, dispatcher, lock: str | None) -> None:
+        self.dispatcher, self.lock = dispatcher, lock
 
     def __call__(self, *args):
-        if self._lock is not None:
+        if self.lock is not None:
             disp = self.dispatcher
-            with self._lock:
+            with filelock.FileLock(self.lock):
                 disp.compile(tuple(disp.typeof_pyval(a) for a in args))
-            self._lock = None
+            self.lock = None
         return self.dispatcher(*args)
+
+    def __reduce__(self):
+        return Entry, (self.dispatcher, None)
 
 
 def compile_source(prefix: str, source: str, depends: tuple = (), what: str = "", *, entry: str) -> Entry:
@@ -532,8 +536,8 @@ def compile_source(prefix: str, source: str, depends: tuple = (), what: str = ""
     text = f"{source}\n# depends on {stamp}\n"
     name = f"_vadapt_{prefix}_{hashlib.sha256(text.encode()).hexdigest()[:20]}"
     path = cache_dir() / f"{name}.py"
-    lock = filelock.FileLock(path.with_suffix(".lock"))
-    with lock:
+    lock = str(path.with_suffix(".lock"))
+    with filelock.FileLock(lock):
         if not path.exists() or path.read_text() != text:
             lines = text.count("\n")
             of = f" ({what})" if what else ""
