@@ -261,7 +261,8 @@ def test_resume_after_sigkill(campaign_file, local, tmp_path):
         assert pq.read_table(out / "chunks" / name).num_rows == 3  # a chunk exists whole or not at all
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
-    assert f"{48 - 3 * len(before)} run" in res.stdout and f"{3 * len(before)} already done" in res.stdout
+    said = " ".join(res.stdout.split())  # the table's line wraps where the terminal is narrow
+    assert f"{48 - 3 * len(before)} run" in said and f"{3 * len(before)} already done" in said
     for name, st in before.items():  # finished chunks were not recomputed
         now = (out / "chunks" / name).stat()
         assert (now.st_ino, now.st_mtime_ns) == (st.st_ino, st.st_mtime_ns)
