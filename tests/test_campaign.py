@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import math
 import os
 import re
@@ -655,6 +656,14 @@ def test_operating_point_specs_of_a_chunk_equal_each_scenario_alone(monkeypatch)
     assert list(cols["detail.dm"]) == [alone["dm"][i].detail for i in kept]
     details = [e.detail for e in spec.evaluate_many(chunk)]
     assert any('"theta_xc_converged": false' in d for d in details) and any("converged" not in d for d in details)
+    # a run that diverged fails (as an unstable mode); one that is undecided is not verified (NaN)
+    verdicts = [(e.robustness, json.loads(e.detail)) for e in fq.evaluate_many([runs[i] for i in kept])]
+    assert any(d.get("diverged") for _, d in verdicts)
+    for r, d in verdicts:
+        if d.get("diverged"):
+            assert r <= -1.0 and "not_verified" not in d
+        else:
+            assert np.isnan(r) == ("not_verified" in d)
     margins = dm.evaluate_many(runs)
     for i in refused:
         assert np.isnan(margins[i].robustness) and margins[i].detail.startswith("no predicted margin: dt = 0.005 s")

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 
 import numpy as np
 
@@ -70,3 +71,41 @@ def test_processes_sharing_an_empty_cache_compile_once_and_agree_bitwise(tmp_pat
         assert run.files == runs[0].files
         for name in run.files:
             assert run[name].tobytes() == runs[0][name].tobytes(), name
+
+
+def test_a_lock_that_cannot_be_taken_neither_stops_nor_hides_the_compile(tmp_path, monkeypatch, capsys):
+    """The lock only spares a second compile: where it cannot be taken (a lock file of another
+    user in a shared cache folder: PermissionError) the module is still written, imported and
+    run; where another process holds it, one line says this one waits."""
+    import threading
+
+    import filelock
+
+    from vadapt import codegen, progress
+
+    monkeypatch.setenv("VADAPT_KERNEL_CACHE", str(tmp_path / "kernels"))
+    src = "import numba as nb\n\n\n@nb.njit(cache=True)\ndef twice(x):\n    return 2.0 * x\n"
+
+    def refused(self, *args, **kwargs):
+        raise PermissionError(13, "Permission denied", self.lock_file)
+
+    with monkeypatch.context() as m:
+        m.setattr(filelock.FileLock, "acquire", refused)
+        assert codegen.compile_source("locktest", src, entry="twice")(1.5) == 3.0
+    lock = str(tmp_path / "held.lock")
+    held = threading.Event()
+
+    def hold() -> None:  # another holder (filelock refuses a second holder in one thread)
+        with filelock.FileLock(lock):
+            held.set()
+            time.sleep(0.3)
+
+    holder = threading.Thread(target=hold)
+    holder.start()
+    held.wait(10)
+    capsys.readouterr()
+    monkeypatch.setattr(progress, "_ENABLED", True)  # the CLI's setting: messages on
+    with codegen.module_lock(lock):
+        pass
+    holder.join()
+    assert "waiting for another process compiling the kernel held" in capsys.readouterr().err

@@ -71,3 +71,20 @@ def test_reconverge_and_envelope_are_not_verified_beyond_what_was_simulated():
         "not verified: the window ends at t = 45 s, after the horizon 40 s: raise simulation.t_final or lower until"
     )
     assert Envelope("env", "e_norm", 0.05, 0.0, 35.0).evaluate(small).robustness == pytest.approx(0.04)
+
+
+def test_envelope_cut_at_the_horizon_still_fails_a_violation():
+    """A window that ends after the horizon is not verified only where its simulated part meets the
+    bound: |e| = 1 from 6 s breaks a bound of 0.05 whatever follows, so the robustness is
+    0.05 - 1 (it was NaN, which the worst-case search counts as the best value)."""
+    from vadapt.campaign.specs import Envelope
+
+    t = np.round(np.arange(0.0, 40.0 + 1e-9, 0.05), 10)
+    bad = _trace(np.where(t >= 6.0, 1.0, 0.0), t, 5.0)
+    for until in (30.0, 40.0):
+        spec = Envelope("env", "e_norm", 0.05, 0.0, until)
+        one, many = spec.evaluate(bad), spec.evaluate_many([bad])[0]
+        assert one.robustness == pytest.approx(-0.95) and many.robustness == pytest.approx(-0.95)
+        assert one.detail == many.detail
+    cut = Envelope("env", "e_norm", 0.05, 0.0, 40.0).evaluate(bad)
+    assert cut.detail.endswith("(violated before the horizon; the window ends at t = 45 s, after the horizon 40 s)")

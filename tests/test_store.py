@@ -207,3 +207,15 @@ def test_margin_spec_never_passes_on_an_unconverged_theta_xc(tmp_path):
     cols = _unconverged_theta_xc_columns(tmp_path, '[specs.dm]\nkind = "margin"\nrequired_s = 0.0')
     assert bool(cols["diverged"][0]) and not cols["pass.dm"][0]
     assert "did not converge" in cols["detail.dm"][0]
+
+
+def test_not_verified_counts_flown_scenarios_only():
+    """A spec is not verified on a flown scenario without a robustness; a scenario not flown
+    (JSBSim, ``rejected``) is counted apart, so the verdict table and the report's list agree."""
+    import pandas as pd
+
+    from vadapt.campaign.store import not_verified
+
+    df = pd.DataFrame({"robustness.s": [np.nan, np.nan, 1.0, -0.5], "rejected": ["", "no trim", "", ""]})
+    assert not_verified(df, "s").tolist() == [True, False, False, False]
+    assert not_verified(df.drop(columns="rejected"), "s").tolist() == [True, True, False, False]

@@ -23,6 +23,8 @@ import platform
 import re
 import sys
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
 
@@ -505,13 +507,43 @@ class Entry:
     def __call__(self, *args):
         if self.lock is not None:
             disp = self.dispatcher
-            with filelock.FileLock(self.lock):
+            with module_lock(self.lock):
                 disp.compile(tuple(disp.typeof_pyval(a) for a in args))
             self.lock = None
         return self.dispatcher(*args)
 
     def __reduce__(self):
         return Entry, (self.dispatcher, None)
+
+
+@contextmanager
+def module_lock(lock: str) -> Iterator[None]:
+    """Hold the inter-process lock file ``lock`` of a generated module (:func:`compile_source`).
+
+    Where another process holds it, one line says that this one waits for it (a compile may take
+    minutes). The lock only spares a second compile: the files themselves are written whole
+    (temporary file, then rename), so where it cannot be taken (a lock file of another user in a
+    shared cache folder, a file system without locks) the work goes on without it.
+    """
+    fl = filelock.FileLock(lock, mode=0o666)  # any user of a shared cache folder may take it
+    try:
+        try:
+            fl.acquire(timeout=0)
+        except filelock.Timeout:
+            from vadapt.progress import message
+
+            message(
+                f"waiting for another process compiling the kernel {Path(lock).stem} (it is then loaded from the cache)"
+            )
+            fl.acquire()
+        held = True
+    except (OSError, NotImplementedError):
+        held = False
+    try:
+        yield
+    finally:
+        if held:
+            fl.release()
 
 
 def compile_source(prefix: str, source: str, depends: tuple = (), what: str = "", *, entry: str) -> Entry:
@@ -537,7 +569,7 @@ def compile_source(prefix: str, source: str, depends: tuple = (), what: str = ""
     name = f"_vadapt_{prefix}_{hashlib.sha256(text.encode()).hexdigest()[:20]}"
     path = cache_dir() / f"{name}.py"
     lock = str(path.with_suffix(".lock"))
-    with filelock.FileLock(lock):
+    with module_lock(lock):
         if not path.exists() or path.read_text() != text:
             lines = text.count("\n")
             of = f" ({what})" if what else ""

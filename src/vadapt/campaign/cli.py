@@ -44,7 +44,7 @@ def run(
     """Run a campaign into a results folder; rerun the same command to resume after a kill."""
     from vadapt.campaign.execute import run_campaign
     from vadapt.campaign.space import load_campaign
-    from vadapt.campaign.store import ResultStore
+    from vadapt.campaign.store import ResultStore, not_verified
 
     command = ["vadapt", "campaign", "run", str(campaign), "--out", str(out)]
     try:
@@ -68,9 +68,12 @@ def run(
         passed, rob = df[f"pass.{spec.name}"], df[f"robustness.{spec.name}"]
         worst = f"{rob.min():.4g} {camp.units(spec)}" if rob.notna().any() else "n/a (none verified)"
         table.add_row(spec.name, f"{int(passed.sum())} / {len(df)}", f"{100 * passed.mean():.1f} %",
-                      str(int(rob.isna().sum())), worst)  # fmt: skip
+                      str(int(not_verified(df, spec.name).sum())), worst)  # fmt: skip
     console.print(table)
-    if any(df[f"robustness.{s.name}"].isna().any() for s in camp.specs):
+    if "rejected" in df and (df.rejected != "").any():
+        console.print(f"not flown: {int((df.rejected != '').sum())} scenarios (each fails every spec): the rejected "
+                      "column of the results says why")  # fmt: skip
+    if any(not_verified(df, s.name).any() for s in camp.specs):
         console.print("not verified: robustness NaN (not computed; counted as failed): the detail.<spec> column "
                       "of the results says why (vadapt report RESULTS lists them)")  # fmt: skip
 

@@ -33,7 +33,7 @@ import vadapt
 from vadapt.campaign import CampaignError
 from vadapt.campaign.space import Campaign, Dimension
 from vadapt.campaign.specs import Divergence, Envelope, PeakError, Reconverge, RlasModes, SaturationTime, Spec, Stl
-from vadapt.campaign.store import ResultStore, worst_rows
+from vadapt.campaign.store import ResultStore, not_verified, worst_rows
 from vadapt.output import output_file
 from vadapt.plotting import figure, save
 
@@ -401,7 +401,7 @@ NOT_VERIFIED_SHOWN = 20
 def _not_verified(spec: Spec, df: pd.DataFrame) -> str:
     """The scenarios of flown runs where ``spec`` has no robustness (NaN: not computed, counted as
     failed), each with why (the detail; an ``rlas`` spec's ``not_verified`` reason); "" if none."""
-    gone = df[df[f"robustness.{spec.name}"].isna() & ((df.rejected == "") if "rejected" in df else True)]
+    gone = df[not_verified(df, spec.name)]
     if gone.empty:
         return ""
 
@@ -478,11 +478,11 @@ def render_report(results: str | Path, out: str | Path, *, worst: int = 3) -> Pa
     verdicts = []
     for spec in campaign.specs:
         passed = df[f"pass.{spec.name}"].to_numpy()
-        rob = df[f"robustness.{spec.name}"]
+        rob, unverified = df[f"robustness.{spec.name}"], int(not_verified(df, spec.name).sum())
         k = rob.fillna(np.inf).idxmin()
         verdicts.append([f'<a href="#spec-{_slug(spec.name)}">{html.escape(spec.name)}</a>',
                          html.escape(spec.describe()), _verdict(bool(passed.all())),
-                         f"{int(passed.sum())} / {n}", f"{100 * passed.mean():.1f} %", str(int(rob.isna().sum())),
+                         f"{int(passed.sum())} / {n}", f"{100 * passed.mean():.1f} %", str(unverified),
                          html.escape(_num(rob[k], _unit(campaign.units(spec)))),
                          _link(int(df.scenario[k]), spec.name)])  # fmt: skip
     all_pass = all(bool(df[f"pass.{s.name}"].all()) for s in campaign.specs)

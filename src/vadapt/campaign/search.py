@@ -119,7 +119,7 @@ class _Objective:
         for part, cols in zip(parts, results, strict=True):
             rob.extend(cols[f"robustness.{self.campaign.specs[0].name}"])
             if self.bar is not None:
-                self.bar.advance(len(part), note=f"worst so far {min(self.values + rob):.4g}")
+                self.bar.advance(len(part), note=f"worst so far {min(self.values + rob, key=_worst_key):.4g}")
         self.params += params
         self.values += rob
         return np.nan_to_num(np.clip(rob, -_CAP, _CAP), nan=_CAP)

@@ -33,7 +33,7 @@ from vadapt.campaign.specs import Spec, parse_specs, signal_names, signal_units
 from vadapt.errors import RejectedFlightError, VadaptError
 from vadapt.limits import Limits, check, current
 from vadapt.scenario import Scenario, parse_scenario
-from vadapt.scenario.base import Memo
+from vadapt.scenario.base import Memo, document_horizon
 from vadapt.toml_table import check_depth, read_toml
 
 CROSSED = ("grid", "values", "seeds")
@@ -392,9 +392,8 @@ def _check_horizons(probe: Campaign) -> None:
 
     for i, params in enumerate(probe.parameters):
         data = probe.scenario_data({k: params[k] for k in keys})
-        sim, fails = data.get("simulation", {}), data.get("failures", [])
-        t_final = sim.get("t_final", 30.0) if isinstance(sim, dict) else None
-        if not (number(t_final) and isinstance(fails, list)):
+        t_final, fails = document_horizon(data), data.get("failures", [])
+        if t_final is None or not isinstance(fails, list):
             continue  # the scenario's reader says what is wrong with it
         for j, f in enumerate(fails):
             t = f.get("time") if isinstance(f, dict) else None

@@ -243,28 +243,31 @@ class Envelope(Spec):
             )
         return spec
 
-    def _cut(self, trace: Trace) -> Evaluation | None:
-        """Not verified where a finite ``until`` ends the window after the horizon (the bound would
-        be checked on part of it only); else None."""
+    def _cut(self, trace: Trace, e: Evaluation) -> Evaluation:
+        """``e`` judged on the simulated part of a window that a finite ``until`` ends after the
+        horizon: a violation there is a violation (``e``, with the cut said), a pass is not
+        verified (NaN: the rest of the window was not simulated)."""
         end = trace.t_fail + self.until
-        if math.isfinite(end) and end > trace.t_final + 1e-9:
-            return Evaluation(math.nan, f"not verified: the window ends at t = {end:g} s, after the horizon "
-                              f"{trace.t_final:g} s: raise simulation.t_final or lower until")  # fmt: skip
-        return None
+        if not (math.isfinite(end) and end > trace.t_final + 1e-9):
+            return e
+        cut = f"the window ends at t = {end:g} s, after the horizon {trace.t_final:g} s"
+        if e.robustness < 0:
+            return Evaluation(e.robustness, f"{e.detail} (violated before the horizon; {cut})")
+        return Evaluation(math.nan, f"not verified: {cut}: raise simulation.t_final or lower until")
 
     def evaluate(self, trace: Trace) -> Evaluation:
-        """``bound - max |signal|`` over the window (NaN, not verified, where it ends after the horizon)."""
-        cut = self._cut(trace)
-        if cut is not None:
-            return cut
+        """``bound - max |signal|`` over the window (where it ends after the horizon: over its simulated
+        part if that violates the bound, else NaN, not verified)."""
         t = trace.time - trace.t_fail
         window = (t >= self.delay - 1e-9) & (t <= self.until + 1e-9)
         if not window.any():
             return Evaluation(math.nan, f"window starts after the horizon {trace.t_final:g} s")
         s = np.abs(trace.signals[self.signal][window])
         k = int(np.argmax(s))
-        return Evaluation(self.bound - float(s[k]),
-                          f"max |{self.signal}| = {s[k]:.4g} at t = {trace.time[window][k]:.2f} s")  # fmt: skip
+        e = Evaluation(
+            self.bound - float(s[k]), f"max |{self.signal}| = {s[k]:.4g} at t = {trace.time[window][k]:.2f} s"
+        )
+        return self._cut(trace, e)
 
     def evaluate_many(self, traces: Sequence[Trace]) -> list[Evaluation]:
         """:meth:`evaluate` of every trace at once (one masked maximum over the stacked signals)."""
@@ -280,7 +283,7 @@ class Envelope(Spec):
         out = [Evaluation(self.bound - v, f"max |{self.signal}| = {v:.4g} at t = {t:.2f} s")
                if w else Evaluation(math.nan, f"window starts after the horizon {tr.t_final:g} s")
                for v, t, w, tr in zip(peak, at, inside, traces, strict=True)]  # fmt: skip
-        return [self._cut(tr) or e for tr, e in zip(traces, out, strict=True)]
+        return [self._cut(tr, e) for tr, e in zip(traces, out, strict=True)]
 
     def describe(self) -> str:
         """One line."""
@@ -465,7 +468,9 @@ class RlasModes(AtOperatingPoint):
         An iterated ``theta_xc`` that did not converge (for example because the simulation diverged),
         or whose run ends with an input saturated (the RLAS assumes inactive limits), leaves the
         spec not verified: robustness NaN, a failing verdict, and ``not_verified`` in the detail
-        says why (the modes are those of a point the loop does not sit at).
+        says why (the modes are those of a point the loop does not sit at). A run that diverged
+        is a definite failure instead: the margin is capped at -1, as an unstable mode (a NaN
+        would hide the scenario from a worst-case search, which ranks NaN best).
 
         The detail is the modal table; each mode's row carries its smallest margin (``None``: no
         limit of the spec applies to it).
@@ -497,7 +502,9 @@ class RlasModes(AtOperatingPoint):
             extra = {"theta_xc_converged": False, "diverged": info["diverged"], "reason": info["reason"]}
         if info.get("saturated_inputs"):  # nor do those of a saturated operating point (the RLAS has no limits)
             extra["saturated_inputs"] = info["saturated_inputs"]
-        if extra:
+        if info.get("diverged"):  # a loop that does not hold the operating point fails: as an unstable mode
+            margin = min(margin, -1.0)
+        elif extra:
             extra["not_verified"] = _rlas_unverified(info)
             margin = math.nan
         detail = dumps({"spec": limits.name, "delta_c": dc, "modes": rows} | extra)

@@ -77,6 +77,14 @@ def worst_rows(df: pd.DataFrame, spec: str, k: int) -> list:
     return list(df.index[lowest(df[f"robustness.{spec}"].to_numpy(dtype=float), k)])
 
 
+def not_verified(df: pd.DataFrame, spec: str) -> pd.Series:
+    """Rows of the results whose scenario was flown but where ``spec`` has no robustness (NaN: not
+    computed, a failing verdict); a JSBSim scenario that was not flown (``rejected``) is counted
+    apart, as not flown."""
+    gone = df[f"robustness.{spec}"].isna()
+    return gone & (df.rejected == "") if "rejected" in df else gone
+
+
 def lowest(robustness: np.ndarray, k: int) -> np.ndarray:
     """Positions of the ``k`` lowest values of ``robustness`` (NaN last, ties in order)."""
     return np.argsort(np.where(np.isnan(robustness), np.inf, robustness), kind="stable")[:k]

@@ -307,7 +307,13 @@ def horizon(top: Table) -> float | None:
     Read ahead (without marking the key read) so that tables read before ``[simulation]``, such
     as ``[[failures]]``, can be checked against the horizon; :func:`finish` reports a bad value.
     """
-    st = top.data.get("simulation", {})
+    return document_horizon(top.data)
+
+
+def document_horizon(data: dict) -> float | None:
+    """``simulation.t_final`` (s) of a scenario document (parsed TOML), its default if not given,
+    or None if it is not a number > 0."""
+    st = data.get("simulation", {})
     value = st.get("t_final", 30.0) if isinstance(st, dict) else None
     ok = isinstance(value, int | float) and not isinstance(value, bool) and np.isfinite(value) and value > 0
     return float(value) if ok else None
