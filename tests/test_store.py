@@ -192,14 +192,12 @@ def _unconverged_theta_xc_columns(tmp_path, spec: str) -> dict:
 
 
 def test_rlas_spec_never_passes_on_an_unconverged_theta_xc(tmp_path):
-    """A diverging scenario: the rlas spec is not verified (NaN, a failing verdict), and says why."""
+    """A diverging scenario: the loop does not hold the operating point, so the rlas spec fails as
+    an unstable mode would (-1, not NaN: a NaN would rank as the best value in a worst-case search)."""
     cols = _unconverged_theta_xc_columns(tmp_path, '[specs.fq]\nkind = "rlas"\ntheta_xc = "auto"')
-    assert bool(cols["diverged"][0]) and np.isnan(cols["robustness.fq"][0]) and not cols["pass.fq"][0]
+    assert bool(cols["diverged"][0]) and cols["robustness.fq"][0] <= -1.0 and not cols["pass.fq"][0]
     detail = strict_json.loads(cols["detail.fq"][0])
-    assert detail["theta_xc_converged"] is False and detail["diverged"] is True
-    assert detail["not_verified"] == (
-        "not verified: the theta_xc estimate (fig 2-1) did not converge (the simulation diverged)"
-    )
+    assert detail["theta_xc_converged"] is False and detail["diverged"] is True and "not_verified" not in detail
 
 
 def test_margin_spec_never_passes_on_an_unconverged_theta_xc(tmp_path):

@@ -465,8 +465,7 @@ class RlasModes(AtOperatingPoint):
     def evaluate(self, trace: Trace) -> Evaluation:
         """Smallest RLAS margin (:meth:`~vadapt.analysis.flying_qualities.ModeSpec.margins`, -); detail: JSON.
 
-        An iterated ``theta_xc`` that did not converge (for example because the simulation diverged),
-        or whose run ends with an input saturated (the RLAS assumes inactive limits), leaves the
+        An iterated ``theta_xc`` that did not converge, or whose run ends with an input saturated (the RLAS assumes inactive limits), leaves the
         spec not verified: robustness NaN, a failing verdict, and ``not_verified`` in the detail
         says why (the modes are those of a point the loop does not sit at). A run that diverged
         is a definite failure instead: the margin is capped at -1, as an unstable mode (a NaN
@@ -519,8 +518,7 @@ def _rlas_unverified(info: dict) -> str:
     """Why the RLAS modes at the operating point of ``info`` (:func:`choose_theta_xc`'s) verify nothing."""
     why = []
     if info.get("converged") is False:
-        why.append("the theta_xc estimate (fig 2-1) did not converge" + (" (the simulation diverged)"
-                                                                         if info["diverged"] else ""))  # fmt: skip
+        why.append("the theta_xc estimate (fig 2-1) did not converge")
     if info.get("saturated_inputs"):
         why.append(f"the run of the constant command ends with {', '.join(info['saturated_inputs'])} saturated "
                    "(the RLAS (2.15) assumes inactive limits: lower delta_c)")  # fmt: skip
