@@ -702,3 +702,102 @@ def test_simulate_from_several_threads_on_a_layer_that_is_not_thread_safe():
     simulate(_loop(False), Constant(0.1), t_final=0.1, dt=0.01)  # the layer is chosen by the first call
     layer = numba.threading_layer()
     assert (parallel_guard() is _SERIAL) == (layer == "workqueue"), layer
+
+
+# Theta overflows in these runs (A = a I after the failure at 0.5 s, u held by a magnitude limit, so
+# x and u stay finite and only the finiteness check sees it) at the end of step 17983, 17856 and
+# 18015 of a single run: the last step of a window of 64 steps, the first, and one inside (the test
+# below checks that this is where the windows of the deferred check fall)
+_OVERFLOW_A = (2.0036, 2.018, 2.0)
+
+
+def _window_loop(kind: str):
+    if kind == "magnitude limit":
+        return _loop(True, sat=saturation("rectangular", 1, u_max=0.5))
+    from vadapt.models.gains import modification
+
+    g = adaptive_gains(B_s=B, n_commands=1, Q=[1.0, 2.0], Gamma=[5.0, 5.0, 5.0, 1.0],
+                       modification=modification("sigma", m=1, sigma=0.01))  # fmt: skip
+    sat = saturation("rectangular", 1, u_max=0.5, rate_max=[2.0], rate_bandwidth=50.0)
+    law = adaptive_law(ReferenceModel(A_M, B_M), g, NominalGains(np.array([[0.3, -0.2]]), [[0.4]]), sat)
+    return closed_loop(linear_plant(A, B, Lambda=0.8, f=0.05, x0=[0.1, -0.2]), law)
+
+
+@pytest.mark.parametrize("kind, lanes", [("magnitude limit", 8), ("magnitude limit", 1), ("rate limit, sigma", 8)])
+def test_deferred_finiteness_check_equals_a_check_after_every_step(kind, lanes, monkeypatch):
+    """The driver checks the finiteness of the state once per window of kernel.WINDOW steps and
+    runs a window again, step by step, when that check or the bound fails: every output is
+    bitwise what a check after every step gives (WINDOW = 1). Divergence by an overflowed Theta
+    that a magnitude limit hides from u and x, and by |x| over the bound, at steps inside
+    windows and at their ends; failures, horizons per scenario (some end before diverging),
+    input delays of 0-4 steps, samples every 3 steps; a modified law (sigma: Theta's stages
+    formed explicitly) with a rate-limited actuator."""
+    from vadapt.sim import kernel
+
+    loop = _window_loop(kind)
+    a = [*_OVERFLOW_A, 2.01, 2.02, 2.03, 2.04, 2.05, 2.06, 2.07]
+    fails = [[ParameterChange(0.5 + 0.0137 * i, A=v * np.eye(2))] for i, v in enumerate(a)]
+    n = len(a)
+    t_final = [200.0, 200.0, 180.1, 150.0, 200.0, 175.8, 200.0, 100.0, 200.0, 173.0]
+    kw = dict(t_final=t_final, dt=0.01, save_every=3, input_delay=[0.01 * (i % 5) for i in range(n)], lanes=lanes)
+
+    def runs():
+        return [
+            simulate([loop] * n, [Constant(0.1)] * n, fails, divergence_bound=bound, **kw) for bound in (1e300, 50.0)
+        ]
+
+    deferred = runs()
+    memo = dict(kernel._SOURCES)
+    kernel._SOURCES.clear()
+    try:
+        monkeypatch.setattr(kernel, "WINDOW", 1)
+        each_step = runs()
+    finally:
+        kernel._SOURCES.clear()
+        kernel._SOURCES.update(memo)
+    assert 0 < int(deferred[0].diverged.sum()) < n and int(deferred[1].diverged.sum()) == n
+    for d, e in zip(deferred, each_step, strict=True):
+        for v in d.data_vars:
+            np.testing.assert_array_equal(d[v].values, e[v].values, err_msg=f"{kind}, {lanes} lanes: {v}")
+
+
+def test_overflow_ends_the_lane_at_the_step_that_overflowed_anywhere_in_a_window():
+    """A Theta that overflows (u and x finite) ends the run at the step that made it: at the last
+    step of a window of the deferred check, at its first, and inside one. Checked step by step:
+    that step alone, run from the saved state before it, gives a non-finite state (diverged at
+    dt), and the step before it gives that saved state, bitwise and finite. The same in a batch
+    (the 8-lane kernel, whose windows start where an earlier lane's divergence left them)."""
+    from vadapt.sim import kernel
+
+    loop = _window_loop("magnitude limit")
+    lay = loop.layout
+    dt, steps = 0.01, set()
+    t_div = []
+    for a in _OVERFLOW_A:
+        ds = simulate(loop, Constant(0.1), [ParameterChange(0.5, A=a * np.eye(2))], t_final=200.0, dt=dt,
+                      divergence_bound=1e300)  # fmt: skip
+        t_div.append(float(ds.t_diverged[0]))
+        k = round(t_div[-1] / dt) - 1  # the step whose new state is not finite
+        steps.add(k % kernel.WINDOW)
+        failed = closed_loop(linear_plant(a * np.eye(2), B, Lambda=0.8, f=0.05), loop.law)
+
+        def state(i, ds=ds):
+            y = np.empty(lay.size)
+            for name in ("x", "x_m", "e_delta", "theta", "lambda_hat"):
+                y[getattr(lay, name)] = ds[name][0, i].values.ravel()
+            return y
+
+        assert np.isfinite(ds.x[0, k]).all() and np.abs(ds.theta[0, k].values).max() > 1e300
+        assert np.isnan(ds.theta[0, k + 1]).all()
+        one = [simulate(failed, Constant(0.1), t_final=dt, dt=dt, y0=state(i), divergence_bound=1e300)
+               for i in (k - 1, k)]  # fmt: skip
+        assert one[0].diverged.values.tolist() == [0] and one[1].diverged.values.tolist() == [1]
+        assert float(one[1].t_diverged[0]) == pytest.approx(dt)
+        for name in ("x", "x_m", "e_delta", "theta", "lambda_hat"):
+            np.testing.assert_array_equal(one[0][name][0, 1].values, ds[name][0, k].values)
+    assert steps == {kernel.WINDOW - 1, 0, 31}  # where the windows fall: the end, the start, inside
+    fails = [[ParameterChange(0.5, A=a * np.eye(2))] for a in _OVERFLOW_A]
+    batch = simulate(
+        [loop] * 3, [Constant(0.1)] * 3, fails, t_final=200.0, dt=dt, save="metrics", divergence_bound=1e300
+    )
+    np.testing.assert_array_equal(batch.t_diverged.values, t_div)

@@ -216,6 +216,7 @@ def _compiled(loop: ClosedLoop, w: Wiring, reads: tuple[str, ...]) -> _Compiled:
     body += [f"saving = k % {every} == 0", f"row = min(k // {every}, trace.shape[0] - 1)", "if saving:",
              f"    for i in range({N}):", "        trace[row, i] = buf[i]"]  # fmt: skip
     body.append(f"step(buf, par, 0.0 if k >= {C['last']} else dt)")
+    body.append("check(buf)  # the row fin: the new state finite (each step: JSBSim's step costs far more)")
     body += [f"u_{i} = buf[{N + rep['u'] + i}]" for i in range(m)]
     body += ["if saving:"] + [f"    trace[row, {N + i}] = u_{i}" for i in range(m)]
     body += [f"    trace[row, {N + m + i}] = buf[{N + rep['uc'] + i}]" for i in range(m)]

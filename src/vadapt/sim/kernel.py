@@ -16,7 +16,9 @@ terms of the command (held at its mid-step value, so switches on the step grid a
 computed once per step. This is RK4 on the whole state, to rounding. The step also sums each
 lane's metrics while the lane's input row ``on`` is 1, so that between steps the driver only
 switches a lane's inputs at its events (command switches, failures, the start of the metrics,
-its own end: each lane may have its own horizon) and tests the chunk for divergence.
+its own end: each lane may have its own horizon) and tests the chunk for divergence: the bound
+after every step, the finiteness of the state once per window of steps (run again, checked step
+by step, when either fails; :func:`rk4_batch`).
 :func:`vadapt.codegen.wide_kernel` has LLVM use the vector width of the CPU
 (:func:`vadapt.codegen.vector_target`: 512 bits, one vector for the 8 lanes, on AVX-512; 256 on
 AVX2) and align the stack its spills go to.
@@ -56,6 +58,8 @@ from vadapt.sim.solver import RK4, Solver
 
 # scenarios per generated step, from the CPU's vector unit (a compile-time constant: fixed strides vectorise)
 LANES = vector_target().lanes
+# steps between rk4_batch's checks of the finiteness of the state (a window run again if one fails)
+WINDOW = 64
 
 # step(buf, par, h)'s signature, written into the generated source so that step is compiled, or
 # loaded from numba's cache, when the module is imported, before the driver rk4_batch that calls
@@ -102,14 +106,17 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     marks the entries of the lanes' ``A`` that may be nonzero (default all). ``width`` (bits) is
     the vector width LLVM is asked to use (default :func:`~vadapt.codegen.vector_target`'s).
     ``solver`` gives the tableau (:mod:`vadapt.sim.solver`). The statements are emitted in the
-    order of :func:`~vadapt.codegen.schedule` (fewer spills; the same results, bitwise).
+    order of :func:`~vadapt.codegen.schedule` (fewer spills; the same results, bitwise). The
+    source also defines ``check(buf)``, which writes the row ``fin`` of :func:`out_rows` from the
+    states in ``buf`` (the step writes ``x2`` only; :func:`rk4_batch` calls ``check`` at the end
+    of a window of steps).
 
     ``delay``: the plant reads a delayed input (an exact delay of ``d`` whole steps, per lane).
     With ``tau = d h`` the stage times of step ``k`` minus ``tau`` are those of step ``k - d``,
     so the plant's input at stage ``s`` is the law's input ``u`` at stage ``s`` of step ``k - d``:
     the step reads it from the rows ``ud`` of ``q`` (:func:`lane_rows`) where the lane's row
     ``dl`` is 1 (0: no delay, the current ``u``) and reports its own stage inputs in the rows
-    ``us`` (:func:`out_rows`), which :func:`rk4_batch` keeps in a ring of ``d`` steps per lane.
+    ``us`` (:func:`out_rows`), which :func:`rk4_batch` keeps in a ring per lane.
     The law (its hedge, its metrics) sees its own undelayed ``u``. Without ``delay`` none of
     this is generated.
 
@@ -224,26 +231,28 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
             body.append(f"asum_{i} = {' + '.join(f'a{s}_{i}' for s in range(1, S + 1))}")
             for j in range(p):
                 k = o_th + i * p + j
-                if not src.adapted(j):  # an entry that does not adapt keeps Theta0
-                    body += [f"th_{k} = y[{k}, b]", f"out[{k}, b] = th_{k}"]
+                if not src.adapted(j):  # an entry that does not adapt keeps Theta0 (in place)
                     continue
                 if src.weight_is_held(j):  # w_j is the same at every stage
                     upd = [f"asum_{i}*{src.wr(j)}"] if src.wr(j) else []
                 else:  # one multiply-add per stage
                     upd = [f"a{s}_{i}*w{s}_{j}" for s in range(1, S + 1)]
-                body += [f"th_{k} = {' - '.join([f'y[{k}, b]', *upd])}", f"out[{k}, b] = th_{k}"]
-            body.append(f"fth_{i} = {pairwise_sum([f'th_{o_th + i * p + j}' for j in range(p)])}")
-    # divergence: |x_{n+1}|^2, and 0 times a sum of the new states, NaN when one of them is not
-    # finite (a sum with a NaN term is NaN; with an infinite one, infinite or NaN, and 0 * inf is
-    # NaN; in any order of the additions). Theta must be in it: an overflowed Theta gives
-    # u_c = inf, which a magnitude limit turns back into a finite u. The sums are balanced (a
-    # chain of 125 additions would be the step's longest dependency) and each row of Theta is
-    # summed where it is written (fth_i), so that its entries need not stay live to the end
+                body.append(f"out[{k}, b] = {' - '.join([f'y[{k}, b]', *upd])}")
+    # divergence: |x_{n+1}|^2 (tested by rk4_batch after every step); the finiteness of the new
+    # state is checked by the module's check(buf), which rk4_batch calls at the end of a window
+    # of steps (an update z + increment keeps a NaN or infinite z so; see rk4_batch)
     body.append(f"out[{rep['x2']}, b] = {' + '.join(f'acc_x_{j}**2' for j in range(n))}")
-    new = [f"acc_{name}_{j}" for name, _, size in blocks for j in range(size)]
-    new += [f"fth_{i}" for i in range(m)] if g.adaptive and not explicit else []
-    new += [f"acc_th_{i * p + j}" for i, j in theta_rk4]
-    body.append(f"out[{rep['fin']}, b] = 0.0 * {pairwise_sum(new)}")
+    # check(buf): 0 times a sum of the states the step writes, NaN when one of them is not finite
+    # (a sum with a NaN term is NaN; with an infinite one, infinite or NaN, and 0 * inf is NaN; in
+    # any order of the additions). Theta must be in it: an overflowed Theta gives u_c = inf, which
+    # a magnitude limit turns back into a finite u. Balanced sums, each row of Theta apart
+    theta_rows = [f"fth_{i}" for i in range(m)] if g.adaptive and not explicit else []
+    check = [
+        f"fth_{i} = {pairwise_sum([f'y[{o_th + i * p + j}, b]' for j in range(p)])}" for i in range(len(theta_rows))
+    ]
+    new = [f"y[{row + j}, b]" for _, row, size in blocks for j in range(size)] + theta_rows
+    new += [f"y[{o_th + i * p + j}, b]" for i, j in theta_rk4]
+    check.append(f"out[{rep['fin']}, b] = 0.0 * {pairwise_sum(new)}")
     # rows of lanes: array[row, b] is array[row * lanes + b] of the flat arrays the step takes
     base = {"y": 0, "out": 0, "q": R * lanes}
 
@@ -251,6 +260,7 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         return f"buf[{base[mt[1]] + int(mt[2]) * lanes} + b]"
 
     body = [re.sub(r"\b(y|out|q)\[(\d+), b\]", flat, line) for line in body]
+    check = [re.sub(r"\b(y|out|q)\[(\d+), b\]", flat, line) for line in check]
     body = schedule(body)  # an order LLVM compiles with fewer spills (bitwise the same results)
     # the gains: where arithmetic takes a broadcast operand from memory (AVX-512), each use reads
     # its own entry of par (the load folds into the instruction: no broadcast held in a register
@@ -275,6 +285,15 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         *(f"ROW_{k.upper()} = {v.get(k, 0)}" for k, v in (("dl", rows), ("ud", rows), ("us", rep))),
         f"DELAY = {delay}  # the driver keeps each lane's delayed stage inputs",
         f"NU = {nd}  # stage inputs per lane and step (S m)",
+        f"WINDOW = {WINDOW}  # steps between the driver's finiteness checks (rk4_batch)",
+        "",
+        "",
+        "@nb.njit(cache=True)",
+        "def check(buf):",
+        '    """Row fin of each lane: 0.0 where every state the step writes is finite, else NaN."""',
+        f"    wide_kernel({width})",
+        f"    for b in range(np.uint64({lanes})):",
+        *("        " + line for line in check),
         "",
         "",
         # compiled (or loaded from the cache) on import, before the driver: see STEP_SIGNATURE
@@ -353,8 +372,9 @@ def out_rows(m: int, nd: int = 0) -> dict[str, int]:
     """Rows the step writes after the state (offsets from N): ``uc``, ``u`` (m each) at the
     step's start; what it sums while the lane's ``on`` is 1: ``sat`` (m; steps with
     ``sat(u_c) != u_c``), ``sq`` (``|x - x_m|^2`` at the step's start), its ``max`` and ``last``
-    value, ``count`` (steps); then ``x2`` (``|x|^2`` at the step's end) and ``fin`` (0 when every
-    new state is finite, NaN otherwise); with ``nd`` delayed stage inputs, ``us`` (``nd``: the
+    value, ``count`` (steps); then ``x2`` (``|x|^2`` at the step's end) and ``fin`` (written by the
+    module's ``check(buf)``, not by the step: 0 when every state the step writes is finite, NaN
+    otherwise); with ``nd`` delayed stage inputs, ``us`` (``nd``: the
     law's ``u`` at each stage, for the delay ring)."""
     o = 3 * m
     out = {"uc": 0, "u": m, "sat": 2 * m, "sq": o, "max": o + 1, "last": o + 2, "count": o + 3, "x2": o + 4,
@@ -473,11 +493,29 @@ def rk4_batch(
     The generated module's constants ``ROW_*`` name the rows of :func:`out_rows` in ``y`` and
     ``ROW_ON`` the row ``on`` of :func:`lane_rows` in ``q``.
 
+    Divergence: a lane stops after the first step whose new state has ``|x| >`` ``div_bound`` or
+    a state that is not finite, with ``t_div`` the time at that step's end. ``|x|^2`` is tested
+    after every step (the step writes it); the finiteness of the state is checked (the module's
+    ``check(buf)``, which writes the row ``fin`` as the step once did) at the end of a window of
+    up to ``WINDOW`` steps. A NaN or infinite state stays so to the window's end: every state
+    the step writes is ``z + increment`` (RK4's sums, ``Theta``'s rank-one update, the rate
+    limiter's position; a clip or a limit acts on ``u`` only, never on a state), and a state the
+    step does not write keeps its value. Only a lane's zeroing (its end, or its divergence) could
+    make it finite again, and neither happens inside a window: a window ends before any lane's
+    last step, and those steps are checked one by one. If the bound or the check fails, the
+    chunk goes back to its snapshot at the window's start (``buf``: states, metric sums, lane
+    inputs; the segments, commands, next event and sample index; the delay ring needs none, see
+    below) and runs the window again with every step checked and handled as before (zeroing the
+    lane, ``t_div``), rewriting the window's samples. So the outputs are bitwise those of a check
+    after every step, and a lane runs a window again at most once, when it diverges.
+
     Input delay (a module generated with ``DELAY``): ``delay_steps (B,)`` whole steps (0: none),
-    ``u_hold (B, m)`` the plant input before ``t = tau``. Each lane keeps a ring of its last
-    ``d`` steps' ``NU`` stage inputs, slot ``k mod d``: before step ``k`` the slot (written at step
-    ``k - d``, or ``u_hold``) goes to the rows ``ud`` of ``q``, after it the step's own stage inputs
-    (rows ``us`` of ``y``) overwrite it. Without ``DELAY`` both arrays are unused.
+    ``u_hold (B, m)`` the plant input before ``t = tau``. Each lane keeps a ring of ``D = d +
+    WINDOW`` steps' ``NU`` stage inputs: before step ``k`` slot ``(k - d) mod D`` (written at
+    step ``k - d``, or ``u_hold``) goes to the rows ``ud`` of ``q``, after it the step's own
+    stage inputs (rows ``us`` of ``y``) go to slot ``k mod D``. A window's steps overwrite only
+    slots the window itself reads later, so a window run again finds its inputs unchanged.
+    Without ``DELAY`` both arrays are unused.
     """
     nb_batch, N = y0.shape
     nseg = seg_t.shape[1]
@@ -511,7 +549,8 @@ def rk4_batch(
             d_max = 0
             for lane in range(L):
                 d_max = max(d_max, delay_steps[b0 + lane]) if DELAY else 0  # noqa: F821
-            ring = np.empty((L, max(d_max, 1), NU))  # noqa: F821
+            # d + WINDOW slots: a window run again finds the inputs of the d steps before it unchanged
+            ring = np.empty((L, d_max + WINDOW, NU))  # noqa: F821
             if DELAY:  # noqa: F821
                 for lane in range(L):
                     q[ROW_DL, lane] = 1.0 if delay_steps[b0 + lane] > 0 else 0.0  # noqa: F821
@@ -525,7 +564,50 @@ def rk4_batch(
             n_ending = 0
             t_event = -1.0  # the lanes are visited (switches, metrics start, ends) only at the next event
             isave = 0
-            for k in range(nsteps + 1):
+            # windows of steps k_chk..k_stop-1: |x|^2 tested after each step, the finiteness of the
+            # state (check) at the end; if either fails, the window runs again from its snapshot
+            # with every step checked (exact), as each step was before
+            saved = np.empty(size)
+            seg_s = np.empty(L, dtype=np.int64)
+            ck_s = np.empty(L, dtype=np.int64)
+            t_event_s = t_event
+            isave_s = isave
+            k_chk = 0  # the state before step k_chk is checked
+            k_stop = 0  # the end of the window
+            k_exact = 0  # the steps before it are checked one by one (a window run again)
+            failed = False
+            k = 0
+            while True:
+                if k == k_stop and k > k_chk:  # the end of a window
+                    check(buf)  # noqa: F821 (defined in the generated module)
+                    flag = 0.0
+                    for lane in range(lanes):
+                        flag += y[ROW_FIN, lane]  # noqa: F821
+                    if failed or not flag == 0.0:  # back to its start, to run it step by step
+                        buf[:] = saved
+                        seg[:] = seg_s
+                        ck[:] = ck_s
+                        t_event = t_event_s
+                        isave = isave_s
+                        k_exact = k
+                        k = k_chk
+                        failed = False
+                    k_chk = k
+                exact = k < k_exact
+                if k == k_chk and not exact:  # a window starts; it ends before any lane's last step
+                    k_stop = min(nsteps, k + WINDOW)
+                    for lane in range(L):
+                        if alive[lane]:
+                            k_stop = min(k_stop, k_end[b0 + lane])
+                    exact = k_stop == k
+                    if not exact:  # what the window can change (loops: a slice assignment took 5x longer)
+                        for i in range(size):
+                            saved[i] = buf[i]
+                        for lane in range(L):
+                            seg_s[lane] = seg[lane]
+                            ck_s[lane] = ck[lane]
+                        t_event_s = t_event
+                        isave_s = isave
                 t = k * dt
                 tm = t + 0.5 * dt if k < nsteps else t
                 if t + 0.25 * dt >= t_event:  # early rather than late: the lanes test exactly
@@ -578,7 +660,7 @@ def rk4_batch(
                         d = delay_steps[b0 + lane]
                         if d > 0 and alive[lane]:
                             for j in range(NU):  # noqa: F821
-                                q[ROW_UD + j, lane] = ring[lane, k % d, j]  # noqa: F821
+                                q[ROW_UD + j, lane] = ring[lane, (k - d) % (d + WINDOW), j]  # noqa: F821
                 # the last call only evaluates the inputs at t_final (a step of size 0)
                 step(buf, par, dt if k < nsteps else 0.0)  # noqa: F821 (defined in the generated module)
                 if DELAY:  # noqa: F821
@@ -586,7 +668,7 @@ def rk4_batch(
                         d = delay_steps[b0 + lane]
                         if d > 0:
                             for j in range(NU):  # noqa: F821
-                                ring[lane, k % d, j] = y[ROW_US + j, lane]  # noqa: F821
+                                ring[lane, k % (d + WINDOW), j] = y[ROW_US + j, lane]  # noqa: F821
                 if saving:
                     for lane in range(L):
                         ok = alive[lane]
@@ -606,27 +688,36 @@ def rk4_batch(
                                 y[j, lane] = 0.0
                             for j in range(nq):
                                 q[j, lane] = 0.0
-                            y[ROW_FIN, lane] = 0.0  # noqa: F821
                             y[ROW_X2, lane] = 0.0  # noqa: F821
                     n_ending = 0
                 if k == nsteps:
                     break
-                # divergence: |x| above the bound, or a state not finite (the row is NaN); one test
-                # for the chunk, lane by lane only when it fails
-                flag = 0.0
-                for lane in range(lanes):
-                    flag += y[ROW_FIN, lane] + (0.0 if y[ROW_X2, lane] <= bound2 else 1.0)  # noqa: F821
-                if not flag == 0.0:
-                    for lane in range(L):
-                        fin, x2 = y[ROW_FIN, lane], y[ROW_X2, lane]  # noqa: F821
-                        if alive[lane] and not (fin == 0.0 and x2 <= bound2):
-                            alive[lane] = False
-                            diverged[lane] = True
-                            t_div[b0 + lane] = t + dt
-                            for j in range(N):  # a zero lane with a zero plant (and on = 0) stays zero
-                                y[j, lane] = 0.0
-                            for j in range(nq):
-                                q[j, lane] = 0.0
+                if exact:  # divergence: |x| above the bound, or a state not finite (the row is NaN);
+                    # one test for the chunk, lane by lane only when it fails
+                    check(buf)  # noqa: F821
+                    flag = 0.0
+                    for lane in range(lanes):
+                        flag += y[ROW_FIN, lane] + (0.0 if y[ROW_X2, lane] <= bound2 else 1.0)  # noqa: F821
+                    if not flag == 0.0:
+                        for lane in range(L):
+                            fin, x2 = y[ROW_FIN, lane], y[ROW_X2, lane]  # noqa: F821
+                            if alive[lane] and not (fin == 0.0 and x2 <= bound2):
+                                alive[lane] = False
+                                diverged[lane] = True
+                                t_div[b0 + lane] = t + dt
+                                for j in range(N):  # a zero lane with a zero plant (and on = 0) stays zero
+                                    y[j, lane] = 0.0
+                                for j in range(nq):
+                                    q[j, lane] = 0.0
+                    k_chk = k + 1
+                else:  # in a window: |x| above the bound ends it (and it runs again)
+                    flag = 0.0
+                    for lane in range(lanes):
+                        flag += 0.0 if y[ROW_X2, lane] <= bound2 else 1.0  # noqa: F821
+                    if not flag == 0.0:
+                        failed = True
+                        k_stop = k + 1
+                k += 1
             for lane in range(L):
                 b = b0 + lane
                 metrics[b, ERR_SQ_SUM] = y[ROW_SQ, lane]  # noqa: F821
