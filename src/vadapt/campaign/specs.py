@@ -465,9 +465,10 @@ class RlasModes(AtOperatingPoint):
     def evaluate(self, trace: Trace) -> Evaluation:
         """Smallest RLAS margin (:meth:`~vadapt.analysis.flying_qualities.ModeSpec.margins`, -); detail: JSON.
 
-        An iterated ``theta_xc`` that did not converge, or whose run ends with an input saturated (the RLAS assumes inactive limits), leaves the
-        spec not verified: robustness NaN, a failing verdict, and ``not_verified`` in the detail
-        says why (the modes are those of a point the loop does not sit at). A run that diverged
+        An iterated ``theta_xc`` that did not converge, or whose run ends with an input saturated
+        (the RLAS assumes inactive limits), leaves the spec not verified: robustness NaN, a failing
+        verdict, and ``not_verified`` in the detail says why (the modes are those of a point the
+        loop does not sit at). A run that diverged
         is a definite failure instead: the margin is capped at -1, as an unstable mode (a NaN
         would hide the scenario from a worst-case search, which ranks NaN best).
 
