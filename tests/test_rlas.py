@@ -440,3 +440,27 @@ def test_verify_refuses_windows_it_cannot_fill(sp):
             va.verify(sp.case, 0.1, t1=t1, window=window, **args)
     res = va.verify(sp.case, 0.1, t1=[1.0], window=5.0, trajectory=ds, **args)  # inside: as before
     assert res.windows[0].time[-1] == pytest.approx(6.0)
+
+
+def test_theta_xc_readout_refuses_a_time_outside_the_run():
+    """The read-out at a time within the run is the saved sample there (read here by position: 1 s is
+    sample 100 of dt = 0.01 s); a time after the horizon or before the start is refused in one line
+    naming the run's span (it took the last sample, silently). With a horizon per scenario the span
+    is the scenario's own."""
+    import vadapt as va
+    from vadapt.analysis.rlas import theta_xc_readout
+    from vadapt.errors import ModelError
+    from vadapt.sim.case import FailureCase
+
+    ref = va.ReferenceModel([[-2.0]], [[2.0]])
+    law = va.adaptive_law(ref, va.adaptive_gains(B_s=[[1.0]], n_commands=1, Q=2.0, Gamma=np.eye(3)))
+    case = FailureCase(va.closed_loop(va.linear_plant([[-1.0]], [[1.0]]), law))
+    ds = simulate([case.loop] * 2, Constant(1.0), [[], []], t_final=[2.0, 1.0], dt=0.01)
+    got = theta_xc_readout(case, ds, 1.0)
+    np.testing.assert_array_equal(got, ds.theta.values[0, 100] - case.theta_star)
+    np.testing.assert_array_equal(theta_xc_readout(case, ds, 2.0), ds.theta.values[0, 200] - case.theta_star)
+    for at, scenario, span in ((2.5, 0, "0 to 2 s"), (-0.1, 0, "0 to 2 s"), (1.5, 1, "0 to 1 s")):
+        with pytest.raises(ModelError, match=f"at = {at} s lies outside the run, which spans {span}"):
+            theta_xc_readout(case, ds, at, scenario=scenario)
+    np.testing.assert_array_equal(theta_xc_readout(case, ds, 1.0, scenario=1),
+                                  ds.theta.values[1, 100] - case.theta_star)  # fmt: skip

@@ -294,10 +294,22 @@ def slowest_time_constant(modes: Sequence[Mode]) -> float:
 def theta_xc_readout(case: FailureCase, ds: xr.Dataset, at: float | None = None, *, scenario: int = 0) -> Array:
     """fig 2-1's read-out: ``Theta(t) - Theta*`` (m x p) at the saved sample nearest ``at`` (s; default
     the last), ``Theta*`` the ideal gains of the case's final plant. Its first ``n`` columns are the
-    ``theta_xc`` of the RLAS; the command and bias columns are kept for the analyses that use them."""
+    ``theta_xc`` of the RLAS; the command and bias columns are kept for the analyses that use them.
+
+    An ``at`` outside the run (before its first sample or after the scenario's horizon, ``t_final``)
+    is refused (:class:`~vadapt.errors.ModelError`): the nearest sample would be the run's end, read
+    silently as if it were the asked time."""
     theta = ds.theta.isel(scenario=scenario)
-    theta = theta.isel(time=-1) if at is None else theta.sel(time=at, method="nearest")
-    return theta.values - case.theta_star
+    if at is None:
+        return theta.isel(time=-1).values - case.theta_star
+    time = ds.time.values
+    end = float(ds.t_final[scenario]) if "t_final" in ds else float(ds.attrs.get("t_final_s", time[-1]))
+    slack = 1e-9 * max(1.0, abs(end))  # a time computed as a sum of steps
+    if not time[0] - slack <= at <= end + slack:  # NaN included
+        raise ModelError(f"at = {at!r} s lies outside the run, which spans {time[0]:g} to {end:g} s (scenario "
+                         f"{scenario}): read Theta at a time within it, or simulate a longer t_final")  # fmt: skip
+    kept = theta.sel(time=slice(None, end + slack))  # per-scenario horizons: samples after this one's end are NaN
+    return kept.sel(time=at, method="nearest").values - case.theta_star
 
 
 def estimate_theta_xc(
