@@ -29,7 +29,7 @@ from vadapt.campaign.execute import HISTORIES_PER_SPEC, run_campaign, worst_hist
 from vadapt.campaign.search import random_search, worst_case, write_worst
 from vadapt.campaign.space import load_campaign, parse_campaign
 from vadapt.campaign.store import ResultStore, lowest, worst_rows
-from vadapt.errors import VadaptError
+from vadapt.errors import ScenarioError, VadaptError
 from vadapt.experiments.chapter3 import example_path
 from vadapt.scenario import load_scenario, parse_scenario
 from vadapt.sim.simulate import simulate
@@ -741,3 +741,26 @@ def test_worst_scenario_file_takes_the_method_with_a_robustness(tmp_path):
     path = write_worst(campaign, SearchResult(Divergence("divergence"), 0, opt, rnd), tmp_path / "w.toml")
     text = path.read_text()
     assert "found by uniform random" in text and "lambda_alpha = -0.9" in text
+
+
+def test_sample_dt_longer_than_a_horizon_is_refused():
+    """run.sample_dt over a scenario's horizon left the specs the sample at t = 0 only: refused when
+    the file is read, naming the base scenario's horizon, or the scenario of the shortest where the
+    space sets t_final; a sample_dt within every horizon is accepted."""
+    from vadapt.experiments.chapter3 import example_path
+
+    base = tomllib.loads(Path(example_path()).read_text())  # t_final = 100 s
+    doc = {"name": "s", "scenario": "x", "run": {"sample_dt": 150.0},
+           "space": {"failures.0.lambda_alpha": {"uniform": [-1.0, 0.0]}}}  # fmt: skip
+    with pytest.raises(CampaignError, match=re.escape("key 'run.sample_dt' = 150 s is longer than the base "
+                                                      "scenario's simulation.t_final = 100 s")):  # fmt: skip
+        parse_campaign(doc, base)
+    doc["run"]["sample_dt"] = 3.0
+    doc["space"]["simulation.t_final"] = {"grid": [6.0, 2.0]}
+    with pytest.raises(CampaignError, match=re.escape("longer than scenario 1's simulation.t_final = 2 s")):
+        parse_campaign(doc, base)
+    doc["run"]["sample_dt"] = 1.0
+    assert parse_campaign(doc, base).size == 2
+    with pytest.raises(ScenarioError, match=re.escape("key 'simulation.save_every' = 401 steps (2.005 s) is longer "
+                                                      "than simulation.t_final = 2 s (400 steps")):  # fmt: skip
+        parse_scenario(base | {"simulation": {"t_final": 2.0, "dt": 0.005, "save_every": 401}})

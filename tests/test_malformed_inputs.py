@@ -80,6 +80,7 @@ BAD_SCENARIOS = {
     "divergence_bound nan": (setting("simulation.divergence_bound", "nan"), "'simulation.divergence_bound'"),
     "divergence_bound negative": (setting("simulation.divergence_bound", "-0.01"), "'simulation.divergence_bound'"),
     "save_every zero": (setting("simulation.save_every", "0"), "'simulation.save_every'"),
+    "save_every over the horizon": (setting("simulation.save_every", "20001"), "'simulation.save_every' = 20001"),
     "amplitude nan": (setting("command.amplitude", "nan"), "'command.amplitude'"),
     "period below two steps": (setting("command.period", "0.001"), "'command.period'"),
     "Gamma string": (

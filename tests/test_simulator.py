@@ -801,3 +801,18 @@ def test_overflow_ends_the_lane_at_the_step_that_overflowed_anywhere_in_a_window
         [loop] * 3, [Constant(0.1)] * 3, fails, t_final=200.0, dt=dt, save="metrics", divergence_bound=1e300
     )
     np.testing.assert_array_equal(batch.t_diverged.values, t_div)
+
+
+def test_save_every_longer_than_the_horizon_is_refused():
+    """save_every over a horizon's steps saved t = 0 only, silently: refused in one line naming the
+    horizon in steps (with a horizon per scenario, the shortest's scenario). save_every equal to the
+    steps saves t = 0 and the end (2 samples); metrics only save nothing, so any save_every runs."""
+    loop = _loop(True)
+    with pytest.raises(ModelError, match=r"save_every = 101 steps \(1.01 s\) is longer than the horizon t_final = "
+                                         r"1 s \(100 steps of dt = 0.01 s\): only t = 0 would be saved"):  # fmt: skip
+        simulate(loop, Constant(0.1), t_final=1.0, dt=0.01, save_every=101)
+    with pytest.raises(ModelError, match=r"t_final = 0.5 s of scenario 1 \(50 steps"):
+        simulate([loop] * 3, Constant(0.1), t_final=[1.0, 0.5, 2.0], dt=0.01, save_every=60)
+    ds = simulate(loop, Constant(0.1), t_final=1.0, dt=0.01, save_every=100)
+    assert ds.time.values.tolist() == [0.0, 1.0]
+    simulate(loop, Constant(0.1), t_final=1.0, dt=0.01, save_every=1000, save="metrics")

@@ -353,6 +353,7 @@ def parse_campaign(data: dict, base: dict) -> Campaign:
     for dim in dims:
         _check_dimension(probe, dim)
     _check_horizons(probe)
+    _check_sampling(probe, parsed.t_final)
     specs = parse_specs(top.get("specs", None, kind=dict), probe.signals)
     top.done()
     return Campaign(name, description, base, dims, samples, seed, chunk, sample_dt, specs, data, limits,
@@ -403,6 +404,20 @@ def _check_horizons(probe: Campaign) -> None:
                                     f"simulation.t_final = {t_final:g} s; every scenario's failures must happen "
                                     "within its horizon: narrow the space's failure times or raise its "
                                     "t_final")  # fmt: skip
+
+
+def _check_sampling(probe: Campaign, base_t_final: float) -> None:
+    """``run.sample_dt`` within every scenario's horizon: a longer one leaves the specs only the
+    sample at t = 0 (refused by the simulator mid-run otherwise)."""
+    if any(d.key == "simulation.t_final" for d in probe.dimensions):
+        i, t_final = min(enumerate(p["simulation.t_final"] for p in probe.parameters), key=lambda it: it[1])
+        which = f"scenario {i}'s simulation.t_final"
+    else:
+        t_final, which = base_t_final, "the base scenario's simulation.t_final"
+    if probe.sample_dt > t_final:
+        raise CampaignError(f"key 'run.sample_dt' = {probe.sample_dt:g} s is longer than {which} = {t_final:g} s: "
+                            "the specs would see the sample at t = 0 only; give a sample_dt shorter than every "
+                            "horizon")  # fmt: skip
 
 
 def load_campaign(path: str | Path, *, base: str | Path | None = None) -> Campaign:

@@ -377,6 +377,11 @@ def _simulation(top: Table, dt: float | None) -> tuple[float, float, int, float,
     specialize = st.get("specialize_gains", False, kind=bool)
     st.done()
     check("keys 'simulation.t_final' / 'simulation.dt'", t_final / dt, "max_steps", "integration steps", current())
+    steps = round(t_final / dt)
+    if save_every > steps:
+        raise ScenarioError(f"key '{st.key('save_every')}' = {save_every} steps ({save_every * dt:g} s) is longer "
+                            f"than simulation.t_final = {t_final:g} s ({steps} steps of dt = {dt:g} s): only t = 0 "
+                            f"would be saved; give save_every <= {steps}")  # fmt: skip
     return t_final, dt, save_every, bound, specialize
 
 

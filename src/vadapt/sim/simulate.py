@@ -235,7 +235,8 @@ def simulate(
         kernel call, each scenario ending at its own horizon (its state, metrics and inputs
         frozen from there on; see Returns).
     save : ``"full"`` keeps trajectories (every ``save_every``-th step), ``"metrics"`` only the
-        per-scenario metrics (for large batches).
+        per-scenario metrics (for large batches). With ``"full"``, a ``save_every`` longer than a
+        horizon (in steps) is refused: it would save t = 0 only.
     divergence_bound : a scenario whose plant-state norm exceeds this (plant-state units, > 0;
         ``inf``: never) or whose state turns non-finite stops and is flagged ``diverged``.
     metrics_from : start time (s) of the error metrics; one, or one per scenario, within each
@@ -337,6 +338,12 @@ def simulate(
         raise ModelError(f"t_final has {steps.size} horizons for a batch of {size}; give 1 or {size} (s)")
     k_end = np.broadcast_to(steps, (size,)).copy()  # each scenario's last step
     nsteps = int(k_end.max())
+    if save == "full" and save_every > k_end.min():
+        i = int(np.argmin(k_end))
+        raise ModelError(f"save_every = {save_every} steps ({save_every * dt:g} s) is longer than the horizon "
+                         f"t_final = {k_end[i] * dt:g} s{f' of scenario {i}' if ends else ''} ({k_end[i]} steps of "
+                         f"dt = {dt:g} s): only t = 0 would be saved; give save_every <= {k_end[i]} or a longer "
+                         "t_final")  # fmt: skip
     method = get_solver(solver)
     path = input_path(size, lay.m, dt, input_delay, input_gain, input_hold)
     if y0 is not None:
