@@ -764,3 +764,28 @@ def test_sample_dt_longer_than_a_horizon_is_refused():
     with pytest.raises(ScenarioError, match=re.escape("key 'simulation.save_every' = 401 steps (2.005 s) is longer "
                                                       "than simulation.t_final = 2 s (400 steps")):  # fmt: skip
         parse_scenario(base | {"simulation": {"t_final": 2.0, "dt": 0.005, "save_every": 401}})
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_two_random_dimensions_coupled_by_the_horizon(seed):
+    """t_final and a failure time both random: the space is valid exactly when every scenario's
+    failure is before its horizon (the draws recomputed here with NumPy, in file order, 8 each).
+    The per-dimension check refused some valid ones: it paired a range end of one with scenario 0's
+    draw of the other, a scenario the campaign does not have. An invalid one is refused naming its
+    first bad scenario; a value bad on its own is still refused beside another random dimension."""
+    from vadapt.experiments.chapter3 import example_path
+
+    base = tomllib.loads(Path(example_path()).read_text())
+    space = {"simulation.t_final": {"uniform": [6.0, 12.0]}, "failures.0.time": {"uniform": [1.0, 8.0]}}
+    doc = {"name": "h", "scenario": "x", "samples": 8, "seed": seed, "space": space}
+    rng = np.random.default_rng(seed)
+    t_final, t_fail = rng.uniform(6.0, 12.0, 8), rng.uniform(1.0, 8.0, 8)
+    bad = np.flatnonzero(t_fail >= t_final)
+    if bad.size == 0:
+        assert parse_campaign(doc, base).size == 8
+    else:
+        with pytest.raises(CampaignError, match=rf"^scenario {bad[0]} \(simulation.t_final = .*is not before"):
+            parse_campaign(doc, base)
+    doc["space"]["simulation.dt"] = {"uniform": [-0.01, 0.005]}
+    with pytest.raises(CampaignError, match=re.escape("""key 'space."simulation.dt"' = -0.01: key 'simulation.dt'""")):
+        parse_campaign(doc, base)

@@ -361,20 +361,34 @@ def parse_campaign(data: dict, base: dict) -> Campaign:
 
 
 def _check_dimension(probe: Campaign, dim: Dimension) -> None:
-    """Parse the base scenario with ``dim`` at each of its values (or range ends), others at scenario 0."""
+    """Parse the base scenario with ``dim`` at each of its values (or range ends), others at scenario 0.
+
+    Paired with scenario 0's draw of another random dimension, a value makes a scenario the campaign
+    does not have (its draws are not scenario 0's), so where that fails the value is tried again with
+    the other random dimensions at the base scenario's values: a value that passes there is the
+    dimension's own (two random dimensions whose values are coupled, such as a failure time and
+    ``t_final``, are judged per scenario by :func:`_check_horizons`); where both fail, the error is
+    the latter's. With the crossed dimensions only, the probe is a scenario of the campaign, and its
+    failure is final."""
     first = probe.parameters[0]
     probes = dim.values if not dim.random else dim.bounds() if dim.kind == "uniform" or dim.clip else (dim.low,)
     where = f'space."{dim.key}"'
+    alone = {d.key: first[d.key] for d in probe.dimensions if not d.random and d.key != dim.key}
+    others = [first, alone] if any(d.random and d.key != dim.key for d in probe.dimensions) else [first]
     for value in probes:
-        try:
-            data = probe.scenario_data(first | {dim.key: value})
-            parse_scenario(data, name="scenario", limits=probe.limits)
-        except CampaignError:
-            raise
-        except RejectedFlightError:  # a condition that does not trim: a row with its reason, not a bad file
-            continue
-        except VadaptError as exc:
-            raise CampaignError(f"key '{where}' = {value!r}: {exc}") from None
+        errors: list[VadaptError] = []
+        for params in others:
+            try:
+                parse_scenario(probe.scenario_data(params | {dim.key: value}), name="scenario", limits=probe.limits)
+                break
+            except CampaignError:
+                raise
+            except RejectedFlightError:  # a condition that does not trim: a row with its reason, not a bad file
+                break
+            except VadaptError as exc:
+                errors.append(exc)
+        else:
+            raise CampaignError(f"key '{where}' = {value!r}: {errors[-1]}") from None
 
 
 def _check_horizons(probe: Campaign) -> None:
