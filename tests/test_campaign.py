@@ -719,24 +719,29 @@ def test_search_counts_the_simulations_it_could_not_verify():
 
     obj = _Objective.__new__(_Objective)  # outcome() reads the evaluations only
     obj.params, obj.values = [{"a": k} for k in range(4)], [0.5, np.nan, -0.2, np.nan]
+    obj.details = ["", "why 1", "", "why 3"]
     o = obj.outcome("m")
     assert (o.params, o.robustness, o.not_verified, o.first_violation) == ({"a": 2}, -0.2, 2, 3)
-    obj.values = [np.nan] * 4
+    listed = [(u.params, u.reason, u.simulations) for u in o.unverified]
+    assert listed == [({"a": 1}, "why 1", 1), ({"a": 3}, "why 3", 1)]
+    obj.values, obj.params = [np.nan] * 4, [{"a": 0}, {"a": 1}, {"a": 0}, {"a": 0}]
     o = obj.outcome("m")
     assert np.isnan(o.robustness) and o.not_verified == 4 and o.first_violation is None
+    assert [(u.params, u.simulations) for u in o.unverified] == [({"a": 0}, 3), ({"a": 1}, 1)]  # listed once each
 
 
 def test_worst_scenario_file_takes_the_method_with_a_robustness(tmp_path):
     """The optimiser verified nothing (NaN), the random baseline found -0.3: the file is the random
     one's (min() compared -0.3 < nan, false, and kept the NaN)."""
-    from vadapt.campaign.search import Outcome, SearchResult, write_worst
+    from vadapt.campaign.search import Outcome, SearchResult, Unverified, write_worst
     from vadapt.campaign.specs import Divergence
     from vadapt.experiments.chapter3 import example_path
 
     base = tomllib.loads(Path(example_path()).read_text())
     doc = {"name": "w", "scenario": "x", "space": {"failures.0.lambda_alpha": {"uniform": [-1.0, 0.0]}}}
     campaign = parse_campaign(doc, base)
-    opt = Outcome("differential evolution", {"failures.0.lambda_alpha": -0.1}, math.nan, np.full(3, np.inf), 3)
+    point = {"failures.0.lambda_alpha": -0.1}
+    opt = Outcome("differential evolution", point, math.nan, np.full(3, np.inf), (Unverified(point, "why", 3),))
     rnd = Outcome("uniform random", {"failures.0.lambda_alpha": -0.9}, -0.3, np.array([0.2, -0.3, -0.3]))
     path = write_worst(campaign, SearchResult(Divergence("divergence"), 0, opt, rnd), tmp_path / "w.toml")
     text = path.read_text()
@@ -789,3 +794,44 @@ def test_two_random_dimensions_coupled_by_the_horizon(seed):
     doc["space"]["simulation.dt"] = {"uniform": [-0.01, 0.005]}
     with pytest.raises(CampaignError, match=re.escape("""key 'space."simulation.dt"' = -0.01: key 'simulation.dt'""")):
         parse_campaign(doc, base)
+
+
+ENVELOPE_CUT = f"""
+name = "window cut by the horizon"
+scenario = "{example_path()}"
+
+[space]
+"simulation.t_final" = {{ uniform = [2.0, 10.0] }}
+"failures.0.lambda_alpha" = {{ uniform = [-1.0, 0.0] }}
+
+[specs.envelope]
+kind = "envelope"
+bound = 10.0
+until = 5.0
+"""
+
+
+def test_search_steers_towards_what_it_cannot_verify_and_lists_it(tmp_path):
+    """An envelope up to t = 5 s (failure at 0) far above the error (10): every scenario with t_final
+    >= 5 s passes (a number), every one with t_final < 5 s is not verified (the window is cut by the
+    horizon; NaN): 3/8 of the box. The objective ranked NaN best, so the optimiser steered away from
+    it; it must rank it worst: the optimiser then evaluates more of them than the random baseline at
+    the same budget. Each listed scenario is one of the cut ones; the worst verified one is not; the
+    worst-scenario file says how many and lists them."""
+    campaign = load_campaign(_write(tmp_path, ENVELOPE_CUT))
+    result = worst_case(campaign, "envelope", 120, seed=0)
+    opt, rnd = result.optimiser, result.random
+    for o in (opt, rnd):
+        assert o.unverified and all(u.params["simulation.t_final"] < 5.0 for u in o.unverified)
+        assert all("not verified" in u.reason for u in o.unverified)
+        assert math.isfinite(o.robustness) and o.params["simulation.t_final"] >= 5.0 and o.first_violation is None
+    assert opt.not_verified > rnd.not_verified, (opt.not_verified, rnd.not_verified)
+    assert 0.2 * 120 < rnd.not_verified < 0.55 * 120  # about 3/8 of uniform draws
+    d = result.as_dict()["optimiser"]
+    assert d["not_verified"] == opt.not_verified == sum(u["simulations"] for u in d["not_verified_scenarios"])
+    text = write_worst(campaign, result, tmp_path / "worst.toml").read_text()
+    total = opt.not_verified + rnd.not_verified
+    assert f"# NOT VERIFIED: {total} of 240 simulations ({len(opt.unverified) + len(rnd.unverified)} scenarios)" in text
+    listed = [line for line in text.splitlines() if line.startswith("#   ")]
+    assert len(listed) == len(opt.unverified) + len(rnd.unverified)
+    assert f"{total} of 240 simulations not verified" in load_scenario(tmp_path / "worst.toml").description

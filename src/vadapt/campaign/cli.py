@@ -14,6 +14,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from vadapt.errors import VadaptError
@@ -111,21 +112,30 @@ def search(
         return
     units = camp.units(result.spec)
     table = Table(title=f"worst case of {spec} ({result.spec.describe()}), {seconds:.1f} s")
-    for col in ("method", "simulations", "worst robustness", "first violation at", "not verified"):
+    for col in ("method", "simulations", "worst verified robustness", "first violation at",
+                "not verified (simulations / scenarios)"):  # fmt: skip
         table.add_column(col)
     for o in (result.optimiser, result.random):
         hit = "none found" if o.first_violation is None else f"simulation {o.first_violation}"
         worst = f"{o.robustness:.4g} {units}" if math.isfinite(o.robustness) else "n/a (none verified)"
-        table.add_row(o.method, str(o.evaluations), worst, hit, str(o.not_verified))
+        missing = f"[bold red]{o.not_verified} / {len(o.unverified)}[/bold red]" if o.unverified else "0"
+        table.add_row(o.method, str(o.evaluations), worst, hit, missing)
     console.print(table)
-    if result.optimiser.not_verified or result.random.not_verified:
-        console.print("not verified: simulations without a robustness (NaN: not computed, a failure in a "
-                      "campaign run; the search does not steer towards them): run the campaign over the space "
-                      "to see why")  # fmt: skip
+    unverified = [u for o in (result.optimiser, result.random) for u in o.unverified]
+    if unverified:
+        shown = 5
+        console.print(f"[bold red]NOT VERIFIED[/bold red]: {len(unverified)} scenarios had no robustness (NaN: the "
+                      "spec could not be computed; a campaign run fails them). The search ranks them below every "
+                      "violation and steers towards them; none is counted as passing or in the worst "
+                      "robustness:")  # fmt: skip
+        for u in unverified[:shown]:
+            console.print(f"  {escape(u.describe())}", soft_wrap=True)
+        if len(unverified) > shown:
+            console.print(f"  ... {len(unverified) - shown} more, listed in {path} (and by --json)")
     if not any(math.isfinite(o.robustness) for o in (result.optimiser, result.random)):
         console.print(f"no simulation of the search was verified: {path} holds the first scenario it evaluated")
         return
-    console.print(f"worst scenario written to {path} (replay: vadapt simulate {path})")
+    console.print(f"worst verified scenario written to {path} (replay: vadapt simulate {path})")
 
 
 def report(

@@ -7,6 +7,12 @@ of a value, an integer variable). Each generation is one batched simulation (a J
 its flights spread over worker processes, as a JSBSim campaign run spreads its chunks). The same
 number of simulations, drawn uniformly at random from the same box, is the baseline it is compared
 with. Dimensions with a single value stay fixed.
+
+A scenario whose robustness could not be computed (NaN: *not verified*, a failing verdict in a
+campaign run) ranks below every number in the optimiser's objective, as the worst violation
+would: the search steers towards what it cannot verify instead of away from it. The outcome keeps
+those scenarios apart (how many simulations, which scenarios, why) and reports the worst
+*verified* robustness beside them; a not-verified scenario is never a pass nor the worst number.
 """
 
 from __future__ import annotations
@@ -30,18 +36,41 @@ from vadapt.campaign.execute import evaluate, flight_processes
 from vadapt.campaign.space import Campaign, Dimension
 from vadapt.campaign.specs import Spec
 
-_CAP = 1e6  # robustness values are clipped to +-_CAP (NaN: +_CAP) for the optimiser
+_CAP = 1e6  # robustness values are clipped to +-_CAP for the optimiser; NaN (not verified) is below them all
+_NOT_VERIFIED = -2 * _CAP
+
+
+@dataclass(frozen=True)
+class Unverified:
+    """A scenario of the search without a robustness: its parameters, why (the spec's detail) and
+    how many of the method's simulations evaluated it."""
+
+    params: dict[str, Any]
+    reason: str
+    simulations: int = 1
+
+    def describe(self) -> str:
+        """``key = value, ...: reason``, one line."""
+        shown = ", ".join(f"{k} = {v!r}" for k, v in self.params.items())
+        return f"{shown}: {self.reason}" + (f" ({self.simulations} simulations)" if self.simulations > 1 else "")
 
 
 @dataclass(frozen=True)
 class Outcome:
-    """One method's result: its worst scenario and the best-so-far robustness after each simulation."""
+    """One method's result: its worst verified scenario (``robustness`` NaN and ``params`` the first
+    scenario evaluated where none was verified), the worst verified robustness after each simulation,
+    and the scenarios it could not verify (:class:`Unverified`, in the order first evaluated)."""
 
     method: str
     params: dict[str, Any]
     robustness: float
     history: np.ndarray
-    not_verified: int = 0  # simulations without a robustness (NaN: not computed; a campaign fails them)
+    unverified: tuple[Unverified, ...] = ()
+
+    @property
+    def not_verified(self) -> int:
+        """Simulations without a robustness (NaN: not computed; a campaign run fails them)."""
+        return sum(u.simulations for u in self.unverified)
 
     @property
     def evaluations(self) -> int:
@@ -71,7 +100,9 @@ class SearchResult:
         def one(o: Outcome) -> dict:
             return {"method": o.method, "evaluations": o.evaluations, "worst_robustness": o.robustness,
                     "first_violation_at": o.first_violation, "worst_params": o.params,
-                    "not_verified": o.not_verified}  # fmt: skip
+                    "not_verified": o.not_verified,
+                    "not_verified_scenarios": [{"params": u.params, "reason": u.reason, "simulations": u.simulations}
+                                               for u in o.unverified]}  # fmt: skip
 
         return {"spec": self.spec.name, "kind": self.spec.kind, "robustness_units": self.units,
                 "seed": self.seed, "optimiser": one(self.optimiser), "random": one(self.random)}  # fmt: skip
@@ -98,6 +129,7 @@ class _Objective:
         self.campaign, self.dims, self.fixed, self.bar, self.pool = campaign, dims, fixed, bar, pool
         self.params: list[dict[str, Any]] = []
         self.values: list[float] = []
+        self.details: list[str] = []
 
     def decode(self, x: np.ndarray) -> dict[str, Any]:
         point = self.fixed | {d.key: d.decode(v) for d, v in zip(self.dims, x, strict=True)}
@@ -115,22 +147,31 @@ class _Objective:
         else:
             futures = [self.pool.executor.submit(evaluate, self.campaign, part) for part in parts]
             results = (f.result() for f in futures)
+        name = self.campaign.specs[0].name
         rob: list[float] = []
         for part, cols in zip(parts, results, strict=True):
-            rob.extend(cols[f"robustness.{self.campaign.specs[0].name}"])
+            rob.extend(cols[f"robustness.{name}"])
+            self.details.extend(cols[f"detail.{name}"])
             if self.bar is not None:
-                self.bar.advance(len(part), note=f"worst so far {min(self.values + rob, key=_worst_key):.4g}")
+                unverified = sum(math.isnan(v) for v in self.values + rob)
+                self.bar.advance(len(part), note=f"worst verified so far {min(self.values + rob, key=_worst_key):.4g}"
+                                 + (f", {unverified} not verified" if unverified else ""))  # fmt: skip
         self.params += params
         self.values += rob
-        return np.nan_to_num(np.clip(rob, -_CAP, _CAP), nan=_CAP)
+        return np.nan_to_num(np.clip(rob, -_CAP, _CAP), nan=_NOT_VERIFIED)
 
     def outcome(self, method: str) -> Outcome:
-        """The worst evaluated scenario (lowest robustness; NaN, not verified, is counted apart)."""
+        """The worst verified scenario (lowest robustness) and, apart, the scenarios not verified (NaN)."""
         values = np.asarray(self.values, dtype=float)
         energy = np.nan_to_num(values, nan=np.inf)
         k = int(np.argmin(energy))
+        unverified: dict[str, Unverified] = {}
+        for i in np.flatnonzero(np.isnan(values)).tolist():
+            key = repr(sorted(self.params[i].items()))  # a point the optimiser evaluated again: counted, listed once
+            seen = unverified.get(key)
+            unverified[key] = Unverified(self.params[i], str(self.details[i]), seen.simulations + 1 if seen else 1)
         return Outcome(method, self.params[k], float(self.values[k]), np.minimum.accumulate(energy),
-                       int(np.isnan(values).sum()))  # fmt: skip
+                       tuple(unverified.values()))  # fmt: skip
 
 
 def _problem(campaign: Campaign, spec: str) -> tuple[Campaign, list[Dimension], dict[str, Any]]:
@@ -157,9 +198,12 @@ def optimise(campaign: Campaign, spec: str, budget: int, *, seed: int = 0,
     if budget < 2 * population:
         raise CampaignError(f"--budget {budget} is too small: give at least {2 * population} simulations")
     objective = _Objective(one, dims, fixed, bar, pool)
+    # atol < 0: every generation of the budget runs; a population all not verified (ranked equal) has
+    # zero spread, which SciPy's test (std <= atol + tol |mean|) took for convergence
     differential_evolution(
         objective, [d.bounds() for d in dims], popsize=popsize, maxiter=budget // population - 1, seed=seed,
-        polish=False, tol=0.0, integrality=[d.choice for d in dims], vectorized=True, updating="deferred",
+        polish=False, tol=0.0, atol=-1.0, integrality=[d.choice for d in dims], vectorized=True,
+        updating="deferred",
     )  # fmt: skip
     return objective.outcome("differential evolution")
 
@@ -212,6 +256,11 @@ def worst_case(campaign: Campaign, spec: str, budget: int, *, seed: int = 0,
     return SearchResult(chosen, seed, opt, rnd, campaign.units(chosen))
 
 
+def _comment(text: str) -> str:
+    """``text`` on one comment line (no line breaks)."""
+    return " ".join(text.split())
+
+
 def _worst_key(robustness: float) -> float:
     """Sort key of a robustness, lowest first: NaN (not verified) after every number (``min`` of
     ``(nan, -1)`` compared ``-1 < nan``, false, and kept the NaN)."""
@@ -219,15 +268,30 @@ def _worst_key(robustness: float) -> float:
 
 
 def write_worst(campaign: Campaign, result: SearchResult, path: str | Path) -> Path:
-    """Write the worst scenario found as a scenario TOML file that ``vadapt simulate`` replays."""
+    """Write the worst verified scenario found as a scenario TOML file that ``vadapt simulate``
+    replays; its header and description say how many simulations were not verified, and its header
+    lists those scenarios with why (where none was verified, the file holds the first scenario
+    evaluated, and says so)."""
     worst = min((result.optimiser, result.random), key=lambda o: _worst_key(o.robustness))
     data = campaign.scenario_data(worst.params)
     shown = ", ".join(f"{k} = {v!r}" for k, v in worst.params.items())
+    unverified = [(o.method, u) for o in (result.optimiser, result.random) for u in o.unverified]
+    missing = sum(u.simulations for _, u in unverified)
+    total = result.optimiser.evaluations + result.random.evaluations
     data["name"] = f"{campaign.name}: worst case of spec {result.spec.name}"
+    found = (f"robustness {worst.robustness:.6g} {result.units}" if math.isfinite(worst.robustness) else
+             "NOT VERIFIED: no simulation of the search had a robustness; the first scenario evaluated")  # fmt: skip
     data["description"] = (f"found by {worst.method} (seed {result.seed}, {worst.evaluations} simulations): "
-                           f"robustness {worst.robustness:.6g} {result.units}; {shown}")  # fmt: skip
+                           f"{found}; {shown}"
+                           + (f"; {missing} of {total} simulations not verified (listed in this file's header)"
+                              if missing else ""))  # fmt: skip
     header = (f"# Worst case of spec '{result.spec.name}' ({result.spec.describe()}) found by vadapt campaign "
               f"search.\n# Replay: vadapt simulate {Path(path).name}\n")  # fmt: skip
+    if missing:
+        header += (f"# NOT VERIFIED: {missing} of {total} simulations ({len(unverified)} scenarios) had no robustness "
+                   "(the spec could not be computed; a campaign run fails them); this file is the worst verified "
+                   "scenario, not worse than them:\n")  # fmt: skip
+        header += "".join(f"#   {method}: {_comment(u.describe())}\n" for method, u in unverified)
     path = Path(path)
     path.write_text(header + tomli_w.dumps(data))
     return path
