@@ -580,3 +580,46 @@ def test_margin_spec_without_a_gain_crossover_says_unbounded(severe, monkeypatch
     (spec,) = parse_specs({"m": {"kind": "margin", "required_s": 0.1, "theta_xc": "zero"}}, [])
     ev = spec.evaluate(Trace(severe, np.zeros(1), {}, 0.0, 1.0, np.inf, 0.0, 0.0, 0.0, 0.0, 0.0, 1e3))
     assert ev.robustness == np.inf and ev.detail == "delay margin unbounded (no gain crossover)"
+
+
+def test_cli_margins_with_unchecked_free_inputs_are_not_verified(tmp_path):
+    """The dead actuator at r = 0.5, theta_xc given, the fig 2-1 run for the converged gains cut short
+    by --max-steps 300: u2 goes unchecked, while the loop converges to u2 = 3 r = 1.5, beyond its
+    limit 1 (closed form above), so the linearised loop's margins are those of a loop that clips.
+    They were printed with a yellow warning. Now the adaptive loop's are not verified: withheld (null
+    in JSON, the values kept apart under unchecked_margins; "not verified" in its column of the table),
+    with the reason, as the campaign's margin spec reports them; --unchecked-limits prints them, still
+    marked not verified. The nominal loop alone has no adaptive gains, so no free inputs: its margins
+    stay. With every input checked (r = 0.3) the margins are verified."""
+    from typer.testing import CliRunner
+
+    from vadapt.cli import app
+
+    path = tmp_path / "dead.toml"
+    path.write_text(DEAD_ACTUATOR.replace("t_final = 20.0", "t_final = 2.0"))
+
+    def run(*args: str):
+        res = CliRunner().invoke(app, ["--max-steps", "300", "margins", str(path), "--theta-xc", "0,0",
+                                       "--no-simulated", "--delta-c", "0.5", *args])  # fmt: skip
+        assert res.exit_code == 0, res.output
+        return res
+
+    out = strict_json.loads(run("--json").stdout)
+    assert out["verified"] is False and out["not_verified"].startswith("not verified: the fig 2-1 run")
+    assert "of u2 is set by the transient" in out["not_verified"]
+    keys = ("stable", "delay_margin_s", "delay_margin_all_inputs_s", "phase_margin_deg", "gain_margin_db")
+    assert all(out[k] is None for k in keys) and out["nominal"]["stable"] is True
+    unchecked = out["unchecked_margins"]
+    assert unchecked["stable"] is True and unchecked["delay_margin_s"] > 0
+    table = run().output
+    assert "NOT VERIFIED" in table and "--unchecked-limits" in table
+    row = next(line for line in table.splitlines() if "time-delay margin" in line)
+    assert row.count("not verified") == 1 and "unbounded" in row, row  # the nominal loop's stays
+    shown = strict_json.loads(run("--json", "--unchecked-limits").stdout)
+    assert shown["verified"] is False and shown["delay_margin_s"] == unchecked["delay_margin_s"]
+    assert "NOT VERIFIED" in run("--unchecked-limits").output
+    res = CliRunner().invoke(app, ["margins", str(path), "--theta-xc", "0,0", "--no-simulated", "--delta-c", "0.3",
+                                   "--json"])  # fmt: skip
+    out = strict_json.loads(res.stdout)
+    assert res.exit_code == 0 and out["verified"] is True and out["delay_margin_s"] > 0
+    assert "not_verified" not in out and "unchecked_margins" not in out

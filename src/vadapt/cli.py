@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated
 
@@ -394,6 +395,16 @@ def verify(
                       "the RLAS is that of the failed plant, so it describes the windows after it")  # fmt: skip
 
 
+def _withhold(res: dict, keys: Iterable[str]) -> None:
+    """Replace the adaptive loop's predicted margins in ``res`` (``keys``, at its top level) by None,
+    keeping them under ``unchecked_margins``: not verified, they are not to be read as results (None
+    also stands for an unbounded margin, so ``verified`` says which). The nominal loop alone has no
+    adaptive gains, so no free inputs: its margins stay."""
+    keys = list(keys)
+    res["unchecked_margins"] = {k: res[k] for k in keys}
+    res |= dict.fromkeys(keys)
+
+
 @app.command()
 def margins(
     scenario: Path,
@@ -403,11 +414,19 @@ def margins(
     simulated: Annotated[
         bool, typer.Option("--simulated/--no-simulated", help="Also simulate the time-delay margins (bisection).")
     ] = True,
+    unchecked_limits: Annotated[
+        bool,
+        typer.Option(
+            "--unchecked-limits",
+            help="Print the predicted margins also where free inputs' limits could not be checked (not verified).",
+        ),
+    ] = False,
 ) -> None:
     """Stability margins at the plant input (gain, phase, time delay, disk), adaptive and nominal, predicted
     from the linearised loop; time-delay margins also simulated (about the asymptote, and from rest). With
     rank(B Lambda) < m the actuator limits are checked at the gains of the fig 2-1 run, run for them where
-    theta_xc is given."""
+    theta_xc is given; where that run gives no gains, the free inputs' limits are unchecked and the adaptive
+    loop's predicted margins are not verified (withheld: null in JSON, unless --unchecked-limits)."""
     from vadapt.analysis.margins import SIMULATED_NOTE, converged_gains, predicted_margins, simulated_margins
     from vadapt.scenario import load_scenario
 
@@ -424,9 +443,14 @@ def margins(
         src = info["theta_xc_source"]
         only = "" if "theta_end" in info else f" (for the saturation check only; theta_xc from {src})"
         res["theta_eq_source"] = None if pred.theta_eq is None else f"end of the fig 2-1 run{only}"
-        note = "; ".join(part for part in (pred.saturation_note, why) if part)
+        note = "; ".join(part for part in (why, pred.saturation_note) if part)
         if note:
             res["saturation_check"] = note
+        res["verified"] = not pred.saturation_note  # free inputs unchecked: the margins may be of a clipped loop
+        if pred.saturation_note:
+            res["not_verified"] = f"not verified: {note}"
+            if not unchecked_limits:
+                _withhold(res, pred.adaptive.as_dict())
         if sc.batched and simulated:
             res["simulated"] = simulated_margins(sc, dc, th, pred)
         else:
@@ -440,21 +464,31 @@ def margins(
     console.print(f"[bold]{res['scenario']}[/bold]: loop broken at the plant input, linearised at delta_c = "
                   f"{res['delta_c']} (command units), theta_xc = {np.round(res['theta_xc'], 4).tolist()} "
                   f"(gain units, {res['theta_xc_source']}), gamma = {res['gamma']:.4g} (-)")  # fmt: skip
-    if note:
+    withheld = "unchecked_margins" in res
+    if not res["verified"]:
+        console.print(f"[bold red]NOT VERIFIED[/bold red]: {escape(note)}"
+                      + ("; the adaptive loop's predicted margins are withheld (--unchecked-limits prints them, "
+                         "still not verified)"
+                         if withheld else ""))  # fmt: skip
+    elif note:
         console.print(f"[yellow]warning: {escape(note)}[/yellow]")
-    table = Table(title="Predicted margins (loop at a time for several inputs)")
+    verdict = " - adaptive loop NOT VERIFIED (free inputs' limits unchecked)" if not res["verified"] else ""
+    table = Table(title=f"Predicted margins (loop at a time for several inputs){verdict}")
     for col in ("quantity", "adaptive loop", "nominal loop alone"):
         table.add_column(col)
     f = lambda v, unit: "-" if v is None else f"{v:.4g} {unit}"  # noqa: E731
 
     def margin(d: dict, key: str, unit: str) -> str:  # None on a stable loop: no crossover, an unbounded margin
+        if withheld and d is res:
+            return "not verified"
         if d[key] is not None or not d["stable"]:
             return f(d[key], unit)
         return "none" if key.endswith("rad_s") else f"unbounded (no {'phase' if 'gain' in key else 'gain'} crossover)"
 
     loops = (res, res["nominal"])
-    table.add_row("undelayed closed loop", *("stable" if d["stable"] else "UNSTABLE (no margins)" for d in loops))
-    several = res["disk_margin"] is not None  # several inputs
+    table.add_row("undelayed closed loop", *("not verified" if withheld and d is res else "stable" if d["stable"]
+                                             else "UNSTABLE (no margins)" for d in loops))  # fmt: skip
+    several = res.get("unchecked_margins", res)["disk_margin"] is not None  # several inputs
     for key, label, unit in (("delay_margin_s", "time-delay margin" + (" (loop at a time)" if several else ""), "s"),
                              *((("delay_margin_all_inputs_s", "time-delay margin, same delay at every input", "s"),)
                                if several else ()),
@@ -466,8 +500,9 @@ def margins(
     for d_key, label, unit in (("alpha", "disk margin alpha (all inputs at once)", "-"),
                                ("gain_margin_db", "disk-based gain margin", "dB"),
                                ("phase_margin_deg", "disk-based phase margin", "deg")):  # fmt: skip
-        if res["disk_margin"] is not None or res["nominal"]["disk_margin"] is not None:
-            table.add_row(label, *(f((d["disk_margin"] or {}).get(d_key), unit) for d in loops))
+        if several or res["nominal"]["disk_margin"] is not None:
+            table.add_row(label, *("not verified" if withheld and d is res
+                                   else f((d["disk_margin"] or {}).get(d_key), unit) for d in loops))  # fmt: skip
     console.print(table)
     if res["model"] != "the plant itself":
         console.print(f"analysed on {res['model']}")
