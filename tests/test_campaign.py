@@ -835,3 +835,18 @@ def test_search_steers_towards_what_it_cannot_verify_and_lists_it(tmp_path):
     listed = [line for line in text.splitlines() if line.startswith("#   ")]
     assert len(listed) == len(opt.unverified) + len(rnd.unverified)
     assert f"{total} of 240 simulations not verified" in load_scenario(tmp_path / "worst.toml").description
+
+
+def test_the_unit_of_a_norm_over_mixed_states_says_what_it_sums(tmp_path):
+    """peak_error and e_norm are 2-norms of x - x_m over alpha (rad) and q (rad/s): their unit says
+    so (it read "alpha: rad, q: rad/s", as if each were a number of its own); states of one unit
+    keep that unit."""
+    from vadapt.sim.trajectory import norm_unit
+
+    campaign = load_campaign(_write(tmp_path, CORNER))
+    assert campaign.units(campaign.specs[0]) == "2-norm over (alpha rad, q rad/s)"
+    assert campaign.signal_units["e_norm"] == "2-norm over (alpha rad, q rad/s)"
+    assert campaign.signal_units["e_alpha"] == "rad" and campaign.signal_units["e_q"] == "rad/s"
+    assert norm_unit(["x1", "x2"], ["m", "m"]) == "m" and norm_unit(["x1", "x2"], ["", "m"]) == (
+        "2-norm over (x1 unit not given, x2 m)"
+    )

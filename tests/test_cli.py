@@ -347,14 +347,16 @@ def test_the_tours_outputs_are_git_ignored():
 
 
 def test_numbers_carry_the_states_units(tmp_path):
-    """The short period's x = (alpha rad, q rad/s): the metrics say so, and every variable of the
-    netCDF trajectory (and time) has a units attribute."""
+    """The short period's x = (alpha rad, q rad/s): the metrics, 2-norms of x - x_m over both, say
+    so (they said "alpha: rad, q: rad/s", as if each had its own), and every variable of the netCDF
+    trajectory (and time) has a units attribute."""
     from vadapt.sim.simulate import load_trajectory
 
     res = _run("simulate", str(example_path()))
-    assert "alpha: rad, q: rad/s" in res.output and "state units" not in res.output
+    rms = next(line for line in res.output.splitlines() if "RMS of ||x - x_m||_2" in line)
+    assert "(2-norm over (alpha rad, q rad/s))" in rms and "state units" not in res.output
     data = strict_json.loads(_run("simulate", str(example_path()), "--json").stdout)
-    assert data["units"]["error_rms"] == "alpha: rad, q: rad/s"
+    assert data["units"]["error_rms"] == data["units"]["error_max"] == "2-norm over (alpha rad, q rad/s)"
     path = tmp_path / "t.nc"
     assert _run("simulate", str(example_path()), "--out", str(path)).exit_code == 0
     ds = load_trajectory(str(path))

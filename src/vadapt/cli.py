@@ -146,7 +146,7 @@ def simulate(
             save_trajectory(ds, str(out))
     except VadaptError as exc:
         _fail(exc)
-    unit = _shown((ds["error_rms"] if "error_rms" in ds else ds["x"]).attrs["units"])
+    unit = _shown(ds["error_rms"].attrs["units"])
     result = {
         "scenario": sc.name,
         "controller": "baseline (fixed gains)" if baseline else "adaptive",

@@ -83,14 +83,14 @@ def signal_names(scenario: Scenario) -> list[str]:
 
 def signal_units(scenario: Scenario) -> dict[str, str]:
     """The unit of each signal of :func:`signal_names` ("" where the scenario gives none)."""
-    from vadapt.sim.trajectory import per_element_unit
+    from vadapt.sim.trajectory import norm_unit
 
     plant, ref = scenario.loop.plant, scenario.loop.law.reference
     units = {"e": plant.state_units, "x": plant.state_units, "xm": plant.state_units, "u": plant.input_units,
              "uc": plant.input_units, "r": ref.command_units}  # fmt: skip
     out = {f"{p}_{name}": u
            for p, names in _families(scenario).items() for name, u in zip(names, units[p], strict=True)}  # fmt: skip
-    return out | {"e_norm": per_element_unit(plant.state_names, plant.state_units)}
+    return out | {"e_norm": norm_unit(plant.state_names, plant.state_units)}
 
 
 def traces(ds: xr.Dataset, scenarios: Sequence[Scenario]) -> list[Trace]:

@@ -214,7 +214,8 @@ def reproduce(out_dir: Path) -> tuple[list[SummaryRow], list[Path]]:
                            else "did not diverge", "divergence: ||x|| > 1e3 rad"))  # fmt: skip
     rows.append(SummaryRow(SECTION, "adaptive loop: RMS of ||x - x_m|| over 0-100 s",
                            "tracks the model asymptotically",
-                           f"{float(ds.error_rms[0]):.4f} rad; final {float(ds.error_final[0]):.2e} rad",
+                           f"{float(ds.error_rms[0]):.4f}; final {float(ds.error_final[0]):.2e} "
+                           f"({ds.error_rms.attrs['units']})",
                            f"square wave: amplitude {sc.command.amplitude} rad, period "
                            f"{sc.command.period} s, seed {sc.command.seed}"))  # fmt: skip
     t = ds.time.values

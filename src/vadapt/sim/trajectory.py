@@ -31,6 +31,16 @@ def per_element_unit(names: Sequence[str], units: Sequence[str]) -> str:
     return ", ".join(f"{n}: {u}" for n, u in zip(names, units, strict=True))
 
 
+def norm_unit(names: Sequence[str], units: Sequence[str]) -> str:
+    """The unit of a 2-norm over the elements ``names``: their unit where they all share one, else
+    ``"2-norm over (alpha rad, q rad/s)"`` (a norm over mixed units is a number of no single unit,
+    and says which it sums)."""
+    units = [u or NOT_GIVEN for u in units]
+    if len(set(units)) == 1:
+        return units[0]
+    return "2-norm over (" + ", ".join(f"{n} {u}" for n, u in zip(names, units, strict=True)) + ")"
+
+
 def gain_unit(num: str, den: str) -> str:
     """Unit of a gain from a ``den`` signal to a ``num`` one."""
     if not num or not den:
@@ -69,6 +79,7 @@ def unit_labels(
     """
     su, iu, cu = list(state_units), list(input_units), list(command_units)
     per_state = per_element_unit(state_names, su)
+    norm = norm_unit(state_names, su)
     per_input = per_element_unit(input_names, iu)
     signals = {
         "time": ("s", "time"),
@@ -79,9 +90,9 @@ def unit_labels(
         "u_c": (per_input, "commanded input u_c"),
         "r": (per_element_unit(command_names, cu), "command r"),
         "lambda_hat": ("1", "effectiveness estimate lambda_hat (dimensionless)"),
-        "error_rms": (per_state, "RMS of ||x - x_m||_2 from metrics_from on"),
-        "error_max": (per_state, "peak of ||x - x_m||_2 from metrics_from on"),
-        "error_final": (per_state, "final ||x - x_m||_2"),
+        "error_rms": (norm, "RMS of ||x - x_m||_2 from metrics_from on"),
+        "error_max": (norm, "peak of ||x - x_m||_2 from metrics_from on"),
+        "error_final": (norm, "final ||x - x_m||_2"),
         "t_diverged": ("s", "time of divergence (NaN: none)"),
         "metrics_from": ("s", "metrics counted from this time"),
         "diverged": ("1", "1 if the run diverged"),
