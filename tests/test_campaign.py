@@ -850,3 +850,23 @@ def test_the_unit_of_a_norm_over_mixed_states_says_what_it_sums(tmp_path):
     assert norm_unit(["x1", "x2"], ["m", "m"]) == "m" and norm_unit(["x1", "x2"], ["", "m"]) == (
         "2-norm over (x1 unit not given, x2 m)"
     )
+
+
+def test_search_refuses_a_box_with_failures_after_the_horizon():
+    """A valid campaign (every scenario's failure before its horizon: t_final from 6 s, failures by
+    5 s) whose search box is valid too, and one whose box is not: t_final from 6 s and failures up to
+    8 s, all drawn scenarios valid (seed 1, the test above) but the box's corner (6 s, 8 s) is not a
+    scenario; the search stopped where the optimiser reached such a point. Refused before it starts."""
+    from vadapt.campaign.search import _problem
+    from vadapt.experiments.chapter3 import example_path
+
+    base = tomllib.loads(Path(example_path()).read_text())
+    space = {"simulation.t_final": {"uniform": [6.0, 12.0]}, "failures.0.time": {"uniform": [1.0, 5.0]}}
+    doc = {"name": "h", "scenario": "x", "samples": 8, "seed": 1, "space": space}
+    _problem(parse_campaign(doc, base), "divergence")
+    space["failures.0.time"] = {"uniform": [1.0, 8.0]}
+    campaign = parse_campaign(doc, base)
+    with pytest.raises(CampaignError, match=re.escape(
+        "the search box holds scenarios whose failure is not before the horizon (simulation.t_final = 6.0, "
+        "failures.0.time = 8.0: failures.0.time = 8 s is not before simulation.t_final = 6 s)")):  # fmt: skip
+        _problem(campaign, "divergence")

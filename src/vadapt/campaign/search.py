@@ -33,7 +33,7 @@ from scipy.optimize import differential_evolution
 from vadapt import progress
 from vadapt.campaign import CampaignError
 from vadapt.campaign.execute import evaluate, flight_processes
-from vadapt.campaign.space import Campaign, Dimension
+from vadapt.campaign.space import Campaign, Dimension, horizon_keys, late_failure
 from vadapt.campaign.specs import Spec
 
 _CAP = 1e6  # robustness values are clipped to +-_CAP for the optimiser; NaN (not verified) is below them all
@@ -184,7 +184,28 @@ def _problem(campaign: Campaign, spec: str) -> tuple[Campaign, list[Dimension], 
     if not dims:
         raise CampaignError("the campaign's space has no dimension with more than one value to search")
     fixed = {d.key: d.decode(d.bounds()[0]) for d in campaign.dimensions}
+    _check_box_horizons(campaign, dims, fixed)
     return dataclasses.replace(campaign, specs=tuple(chosen)), dims, fixed
+
+
+def _check_box_horizons(campaign: Campaign, dims: list[Dimension], fixed: dict[str, Any]) -> None:
+    """The search box's latest failures before its shortest horizon. The box holds points that are no
+    scenario of the campaign (whose file check judged its own scenarios), and a point with a failure
+    after its horizon stopped the search where the optimiser reached it."""
+    keys = horizon_keys(campaign)
+
+    def extreme(d: Dimension) -> Any:  # the shortest horizon, the latest failure time
+        pick = min if d.key == "simulation.t_final" else max
+        return pick(d.values) if d.choice else d.decode(d.bounds()[0 if pick is min else 1])
+
+    corner = {d.key: extreme(d) for d in dims if d.key in keys}
+    point = {k: corner.get(k, fixed[k]) for k in keys}
+    why = late_failure(campaign.scenario_data(point)) if keys else ""
+    if why:
+        shown = ", ".join(f"{k} = {v!r}" for k, v in point.items())
+        raise CampaignError(f"the search box holds scenarios whose failure is not before the horizon ({shown}: "
+                            f"{why}): narrow the space's failure times or raise its t_final, so that every "
+                            "point of the box is a valid scenario")  # fmt: skip
 
 
 def optimise(campaign: Campaign, spec: str, budget: int, *, seed: int = 0,

@@ -391,33 +391,44 @@ def _check_dimension(probe: Campaign, dim: Dimension) -> None:
             raise CampaignError(f"key '{where}' = {value!r}: {errors[-1]}") from None
 
 
+def horizon_keys(campaign: Campaign) -> list[str]:
+    """The keys of the space that set ``simulation.t_final`` or a failure's ``time``."""
+    return [d.key for d in campaign.dimensions if d.key == "simulation.t_final"
+            or (d.key.startswith("failures.") and d.key.endswith(".time"))]  # fmt: skip
+
+
+def late_failure(data: dict) -> str:
+    """Why a scenario document has a failure not before its horizon (``""``: none has; a value that
+    is not a number is left to the scenario's reader)."""
+
+    def number(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+    t_final, fails = document_horizon(data), data.get("failures", [])
+    if t_final is None or not isinstance(fails, list):
+        return ""
+    for j, f in enumerate(fails):
+        t = f.get("time") if isinstance(f, dict) else None
+        if number(t) and t >= t_final:
+            return f"failures.{j}.time = {t:g} s is not before simulation.t_final = {t_final:g} s"
+    return ""
+
+
 def _check_horizons(probe: Campaign) -> None:
     """Every scenario's failures inside its horizon, where the space sets ``simulation.t_final`` or a
     failure's ``time``: :func:`_check_dimension` judges one dimension at a time, so a short horizon
     of one dimension met a late failure of another only when that scenario was built, mid-run
     (the campaign stopped there). Checked here for every scenario, before any runs (the first one
     that fails is named)."""
-    keys = [d.key for d in probe.dimensions if d.key == "simulation.t_final"
-            or (d.key.startswith("failures.") and d.key.endswith(".time"))]  # fmt: skip
+    keys = horizon_keys(probe)
     if not keys:
         return
-
-    def number(v: Any) -> bool:
-        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-
     for i, params in enumerate(probe.parameters):
-        data = probe.scenario_data({k: params[k] for k in keys})
-        t_final, fails = document_horizon(data), data.get("failures", [])
-        if t_final is None or not isinstance(fails, list):
-            continue  # the scenario's reader says what is wrong with it
-        for j, f in enumerate(fails):
-            t = f.get("time") if isinstance(f, dict) else None
-            if number(t) and t >= t_final:
-                shown = ", ".join(f"{k} = {params[k]!r}" for k in keys)
-                raise CampaignError(f"scenario {i} ({shown}): failures.{j}.time = {t:g} s is not before "
-                                    f"simulation.t_final = {t_final:g} s; every scenario's failures must happen "
-                                    "within its horizon: narrow the space's failure times or raise its "
-                                    "t_final")  # fmt: skip
+        why = late_failure(probe.scenario_data({k: params[k] for k in keys}))
+        if why:
+            shown = ", ".join(f"{k} = {params[k]!r}" for k in keys)
+            raise CampaignError(f"scenario {i} ({shown}): {why}; every scenario's failures must happen within its "
+                                "horizon: narrow the space's failure times or raise its t_final")  # fmt: skip
 
 
 def _check_sampling(probe: Campaign, base_t_final: float) -> None:
