@@ -748,6 +748,27 @@ def test_worst_scenario_file_takes_the_method_with_a_robustness(tmp_path):
     assert "found by uniform random" in text and "lambda_alpha = -0.9" in text
 
 
+def test_an_infinite_robustness_is_verified(tmp_path):
+    """+inf (a margin spec without gain crossover: unbounded) and -inf (an STL window without a
+    sample: violated) are verified results; only NaN is not verified. The file and the CLI said
+    "NOT VERIFIED ... the first scenario evaluated" for them."""
+    from vadapt.campaign.search import Outcome, SearchResult, robustness_text, write_worst
+    from vadapt.campaign.specs import Divergence
+    from vadapt.experiments.chapter3 import example_path
+
+    base = tomllib.loads(Path(example_path()).read_text())
+    doc = {"name": "w", "scenario": "x", "space": {"failures.0.lambda_alpha": {"uniform": [-1.0, 0.0]}}}
+    campaign = parse_campaign(doc, base)
+    for value, text in ((-math.inf, "-inf (violated)"), (math.inf, "+inf (unbounded)")):
+        hit = Outcome("m", {"failures.0.lambda_alpha": -0.4}, value, np.full(2, value))
+        other = Outcome("r", {"failures.0.lambda_alpha": -0.2}, math.inf, np.full(2, math.inf))
+        described = tomllib.loads(write_worst(campaign, SearchResult(Divergence("d"), 0, hit, other),
+                                              tmp_path / "w.toml").read_text())["description"]  # fmt: skip
+        assert f"robustness {text}" in described and "NOT VERIFIED" not in described and "-0.4" in described
+        assert robustness_text(value, "s") == text
+    assert robustness_text(-0.25, "s") == "-0.25 s"
+
+
 def test_sample_dt_longer_than_a_horizon_is_refused():
     """run.sample_dt over a scenario's horizon left the specs the sample at t = 0 only: refused when
     the file is read, naming the base scenario's horizon, or the scenario of the shortest where the

@@ -511,7 +511,9 @@ def margins(
         console.print(f"simulated margins: not computed ({res['simulated_note']})")
         return
     f_s = lambda v: "none found (every delay searched passed)" if v is None else f"{v:.4g} s"  # noqa: E731
-    gap = "" if sim["local_vs_predicted"] is None else f" ({100 * sim['local_vs_predicted']:+.2f} % vs predicted)"
+    gap = ("" if sim["local_vs_predicted"] is None else
+           f" ({100 * sim['local_vs_predicted']:+.2f} % vs predicted"
+           + (", a prediction not verified)" if not res["verified"] else ")"))  # fmt: skip
     console.print(f"simulated time-delay margin about the asymptote (local): {f_s(sim['delay_margin_local_s'])}{gap}, "
                   f"resolution {sim['local']['dt_s']:.3g} s")  # fmt: skip
     console.print(f"simulated time-delay margin from rest (the scenario as written): "

@@ -94,7 +94,7 @@ def search(
     ] = None,
 ) -> None:
     """Worst-case search: differential evolution vs uniform random sampling at the same budget."""
-    from vadapt.campaign.search import worst_case, write_worst
+    from vadapt.campaign.search import robustness_text, worst_case, write_worst
     from vadapt.campaign.space import load_campaign
     from vadapt.output import output_file
 
@@ -117,7 +117,7 @@ def search(
         table.add_column(col)
     for o in (result.optimiser, result.random):
         hit = "none found" if o.first_violation is None else f"simulation {o.first_violation}"
-        worst = f"{o.robustness:.4g} {units}" if math.isfinite(o.robustness) else "n/a (none verified)"
+        worst = "n/a (none verified)" if math.isnan(o.robustness) else robustness_text(o.robustness, units)
         missing = f"[bold red]{o.not_verified} / {len(o.unverified)}[/bold red]" if o.unverified else "0"
         table.add_row(o.method, str(o.evaluations), worst, hit, missing)
     console.print(table)
@@ -132,7 +132,7 @@ def search(
             console.print(f"  {escape(u.describe())}", soft_wrap=True)
         if len(unverified) > shown:
             console.print(f"  ... {len(unverified) - shown} more, listed in {path} (and by --json)")
-    if not any(math.isfinite(o.robustness) for o in (result.optimiser, result.random)):
+    if all(math.isnan(o.robustness) for o in (result.optimiser, result.random)):
         console.print(f"no simulation of the search was verified: {path} holds the first scenario it evaluated")
         return
     console.print(f"worst verified scenario written to {path} (replay: vadapt simulate {path})")

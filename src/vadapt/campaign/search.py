@@ -288,6 +288,15 @@ def _worst_key(robustness: float) -> float:
     return math.inf if math.isnan(robustness) else robustness
 
 
+def robustness_text(value: float, units: str, fmt: str = ".4g") -> str:
+    """A verified robustness with its units: +inf is "unbounded" (a margin spec with no gain
+    crossover), -inf a violation without a finite measure (an STL window with no sample); NaN is
+    not verified and has no text here."""
+    if math.isinf(value):
+        return "+inf (unbounded)" if value > 0 else "-inf (violated)"
+    return f"{value:{fmt}} {units}"
+
+
 def write_worst(campaign: Campaign, result: SearchResult, path: str | Path) -> Path:
     """Write the worst verified scenario found as a scenario TOML file that ``vadapt simulate``
     replays; its header and description say how many simulations were not verified, and its header
@@ -300,7 +309,8 @@ def write_worst(campaign: Campaign, result: SearchResult, path: str | Path) -> P
     missing = sum(u.simulations for _, u in unverified)
     total = result.optimiser.evaluations + result.random.evaluations
     data["name"] = f"{campaign.name}: worst case of spec {result.spec.name}"
-    found = (f"robustness {worst.robustness:.6g} {result.units}" if math.isfinite(worst.robustness) else
+    found = (f"robustness {robustness_text(worst.robustness, result.units, '.6g')}"
+             if not math.isnan(worst.robustness) else
              "NOT VERIFIED: no simulation of the search had a robustness; the first scenario evaluated")  # fmt: skip
     data["description"] = (f"found by {worst.method} (seed {result.seed}, {worst.evaluations} simulations): "
                            f"{found}; {shown}"
