@@ -134,7 +134,7 @@ def test_loops_that_differ_only_in_modification_or_mask_run_their_own_law_in_one
     loops = [loop(modification("sigma", sigma=0.01)), loop(modification("sigma", sigma=2.0)), loop(),
              loop(adapted=[True, True, True, False])]  # fmt: skip
     cmd = SquareWave(0.1, 4.0, seed=1)
-    both = simulate(loops, cmd, t_final=8.0, dt=0.01)
+    both = simulate(loops, cmd, t_final=8.0, dt=0.01, lanes=1)  # the kernels of the runs alone: compiled once
     for k, lp in enumerate(loops):
         alone = simulate(lp, cmd, t_final=8.0, dt=0.01)
         np.testing.assert_allclose(both.theta[k].values, alone.theta[0].values, rtol=1e-12, atol=1e-15)
