@@ -118,7 +118,7 @@ def test_rlas_after_an_engine_out_predicts_the_linear_model_and_adds_information
     from the flight, is worse (unmodelled bank angle, phugoid, nonlinearity)."""
     from vadapt.experiments.chapter5_jsbsim import CASES, fly, rlas_skill
 
-    skill = rlas_skill(fly(CASES[2]))
+    skill = rlas_skill(fly(CASES[2], ("adaptive",)))  # the RLAS is the adaptive loop's: only it is flown
     assert np.all(skill["linear"][-1] > 0.99)
     assert np.all(skill["JSBSim"][-1] < skill["linear"][-1])
 

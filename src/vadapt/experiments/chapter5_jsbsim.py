@@ -100,8 +100,8 @@ def command(model: TransportModel, case: Case) -> tuple[Command | Schedule, floa
 
 @dataclass(frozen=True)
 class Flown:
-    """One case flown by every loop: JSBSim and the linear prediction (one Dataset per loop), and the
-    failure of the identified model (5.1)."""
+    """One case flown by the loops of :func:`fly`: JSBSim and the linear prediction (one Dataset per
+    loop), and the failure of the identified model (5.1)."""
 
     case: Case
     jsbsim: dict[str, xr.Dataset]
@@ -109,14 +109,17 @@ class Flown:
     event: ParameterChange
 
 
-def fly(case: Case) -> Flown:
-    """The case under each loop, on JSBSim (a fresh trimmed aircraft per flight) and on the identified model."""
+def fly(case: Case, names: tuple[str, ...] = LOOPS) -> Flown:
+    """The case under each loop of ``names`` (:data:`LOOPS`), on JSBSim (a fresh trimmed aircraft per
+    flight) and on the identified model."""
     plant, model = design()
     cmd, t_final = command(model, case)
     event = failure_event(model, T_FAIL, *(linear_failure(model, plant, f) for f in case.failures), label=case.label)
     physical = [(T_FAIL, f) for f in case.failures]
     on_jsbsim, on_model = {}, {}
     for name, loop in loops(model).items():
+        if name not in names:
+            continue
         aircraft = trimmed(AIRCRAFT, MACH, ALTITUDE_M, effectors=True)
         on_jsbsim[name] = run_jsbsim(aircraft, loop, cmd, t_final, None, physical)
         on_model[name] = simulate(loop, cmd, [event], t_final=t_final, dt=DT_LINEAR)
