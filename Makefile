@@ -1,5 +1,6 @@
 # make demo: set up .venv and reproduce the thesis (figures + out/summary.md)
-# make test: set up .venv with test extras, lint, run the tests (TEST_WORKERS pytest processes, default one per core)
+# make test: set up .venv with test extras, lint, run the tests (TEST_WORKERS pytest processes, default one per core;
+#   each takes whole files, costliest first: tests/conftest.py's COSTLIEST_FIRST)
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -23,7 +24,7 @@ lint: $(VENV)/.installed
 	$(BIN)/ruff format --check src tests
 
 test: lint
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 bench: $(VENV)/.installed
 	$(BIN)/vadapt bench --out docs/
