@@ -150,3 +150,12 @@ def test_cli_rlas_on_the_transport_design_converges_over_the_loops_slowest_mode(
     assert runs[0]["slowest_tau_s"] > 1e4 and runs[-1]["t_final_s"] >= 5 * runs[0]["slowest_tau_s"]
     zetas = [m["zeta"] for m in data["modes"] if m["kind"] == "oscillatory"]
     assert data["spec"]["pass"] is False and min(zetas) < 0.35
+
+
+def test_fly_refuses_a_loop_it_does_not_have() -> None:
+    """A misspelt loop was skipped without a word, and its reader failed later on a bare KeyError."""
+    from vadapt.errors import ModelError
+    from vadapt.experiments.chapter5_jsbsim import CASES, fly
+
+    with pytest.raises(ModelError, match="no loop named 'adaptve': the loops are 'nominal', 'fixed allocation'"):
+        fly(CASES[2], ("adaptive", "adaptve"))

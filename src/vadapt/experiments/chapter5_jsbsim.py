@@ -29,7 +29,7 @@ import xarray as xr
 
 from vadapt.analysis.rlas import predict_window, rlas, skill_text, theta_xc_readout
 from vadapt.control.commands import Command, Doublets, Schedule
-from vadapt.errors import MatchingError
+from vadapt.errors import MatchingError, ModelError
 from vadapt.experiments.chapter5 import ALLOC_CYCLE, ALLOC_T_FINAL, RECOVERY_LIMIT, allocation_command
 from vadapt.experiments.summary import SummaryRow
 from vadapt.models.validation import Array
@@ -112,6 +112,8 @@ class Flown:
 def fly(case: Case, names: tuple[str, ...] = LOOPS) -> Flown:
     """The case under each loop of ``names`` (:data:`LOOPS`), on JSBSim (a fresh trimmed aircraft per
     flight) and on the identified model."""
+    if unknown := [n for n in names if n not in LOOPS]:
+        raise ModelError(f"no loop named {', '.join(map(repr, unknown))}: the loops are {', '.join(map(repr, LOOPS))}")
     plant, model = design()
     cmd, t_final = command(model, case)
     event = failure_event(model, T_FAIL, *(linear_failure(model, plant, f) for f in case.failures), label=case.label)
