@@ -599,6 +599,45 @@ def test_scheduled_statements_compute_what_the_source_order_computes():
     assert np.array_equal(out[0], out[1]) and not np.array_equal(out[0], buf0)
 
 
+@pytest.mark.parametrize("sat_kind", ["rectangular", "elliptical"])
+def test_report_writes_the_inputs_the_step_computes(sat_kind, tmp_path, monkeypatch):
+    """rk4_batch reads u_c and u at a step's start (its samples, a lane's end) from the rows that
+    the module's report(buf, par) writes before that step, from the state and the law's first
+    stage: compiled, they are bitwise the u_c and u of the step itself (here a step given the
+    stores back, in the same module), and the step leaves every other row as that step does."""
+    import re
+
+    from vadapt import codegen
+    from vadapt.sim import kernel
+
+    monkeypatch.setenv("VADAPT_KERNEL_CACHE", str(tmp_path))
+    g = adaptive_gains(B_s=np.array([[0.0, 0.3], [1.0, 0.5]]), n_commands=2, Q=[1.0, 2.0],
+                       Gamma=[5.0, 5.0, 5.0, 3.0, 1.0])  # fmt: skip
+    law = adaptive_law(ReferenceModel(A_M, np.array([[0.0, 0.0], [4.0, 1.0]])), g,
+                       NominalGains(np.array([[0.3, -0.2], [0.1, 0.7]]), [[0.4, 0.0], [0.2, -0.3]]),
+                       saturation(sat_kind, 2, u_max=[0.05, 0.08]))  # fmt: skip
+    plant = linear_plant(A, np.array([[0.0, 0.3], [1.0, 0.5]]), Lambda=[0.8, 0.6], E=np.zeros((2, 2)), x0=[0.1, -0.2])
+    loop = closed_loop(plant, law)
+    source, pk = kernel.step_source(loop, lanes=8)
+    rows = kernel.out_rows(2)
+    N = loop.layout.size
+    stores = [f"        buf[{(N + rows[k] + i) * 8} + b] = {name}1_{i}" for k, name in (("uc", "uc"), ("u", "u"))
+              for i in range(2)]  # fmt: skip
+    with_stores = source.replace("def step(buf, par, h):", "def stored(buf, par, h):") + "\n".join(stores) + "\n"
+    report = codegen.compile_source("test", source, entry="report").dispatcher  # compiled on import
+    step = codegen.compile_source("test", source, entry="step").dispatcher
+    stored = codegen.compile_source("test", with_stores, entry="stored").dispatcher
+    n_rows = 8 + max(int(k) for k in re.findall(r"buf\[(\d+) \+ b\]", source))
+    buf0 = np.random.default_rng(3).uniform(-0.5, 0.5, n_rows)
+    ours, theirs, par = buf0.copy(), buf0.copy(), np.array(pk.values)
+    report(ours, par)
+    step(ours, par, 0.01)
+    stored(theirs, par, 0.01)
+    assert np.array_equal(ours, theirs)
+    u = ours[(N + rows["u"]) * 8 : (N + rows["u"] + 2) * 8]
+    assert not np.array_equal(u, buf0[(N + rows["u"]) * 8 : (N + rows["u"] + 2) * 8]) and np.abs(u).max() <= 0.08
+
+
 def _horizon_batch():
     """Scenarios of one law with their own horizons: off-grid failures, saturation, a command
     switch at an end, a failure at an end, metrics that start after an end, a divergence."""

@@ -223,6 +223,20 @@ def schedule(lines: list[str], memory: str = "buf") -> list[str]:
     return [f"{text[i][0]} = {text[i][1]}" for i in order]
 
 
+def needed(lines: list[str], memory: str = "buf") -> list[str]:
+    """The statements of straight-line ``lines`` (``name = expression``) that the stores to
+    ``memory[...]`` among them read, directly or through other statements, in their order."""
+    wanted: set[str] = set()
+    kept = []
+    for line in reversed(lines):
+        lhs, rhs = line.split(" = ", 1)
+        if lhs.startswith(f"{memory}[") or lhs in wanted:
+            wanted.discard(lhs)
+            wanted.update(t for t in _TOKEN.findall(rhs) if "[" not in t)
+            kept.append(line)
+    return kept[::-1]
+
+
 # x86 CPU names (LLVM's) with AVX-512; a NUMBA_CPU_NAME not among them is given the host's
 # features less AVX-512 (numba otherwise keeps every host feature, whatever the name says)
 _AVX512_CPUS = ("skylake-avx512", "cascadelake", "cooperlake", "cannonlake", "icelake", "tigerlake",

@@ -215,6 +215,7 @@ def _compiled(loop: ClosedLoop, w: Wiring, reads: tuple[str, ...]) -> _Compiled:
     every = f"int({C['every']})"
     body += [f"saving = k % {every} == 0", f"row = min(k // {every}, trace.shape[0] - 1)", "if saving:",
              f"    for i in range({N}):", "        trace[row, i] = buf[i]"]  # fmt: skip
+    body.append("report(buf, par)  # u_c and u at the step's start (rows uc, u)")
     body.append(f"step(buf, par, 0.0 if k >= {C['last']} else dt)")
     body.append("check(buf)  # the row fin: the new state finite (each step: JSBSim's step costs far more)")
     body += [f"u_{i} = buf[{N + rep['u'] + i}]" for i in range(m)]

@@ -44,6 +44,7 @@ from vadapt.codegen import (
     count,
     dot,
     fingerprint,
+    needed,
     pairwise_sum,
     plus,
     schedule,
@@ -71,6 +72,7 @@ WINDOW = 64
 # and moved results in the last bits. Loaded first in every process, the one step is called in
 # every process (tests/test_kernel_cache.py).
 STEP_SIGNATURE = "void(float64[::1], float64[::1], float64)"
+REPORT_SIGNATURE = "void(float64[::1], float64[::1])"  # report(buf, par), for the same reason
 
 
 # names of the step's multiples of h; RK4's h, h/2, h/3, h/6 are always defined
@@ -109,7 +111,13 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     order of :func:`~vadapt.codegen.schedule` (fewer spills; the same results, bitwise). The
     source also defines ``check(buf)``, which writes the row ``fin`` of :func:`out_rows` from the
     states in ``buf`` (the step writes ``x2`` only; :func:`rk4_batch` calls ``check`` at the end
-    of a window of steps).
+    of a window of steps), and ``report(buf, par)``, which writes the rows ``uc`` and ``u`` (the
+    law's ``u_c`` and ``u`` at the state in ``buf``) from the same statements as the step's first
+    stage, so bitwise the values the step computes: the step does not store them (20 stores of the
+    chapter-5 step, about 2 % of its time), and :func:`rk4_batch` calls ``report`` only before a
+    step whose reports it reads (a saved sample, a lane's end). A modified law's step
+    (:attr:`~vadapt.control.law.LawSource.explicit`) stores them itself, and its ``report`` does
+    nothing.
 
     ``delay``: the plant reads a delayed input (an exact delay of ``d`` whole steps, per lane).
     With ``tau = d h`` the stage times of step ``k`` minus ``tau`` are those of step ``k - d``,
@@ -177,6 +185,16 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         corr = (stage_of[s] if s > 1 else None) if g.adaptive and not explicit else None
         theta = (lambda i, j, s=s: f"th{s if src.adapted(j) else 1}_{i * p + j}") if explicit else None
         body += src.stage(s, at("x"), at("xm"), at("ed"), at("lh"), at("act") if act else None, corr, theta)
+        if s == 1:  # the reports at the step's start: u_c and u of the law
+            reports = [f"out[{rep['uc'] + i}, b] = uc1_{i}" for i in range(m)]
+            reports += [f"out[{rep['u'] + i}, b] = u1_{i}" for i in range(m)]
+            # written by the module's report(buf, par), which computes them from what the step reads
+            # and the law's first stage (the same statements: bitwise the step's values), called by
+            # rk4_batch only before the steps whose reports it reads; a modified law's step writes
+            # them itself (its held K_nom_r r may be a lone product, which LLVM fuses into a sum
+            # where it is read once, as in report, but not where it is read at every stage)
+            report = [] if explicit else needed(body + reports, "out")
+            body += reports if explicit else []
         up = "u"  # what reaches the plant: the law's u, or its value d steps earlier
         if delay:
             up = "up"
@@ -191,10 +209,8 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         if act:
             body += [f"dact{s}_{i} = rate_limit(us{s}_{i} - act{s}_{i}, {pk.get('rate_max', i)}, "
                      f"{pk.get('rate_bandwidth', 0)})" for i in range(m)]  # fmt: skip
-        if s == 1:  # reports at the step's start; metrics taken while the lane's row `on` is 1
+        if s == 1:  # metrics at the step's start, taken while the lane's row `on` is 1
             body.append(f"on = q[{rows['on']}, b]")
-            body += [f"out[{rep['uc'] + i}, b] = uc1_{i}" for i in range(m)]
-            body += [f"out[{rep['u'] + i}, b] = u1_{i}" for i in range(m)]
             us = "us" if act else "u"
             body += [f"out[{rep['sat'] + i}, b] = y[{rep['sat'] + i}, b] + (on if {us}1_{i} != uc1_{i} else 0.0)"
                      for i in range(m)]  # fmt: skip
@@ -259,19 +275,19 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     def flat(mt: re.Match) -> str:
         return f"buf[{base[mt[1]] + int(mt[2]) * lanes} + b]"
 
-    body = [re.sub(r"\b(y|out|q)\[(\d+), b\]", flat, line) for line in body]
-    check = [re.sub(r"\b(y|out|q)\[(\d+), b\]", flat, line) for line in check]
+    body, check, report = ([re.sub(r"\b(y|out|q)\[(\d+), b\]", flat, line) for line in lines]
+                           for lines in (body, check, report))  # fmt: skip
     body = schedule(body)  # an order LLVM compiles with fewer spills (bitwise the same results)
     # the gains: where arithmetic takes a broadcast operand from memory (AVX-512), each use reads
     # its own entry of par (the load folds into the instruction: no broadcast held in a register
     # across the step, none spilled); elsewhere each is read once, into a scalar before the loop
     if per_use:
-        body, pk = _per_use_copies(body, pk)
-        head = []
+        both, pk = _per_use_copies(body + report, pk)
+        body, report = both[: len(body)], both[len(body) :]
+        head = report_head = []
     else:
-        used = sorted({int(k) for line in body for k in re.findall(r"\bpar\[(\d+)\]", line)})
-        head = [f"p_{k} = par[{k}]" for k in used]
-        body = [re.sub(r"\bpar\[(\d+)\]", r"p_\1", line) for line in body]
+        head, body = _read_once(body)
+        report_head, report = _read_once(report)
     source = "\n".join([
         '"""Generated by vadapt.sim.kernel.step_source: one RK4 step of a closed loop over lanes."""',
         "import numba as nb",
@@ -296,6 +312,16 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         *("        " + line for line in check),
         "",
         "",
+        f'@nb.njit("{REPORT_SIGNATURE}", cache=True, fastmath={{"contract"}})  # as the step',
+        "def report(buf, par):",
+        '    """Rows uc and u of each lane: the law\'s u_c and u at the state in buf, as the step computes them."""',
+        *(["    pass  # the step writes them (a modified law)"] if not report else [
+            f"    wide_kernel({width})",
+            *("    " + line for line in report_head),
+            f"    for b in range(np.uint64({lanes})):",
+            *("        " + line for line in report)]),
+        "",
+        "",
         # compiled (or loaded from the cache) on import, before the driver: see STEP_SIGNATURE
         f'@nb.njit("{STEP_SIGNATURE}", cache=True, fastmath={{"contract"}})  # fused multiply-adds',
         "def step(buf, par, h):",
@@ -310,6 +336,13 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         "",
     ])  # fmt: skip
     return source, pk
+
+
+def _read_once(lines: list[str]) -> tuple[list[str], list[str]]:
+    """``p_k = par[k]`` for each gain ``lines`` read, to run before the lane loop, and ``lines``
+    reading ``p_k`` instead."""
+    used = sorted({int(k) for line in lines for k in re.findall(r"\bpar\[(\d+)\]", line)})
+    return [f"p_{k} = par[{k}]" for k in used], [re.sub(r"\bpar\[(\d+)\]", r"p_\1", line) for line in lines]
 
 
 def gains_per_use() -> bool:
@@ -370,12 +403,13 @@ def divergence_bound_checked(bound: float) -> float:
 
 def out_rows(m: int, nd: int = 0) -> dict[str, int]:
     """Rows the step writes after the state (offsets from N): ``uc``, ``u`` (m each) at the
-    step's start; what it sums while the lane's ``on`` is 1: ``sat`` (m; steps with
-    ``sat(u_c) != u_c``), ``sq`` (``|x - x_m|^2`` at the step's start), its ``max`` and ``last``
-    value, ``count`` (steps); then ``x2`` (``|x|^2`` at the step's end) and ``fin`` (written by the
-    module's ``check(buf)``, not by the step: 0 when every state the step writes is finite, NaN
-    otherwise); with ``nd`` delayed stage inputs, ``us`` (``nd``: the
-    law's ``u`` at each stage, for the delay ring)."""
+    step's start (written by the module's ``report(buf, par)``, :func:`step_source`); what it
+    sums while the lane's ``on`` is 1: ``sat`` (m; steps with ``sat(u_c) != u_c``), ``sq``
+    (``|x - x_m|^2`` at the step's start), its ``max`` and ``last`` value, ``count`` (steps);
+    then ``x2`` (``|x|^2`` at the step's end) and ``fin`` (written by the module's
+    ``check(buf)``, not by the step: 0 when every state the step writes is finite, NaN
+    otherwise); with ``nd`` delayed stage inputs, ``us`` (``nd``: the law's ``u`` at each stage,
+    for the delay ring)."""
     o = 3 * m
     out = {"uc": 0, "u": m, "sat": 2 * m, "sq": o, "max": o + 1, "last": o + 2, "count": o + 3, "x2": o + 4,
            "fin": o + 5, "size": o + 6}  # fmt: skip
@@ -482,6 +516,8 @@ def rk4_batch(
     ``cmd_t (B, K)`` padded by ``inf``, ``cmd_v (B, K, l)``; outputs ``Y (B, T, N)``, ``U``/``UC
     (B, T, m)`` (T may be 0 to keep metrics only), ``metrics (B, 4)``, ``sat_steps (B, m)``,
     ``t_div (B,)`` (NaN if none). A diverged lane stops being recorded (its later samples are NaN).
+    The inputs ``u``, ``u_c`` of a saved sample or a lane's end are written by the module's
+    ``report(buf, par)`` before that step (:func:`step_source`).
 
     Each lane ends at its own step ``k_end (B,)`` (``<= nsteps``; ``nsteps`` for the longest):
     one more event, at which its command is taken at ``t`` (as at a run's last sample, not at
@@ -661,6 +697,8 @@ def rk4_batch(
                         if d > 0 and alive[lane]:
                             for j in range(NU):  # noqa: F821
                                 q[ROW_UD + j, lane] = ring[lane, (k - d) % (d + WINDOW), j]  # noqa: F821
+                if saving or n_ending > 0:  # u_c and u at the step's start, read after it
+                    report(buf, par)  # noqa: F821 (defined in the generated module)
                 # the last call only evaluates the inputs at t_final (a step of size 0)
                 step(buf, par, dt if k < nsteps else 0.0)  # noqa: F821 (defined in the generated module)
                 if DELAY:  # noqa: F821
