@@ -334,6 +334,11 @@ def test_metrics_summed_in_the_step_equal_those_of_the_saved_trajectory():
         frac = float((ds.u[i, alive, 0] != ds.u_c[i, alive, 0]).mean())
         assert float(ds.saturated_fraction[i, 0]) == pytest.approx(frac, rel=1e-12)
     assert np.isnan(ds.error_final[3]) and float(ds.saturated_fraction[:3].max()) > 0.05
+    # saturated for thousands of steps: the step's packed counts (10 bits a field) drained in time
+    tight = _loop(True, sat=saturation("rectangular", 1, u_max=0.01))
+    ds = simulate(tight, SquareWave(1.5, 2.0, seed=4), t_final=25.0, dt=0.005)
+    frac = float((ds.u[0, :, 0] != ds.u_c[0, :, 0]).mean())
+    assert float(ds.saturated_fraction[0, 0]) == pytest.approx(frac, rel=1e-12) and frac > 0.9
 
 
 def test_empty_horizon_and_late_metrics():

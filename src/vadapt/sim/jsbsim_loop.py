@@ -217,6 +217,7 @@ def _compiled(loop: ClosedLoop, w: Wiring, reads: tuple[str, ...]) -> _Compiled:
              f"    for i in range({N}):", "        trace[row, i] = buf[i]"]  # fmt: skip
     body.append("report(buf, par)  # u_c and u at the step's start (rows uc, u)")
     body.append(f"step(buf, par, 0.0 if k >= {C['last']} else dt)")
+    body.append("drain(buf)  # the step's packed saturation counts into the rows sat")
     body.append("check(buf)  # the row fin: the new state finite (each step: JSBSim's step costs far more)")
     body += [f"u_{i} = buf[{N + rep['u'] + i}]" for i in range(m)]
     body += ["if saving:"] + [f"    trace[row, {N + i}] = u_{i}" for i in range(m)]

@@ -61,6 +61,10 @@ from vadapt.sim.solver import RK4, Solver
 LANES = vector_target().lanes
 # steps between rk4_batch's checks of the finiteness of the state (a window run again if one fails)
 WINDOW = 64
+# inputs per row of the step's packed saturation counts (10 bits each: exact in a double), and the
+# most steps between two drain(buf) calls of rk4_batch (below 2^10)
+SAT_FIELDS = 5
+DRAIN = 512
 
 # step(buf, par, h)'s signature, written into the generated source so that step is compiled, or
 # loaded from numba's cache, when the module is imported, before the driver rk4_batch that calls
@@ -117,7 +121,9 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     chapter-5 step, about 2 % of its time), and :func:`rk4_batch` calls ``report`` only before a
     step whose reports it reads (a saved sample, a lane's end). A modified law's step
     (:attr:`~vadapt.control.law.LawSource.explicit`) stores them itself, and its ``report`` does
-    nothing.
+    nothing. The step counts the steps each input saturates packed, ``SAT_FIELDS`` inputs to a row
+    (``satp``: 2 rows of loads and stores instead of 10 for chapter 5); ``drain(buf)`` adds them
+    into the rows ``sat`` (:func:`out_rows`).
 
     ``delay``: the plant reads a delayed input (an exact delay of ``d`` whole steps, per lane).
     With ``tau = d h`` the stage times of step ``k`` minus ``tau`` are those of step ``k - d``,
@@ -212,8 +218,10 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         if s == 1:  # metrics at the step's start, taken while the lane's row `on` is 1
             body.append(f"on = q[{rows['on']}, b]")
             us = "us" if act else "u"
-            body += [f"out[{rep['sat'] + i}, b] = y[{rep['sat'] + i}, b] + (on if {us}1_{i} != uc1_{i} else 0.0)"
-                     for i in range(m)]  # fmt: skip
+            for row in range(-(-m // SAT_FIELDS)):  # the saturated inputs, packed: 2^(10 k) for field k
+                flags = [f"({float(1 << (10 * k))!r} if {us}1_{i} != uc1_{i} else 0.0)"
+                         for k, i in enumerate(range(row * SAT_FIELDS, min(m, (row + 1) * SAT_FIELDS)))]  # fmt: skip
+                body.append(f"out[{rep['satp'] + row}, b] = y[{rep['satp'] + row}, b] + on*({' + '.join(flags)})")
             body += [f"e2 = ({' + '.join(f'(x1_{j} - xm1_{j})**2' for j in range(n))}) if on != 0.0 else 0.0",
                      f"out[{rep['sq']}, b] = y[{rep['sq']}, b] + e2",
                      f"out[{rep['max']}, b] = max(y[{rep['max']}, b], e2)",
@@ -269,14 +277,21 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
     new = [f"y[{row + j}, b]" for _, row, size in blocks for j in range(size)] + theta_rows
     new += [f"y[{o_th + i * p + j}, b]" for i, j in theta_rk4]
     check.append(f"out[{rep['fin']}, b] = 0.0 * {pairwise_sum(new)}")
+    # drain(buf): the packed saturation counts added into the rows sat, one input at a time
+    drain = []
+    for row in range(-(-m // SAT_FIELDS)):
+        drain.append(f"v = np.int64(y[{rep['satp'] + row}, b])")
+        drain += [f"out[{rep['sat'] + i}, b] = y[{rep['sat'] + i}, b] + float((v >> {10 * k}) & 1023)"
+                  for k, i in enumerate(range(row * SAT_FIELDS, min(m, (row + 1) * SAT_FIELDS)))]  # fmt: skip
+        drain.append(f"out[{rep['satp'] + row}, b] = 0.0")
     # rows of lanes: array[row, b] is array[row * lanes + b] of the flat arrays the step takes
     base = {"y": 0, "out": 0, "q": R * lanes}
 
     def flat(mt: re.Match) -> str:
         return f"buf[{base[mt[1]] + int(mt[2]) * lanes} + b]"
 
-    body, check, report = ([re.sub(r"\b(y|out|q)\[(\d+), b\]", flat, line) for line in lines]
-                           for lines in (body, check, report))  # fmt: skip
+    body, check, report, drain = ([re.sub(r"\b(y|out|q)\[(\d+), b\]", flat, line) for line in lines]
+                                  for lines in (body, check, report, drain))  # fmt: skip
     body = schedule(body)  # an order LLVM compiles with fewer spills (bitwise the same results)
     # the gains: where arithmetic takes a broadcast operand from memory (AVX-512), each use reads
     # its own entry of par (the load folds into the instruction: no broadcast held in a register
@@ -310,6 +325,14 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         f"    wide_kernel({width})",
         f"    for b in range(np.uint64({lanes})):",
         *("        " + line for line in check),
+        "",
+        "",
+        "@nb.njit(cache=True)",
+        "def drain(buf):",
+        f'    """Rows sat of each lane: the counts the step packs in the rows satp ({SAT_FIELDS} inputs of 10 bits '
+        'each) added in, those rows zeroed."""',
+        f"    for b in range({lanes}):",
+        *("        " + line for line in drain),
         "",
         "",
         f'@nb.njit("{REPORT_SIGNATURE}", cache=True, fastmath={{"contract"}})  # as the step',
@@ -403,16 +426,18 @@ def divergence_bound_checked(bound: float) -> float:
 
 def out_rows(m: int, nd: int = 0) -> dict[str, int]:
     """Rows the step writes after the state (offsets from N): ``uc``, ``u`` (m each) at the
-    step's start (written by the module's ``report(buf, par)``, :func:`step_source`); what it
-    sums while the lane's ``on`` is 1: ``sat`` (m; steps with ``sat(u_c) != u_c``), ``sq``
+    step's start (written by the module's ``report(buf, par)``, :func:`step_source`); ``sat`` (m;
+    steps with ``sat(u_c) != u_c``: the module's ``drain(buf)`` adds in ``satp``, in which the
+    step counts them packed, ``SAT_FIELDS`` inputs of 10 bits per row, exact; rk4_batch drains
+    at least every ``DRAIN`` steps); what the step sums while the lane's ``on`` is 1: ``satp``, ``sq``
     (``|x - x_m|^2`` at the step's start), its ``max`` and ``last`` value, ``count`` (steps);
     then ``x2`` (``|x|^2`` at the step's end) and ``fin`` (written by the module's
     ``check(buf)``, not by the step: 0 when every state the step writes is finite, NaN
     otherwise); with ``nd`` delayed stage inputs, ``us`` (``nd``: the law's ``u`` at each stage,
     for the delay ring)."""
-    o = 3 * m
-    out = {"uc": 0, "u": m, "sat": 2 * m, "sq": o, "max": o + 1, "last": o + 2, "count": o + 3, "x2": o + 4,
-           "fin": o + 5, "size": o + 6}  # fmt: skip
+    o = 3 * m + -(-m // SAT_FIELDS)
+    out = {"uc": 0, "u": m, "sat": 2 * m, "satp": 3 * m, "sq": o, "max": o + 1, "last": o + 2, "count": o + 3,
+           "x2": o + 4, "fin": o + 5, "size": o + 6}  # fmt: skip
     if nd:
         out |= {"us": o + 6, "size": o + 6 + nd}
     return out
@@ -441,7 +466,7 @@ def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None,
         key += ("specialized",)
     if key not in _SOURCES:
         source, pk = step_source(loop, lanes, a_nz, width, bool(delay), solver, specialize)
-        imports = "from vadapt.sim.kernel import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM, claim"
+        imports = "from vadapt.sim.kernel import DRAIN, ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM, claim"
         module = f"{source}\n{imports}\n\n\n@nb.njit(parallel=True, cache=True)\n{_driver_source()}"
         what = f"{structure(loop)}; {count(int(lanes), 'lane')}" + (", input delay" if delay else "")
         what += "; specialised to these gains: a new gain value compiles again" if specialize else ""
@@ -697,6 +722,8 @@ def rk4_batch(
                         if d > 0 and alive[lane]:
                             for j in range(NU):  # noqa: F821
                                 q[ROW_UD + j, lane] = ring[lane, (k - d) % (d + WINDOW), j]  # noqa: F821
+                if k % DRAIN == 0:  # the packed saturation counts into the rows sat (fields below 2^10)
+                    drain(buf)  # noqa: F821 (defined in the generated module)
                 if saving or n_ending > 0:  # u_c and u at the step's start, read after it
                     report(buf, par)  # noqa: F821 (defined in the generated module)
                 # the last call only evaluates the inputs at t_final (a step of size 0)
@@ -756,6 +783,7 @@ def rk4_batch(
                         failed = True
                         k_stop = k + 1
                 k += 1
+            drain(buf)  # noqa: F821
             for lane in range(L):
                 b = b0 + lane
                 metrics[b, ERR_SQ_SUM] = y[ROW_SQ, lane]  # noqa: F821
