@@ -214,3 +214,27 @@ def test_scenario_input_path_keys_reach_the_flight(tmp_path) -> None:
         path.write_text(text.replace("input_delay_s = 0.1\ninput_gain = 0.9\n", bad + "\n"))
         with pytest.raises(ScenarioError, match=key):
             load_scenario(path)
+
+
+def test_the_flight_step_calls_the_kernels_every_process_loads(severe, tmp_path, monkeypatch) -> None:
+    """The flight step calls the module's report and step compiled on their own (loaded first in
+    every process), never a copy inlined into it: two cached compiles of one flight step, which had
+    report inlined and optimised again with the caller, differed in their fused multiply-adds and
+    flew results apart in the last bits, depending on which process compiled them."""
+    import re
+
+    from vadapt import codegen
+    from vadapt.sim import jsbsim_loop
+
+    # compiled here, in an empty cache (numba cannot show the code of a cached function)
+    monkeypatch.setenv("VADAPT_KERNEL_CACHE", str(tmp_path))
+    monkeypatch.setattr(codegen, "_LOADED", {})
+    monkeypatch.setattr(jsbsim_loop, "_MEMO", {})
+    severe.run(save="metrics")
+    assert jsbsim_loop._MEMO
+    for comp in jsbsim_loop._MEMO.values():
+        disp = comp.fly.dispatcher
+        asm = disp.inspect_asm(disp.signatures[0])
+        # a call: the callee's address into a register, then callq *%reg (numba's large code model)
+        called = set(re.findall(r"movabsq\s+\$_ZN\S*?\d(report|step)B\d", asm))
+        assert called == {"report", "step"}, called

@@ -444,7 +444,7 @@ def test_wide_kernel_sets_its_llvm_attributes():
     twice(np.array([1.5]), out)
     assert out[0] == 3.0
     ir = next(iter(twice.inspect_llvm().values()))
-    assert "alignstack=64" in ir and '"prefer-vector-width"="512"' in ir
+    assert "alignstack=64" in ir and '"prefer-vector-width"="512"' in ir and "noinline" in ir
     for name in ("x", "out"):  # numba passes an array's data as argument 4 of its members
         assert re.search(rf'noalias[^%]*%"?arg\.{name}\.4\b', ir), f"no noalias on the data of {name}"
 

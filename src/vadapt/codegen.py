@@ -415,6 +415,11 @@ def wide_kernel(typingctx, width):
     caller's contract). LLVM then vectorises the lane loop with the loads of ``par`` inside it,
     without run-time alias checks, so the step may read a gain where it uses it (see
     :func:`vadapt.sim.kernel.step_source`).
+    ``noinline``: a caller (the batch driver, the JSBSim flight step) calls the kernel compiled on
+    its own, the one every process loads first (:data:`vadapt.sim.kernel.STEP_SIGNATURE`), never
+    a copy inlined into the caller: an inlined copy is optimised again with the caller, with other
+    fused multiply-adds, and whether it is inlined depended on what the compiling process had
+    compiled itself, so results moved in the last bits with the process that compiled the caller.
     """
     if not isinstance(width, types.IntegerLiteral):
         return None
@@ -426,6 +431,7 @@ def wide_kernel(typingctx, width):
         # llvmlite writes alignstack only when the set holds something else; numba's functions
         # report errors by return code, never by unwinding
         attrs.add("nounwind")
+        attrs.add("noinline")
         if _width_attribute_works():
             set.add(attrs, _width_attribute(bits))
         for arg in builder.function.args:  # an array's data: member 4 of numba's array model

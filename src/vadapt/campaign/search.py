@@ -33,7 +33,7 @@ from scipy.optimize import differential_evolution
 from vadapt import progress
 from vadapt.campaign import CampaignError
 from vadapt.campaign.execute import evaluate, flight_processes
-from vadapt.campaign.space import Campaign, Dimension, horizon_keys, late_failure
+from vadapt.campaign.space import Campaign, Dimension, horizon_keys, late_failure, params_text
 from vadapt.campaign.specs import Spec
 
 _CAP = 1e6  # robustness values are clipped to +-_CAP for the optimiser; NaN (not verified) is below them all
@@ -51,8 +51,8 @@ class Unverified:
 
     def describe(self) -> str:
         """``key = value, ...: reason``, one line."""
-        shown = ", ".join(f"{k} = {v!r}" for k, v in self.params.items())
-        return f"{shown}: {self.reason}" + (f" ({self.simulations} simulations)" if self.simulations > 1 else "")
+        times = f" ({self.simulations} simulations)" if self.simulations > 1 else ""
+        return f"{params_text(self.params)}: {self.reason}{times}"
 
 
 @dataclass(frozen=True)
@@ -202,10 +202,9 @@ def _check_box_horizons(campaign: Campaign, dims: list[Dimension], fixed: dict[s
     point = {k: corner.get(k, fixed[k]) for k in keys}
     why = late_failure(campaign.scenario_data(point)) if keys else ""
     if why:
-        shown = ", ".join(f"{k} = {v!r}" for k, v in point.items())
-        raise CampaignError(f"the search box holds scenarios whose failure is not before the horizon ({shown}: "
-                            f"{why}): narrow the space's failure times or raise its t_final, so that every "
-                            "point of the box is a valid scenario")  # fmt: skip
+        raise CampaignError(f"the search box holds scenarios whose failure is not before the horizon "
+                            f"({params_text(point)}: {why}): narrow the space's failure times or raise its "
+                            "t_final, so that every point of the box is a valid scenario")  # fmt: skip
 
 
 def optimise(campaign: Campaign, spec: str, budget: int, *, seed: int = 0,
@@ -304,7 +303,7 @@ def write_worst(campaign: Campaign, result: SearchResult, path: str | Path) -> P
     evaluated, and says so)."""
     worst = min((result.optimiser, result.random), key=lambda o: _worst_key(o.robustness))
     data = campaign.scenario_data(worst.params)
-    shown = ", ".join(f"{k} = {v!r}" for k, v in worst.params.items())
+    shown = params_text(worst.params)
     unverified = [(o.method, u) for o in (result.optimiser, result.random) for u in o.unverified]
     missing = sum(u.simulations for _, u in unverified)
     total = result.optimiser.evaluations + result.random.evaluations

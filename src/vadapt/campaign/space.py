@@ -103,6 +103,11 @@ class Dimension:
         return f"{self.kind}: {', '.join(map(str, self.values))}"
 
 
+def params_text(params: dict[str, Any]) -> str:
+    """A scenario's parameters on one line: ``key = value, ...``."""
+    return ", ".join(f"{k} = {v!r}" for k, v in params.items())
+
+
 def assign(data: dict, key: str, value: Any, where: str) -> None:
     """Set the dotted ``key`` of a scenario document in place (list entries by index)."""
     parts = key.split(".")
@@ -277,8 +282,7 @@ class Campaign:
         except RejectedFlightError:
             raise  # a result of the campaign (a row with its reason), not an error of the file
         except VadaptError as exc:
-            shown = ", ".join(f"{k} = {v!r}" for k, v in params.items())
-            raise CampaignError(f"{name} ({shown}): {exc}") from None
+            raise CampaignError(f"{name} ({params_text(params)}): {exc}") from None
 
     @cached_property
     def fingerprint(self) -> str:
@@ -426,7 +430,7 @@ def _check_horizons(probe: Campaign) -> None:
     for i, params in enumerate(probe.parameters):
         why = late_failure(probe.scenario_data({k: params[k] for k in keys}))
         if why:
-            shown = ", ".join(f"{k} = {params[k]!r}" for k in keys)
+            shown = params_text({k: params[k] for k in keys})
             raise CampaignError(f"scenario {i} ({shown}): {why}; every scenario's failures must happen within its "
                                 "horizon: narrow the space's failure times or raise its t_final")  # fmt: skip
 

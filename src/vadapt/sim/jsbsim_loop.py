@@ -63,6 +63,7 @@ from vadapt.sim.result import (
     ERR_MAX,
     ERR_SQ_SUM,
     allocate,
+    check_save_every,
     trajectory_dataset,
     with_input_path,
 )
@@ -378,10 +379,8 @@ def run_jsbsim(
     every = int(save_every)
     if every < 1:
         raise ModelError(f"save_every = {save_every} must be a whole number of steps >= 1")
-    if full and every > steps:
-        raise ModelError(f"save_every = {every} steps ({every * dt:g} s) is longer than the horizon t_final = "
-                         f"{steps * dt:g} s ({steps} steps of dt = {dt:g} s): only t = 0 would be saved; give "
-                         f"save_every <= {steps} or a longer t_final")  # fmt: skip
+    if full:
+        check_save_every(every, steps, dt)
     cfg = dict(dt=dt, t_metric=t_metric, delay=delay, last=steps, alpha_trim=trim.alpha_rad,
                alpha_bound=DIVERGENCE_RAD, x2_bound=divergence_bound**2, every=every)  # fmt: skip
     par[comp.cfg : comp.cfg + len(_CFG)] = [cfg[k] for k in _CFG]

@@ -15,6 +15,7 @@ import pandas as pd
 import xarray as xr
 
 from vadapt.control.commands import Schedule
+from vadapt.errors import ModelError
 from vadapt.models.layout import StateLayout
 from vadapt.models.validation import Array
 from vadapt.plants.failures import ParameterChange
@@ -23,6 +24,15 @@ from vadapt.sim.trajectory import unit_labels
 
 # Columns of the per-scenario metrics array.
 ERR_SQ_SUM, ERR_MAX, ERR_FINAL, ERR_COUNT = 0, 1, 2, 3
+
+
+def check_save_every(every: int, steps: int, dt: float, which: str = "") -> None:
+    """A full trajectory saves every ``every`` steps of ``dt`` (s): refused where that is longer than
+    the horizon of ``steps`` steps (of the scenario ``which`` names), which would save t = 0 only."""
+    if every > steps:
+        raise ModelError(f"save_every = {every} steps ({every * dt:g} s) is longer than the horizon t_final = "
+                         f"{steps * dt:g} s{which} ({steps} steps of dt = {dt:g} s): only t = 0 would be saved; "
+                         f"give save_every <= {steps} or a longer t_final")  # fmt: skip
 
 
 def allocate(size: int, n_save: int, lay: StateLayout) -> dict[str, np.ndarray]:

@@ -38,7 +38,7 @@ from vadapt.plants.failures import ParameterChange, plant_segments
 from vadapt.sim import kernel
 from vadapt.sim.case import FailureCase
 from vadapt.sim.closed_loop import ClosedLoop, fastest_command, rlas_gamma, rlas_matrices
-from vadapt.sim.result import allocate, trajectory_dataset, with_input_path
+from vadapt.sim.result import allocate, check_save_every, trajectory_dataset, with_input_path
 from vadapt.sim.solver import Solver, get_solver
 from vadapt.sim.stepsize import check_step
 
@@ -338,12 +338,9 @@ def simulate(
         raise ModelError(f"t_final has {steps.size} horizons for a batch of {size}; give 1 or {size} (s)")
     k_end = np.broadcast_to(steps, (size,)).copy()  # each scenario's last step
     nsteps = int(k_end.max())
-    if save == "full" and save_every > k_end.min():
+    if save == "full":
         i = int(np.argmin(k_end))
-        raise ModelError(f"save_every = {save_every} steps ({save_every * dt:g} s) is longer than the horizon "
-                         f"t_final = {k_end[i] * dt:g} s{f' of scenario {i}' if ends else ''} ({k_end[i]} steps of "
-                         f"dt = {dt:g} s): only t = 0 would be saved; give save_every <= {k_end[i]} or a longer "
-                         "t_final")  # fmt: skip
+        check_save_every(save_every, int(k_end[i]), dt, f" of scenario {i}" if ends else "")
     method = get_solver(solver)
     path = input_path(size, lay.m, dt, input_delay, input_gain, input_hold)
     if y0 is not None:
