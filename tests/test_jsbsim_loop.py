@@ -157,6 +157,11 @@ def test_laws_the_aircraft_cannot_fly_and_bad_input_paths_are_one_line_errors(se
         run_jsbsim(plant, loop, severe.command, 1.0, input_delay=0.003)
     with pytest.raises(ModelError, match="input gain"):
         run_jsbsim(plant, loop, severe.command, 1.0, input_gain=[1.0, 2.0])
+    with pytest.raises(ModelError, match=r"save_every = 0 must be a whole number of steps >= 1"):
+        run_jsbsim(plant, loop, severe.command, 1.0, save_every=0)
+    steps = round(1.0 / plant.dt)  # a second of JSBSim steps: saving every steps + 1 would save t = 0 only
+    with pytest.raises(ModelError, match=rf"save_every = {steps + 1} steps .* longer than the horizon t_final = 1 s"):
+        run_jsbsim(plant, loop, severe.command, 1.0, save_every=steps + 1)
     renamed = va.closed_loop(va.linear_plant(loop.plant.A, loop.plant.B, E=loop.plant.E,
                                              state_names=("alpha", "h", "e_I")), loop.law)  # fmt: skip
     with pytest.raises(ModelError, match="state 'h'"):
@@ -216,11 +221,30 @@ def test_scenario_input_path_keys_reach_the_flight(tmp_path) -> None:
             load_scenario(path)
 
 
+def test_flights_reading_other_properties_run_one_compiled_step(severe, monkeypatch) -> None:
+    """Sampled flights, flights without the aircraft's extras and metrics-only flights of one law
+    read different JSBSim properties but run one generated module: two modules' steps, compiled
+    apart from the same source, have differed in their fused multiply-adds (a compile in a
+    long-running process), and the rows of a metrics-only campaign then differed in the last bit
+    from the sampled flights of the same scenarios."""
+    from vadapt import codegen
+    from vadapt.sim import jsbsim_loop
+
+    monkeypatch.setattr(codegen, "_LOADED", {})
+    monkeypatch.setattr(jsbsim_loop, "_MEMO", {})
+    loop, failure = severe.loop, severe.runner.failure
+    runs = [run_jsbsim(_trimmed(), loop, severe.command, 8.0, failure, save=save, extras=extras)
+            for save, extras in (("full", True), ("full", False), ("metrics", True), ("metrics", False))]  # fmt: skip
+    assert len(jsbsim_loop._MEMO) == 1 and [k[0] for k in codegen._LOADED] == ["jsbsim"]
+    assert "airspeed" in runs[0] and "airspeed" not in runs[1]  # the extras: read and kept, or not
+    for ds in runs[1:]:
+        for name in ("error_rms", "error_max", "error_final", "saturated_fraction"):
+            np.testing.assert_array_equal(ds[name].values, runs[0][name].values, err_msg=name)
+
+
 def test_the_flight_step_calls_the_kernels_every_process_loads(severe, tmp_path, monkeypatch) -> None:
     """The flight step calls the module's report and step compiled on their own (loaded first in
-    every process), never a copy inlined into it: two cached compiles of one flight step, which had
-    report inlined and optimised again with the caller, differed in their fused multiply-adds and
-    flew results apart in the last bits, depending on which process compiled them."""
+    every process), never a copy inlined into it and optimised again with the caller."""
     import re
 
     from vadapt import codegen

@@ -353,6 +353,8 @@ def test_saturation_check_with_a_dead_actuator_follows_the_simulation():
         and "of u2 is set by the transient" in blind.saturation_note
     )
     assert blind.as_dict()["saturation_check"] == blind.saturation_note
+    assert blind.unchecked_inputs == (1,)  # Theta*'s u2 = 0 is not the asymptote's 1.5: not reported as one
+    assert blind.as_dict()["operating_input"] == [pytest.approx(0.5, abs=1e-12), None]
     est = estimate_theta_xc(case, 0.3, dt=0.01)
     assert est.saturated == ()
     mg = predicted_margins(case, 0.3, est.theta_xc, theta_eq=est.theta_end)
@@ -609,6 +611,7 @@ def test_cli_margins_with_unchecked_free_inputs_are_not_verified(tmp_path):
     assert "of u2 is set by the transient" in out["not_verified"]
     keys = ("stable", "delay_margin_s", "delay_margin_all_inputs_s", "phase_margin_deg", "gain_margin_db")
     assert all(out[k] is None for k in keys) and out["nominal"]["stable"] is True
+    assert out["operating_input"][1] is None  # u2's: set by the transient, not by Theta*
     unchecked = out["unchecked_margins"]
     assert unchecked["stable"] is True and unchecked["delay_margin_s"] > 0
     table = run().output
@@ -623,3 +626,4 @@ def test_cli_margins_with_unchecked_free_inputs_are_not_verified(tmp_path):
     out = strict_json.loads(res.stdout)
     assert res.exit_code == 0 and out["verified"] is True and out["delay_margin_s"] > 0
     assert "not_verified" not in out and "unchecked_margins" not in out
+    assert None not in out["operating_input"]

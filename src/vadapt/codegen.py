@@ -417,9 +417,7 @@ def wide_kernel(typingctx, width):
     :func:`vadapt.sim.kernel.step_source`).
     ``noinline``: a caller (the batch driver, the JSBSim flight step) calls the kernel compiled on
     its own, the one every process loads first (:data:`vadapt.sim.kernel.STEP_SIGNATURE`), never
-    a copy inlined into the caller: an inlined copy is optimised again with the caller, with other
-    fused multiply-adds, and whether it is inlined depended on what the compiling process had
-    compiled itself, so results moved in the last bits with the process that compiled the caller.
+    a copy inlined into the caller and optimised again with it, with other fused multiply-adds.
     """
     if not isinstance(width, types.IntegerLiteral):
         return None

@@ -177,7 +177,10 @@ class Margins:
     was linearised; ``loop`` and ``nominal_loop`` are the python-control loop transfers ``L``.
     ``operating_input`` is the actuator command on that asymptote (input units) whose limits were
     checked, ``theta_eq`` the converged gains it came from (``None``: ``Theta*``), and
-    ``saturation_note`` says which inputs could not be checked and why (``""``: all were).
+    ``saturation_note`` says which inputs could not be checked and why (``""``: all were);
+    ``unchecked_inputs`` are their indices: their entries of ``operating_input`` are ``Theta*``'s
+    minimum-norm command, not the asymptote's (the transient sets it), so :meth:`as_dict` writes
+    them as ``None``.
     """
 
     adaptive: LoopMargins
@@ -190,13 +193,17 @@ class Margins:
     operating_input: Array = field(default_factory=lambda: np.zeros(0))
     theta_eq: Array | None = None
     saturation_note: str = ""
+    unchecked_inputs: tuple[int, ...] = ()
 
     def as_dict(self) -> dict:
-        """JSON-ready: the adaptive loop's margins at the top level, ``nominal`` beside them."""
+        """JSON-ready: the adaptive loop's margins at the top level, ``nominal`` beside them; the
+        operating input's unchecked entries (``unchecked_inputs``) as ``None``."""
         out = self.adaptive.as_dict()
         out["nominal"] = self.nominal.as_dict()
         extra = {
-            "operating_input": self.operating_input.tolist(),
+            "operating_input": [
+                None if i in self.unchecked_inputs else v for i, v in enumerate(self.operating_input.tolist())
+            ],
             "saturation_check": self.saturation_note or "every input's limits checked at the operating input",
         }
         return {"delta_c": self.r_c.tolist(), "theta_xc": self.theta_xc.ravel().tolist(), "gamma": self.gamma,
@@ -292,10 +299,12 @@ def operating_input(case: FailureCase, r_c: Array, theta_eq: Array | None = None
     return u_star + basis @ (basis.T @ (fixed + th @ w - u_star))
 
 
-def _check_unsaturated(case: FailureCase, r_c: Array, theta_eq: Array | None = None) -> tuple[Array, str]:
+def _check_unsaturated(
+    case: FailureCase, r_c: Array, theta_eq: Array | None = None
+) -> tuple[Array, str, tuple[int, ...]]:
     """The operating input (:func:`operating_input`) after checking it inside the limits (a one-line
-    :class:`ModelError` when not), and a note naming the inputs that could not be checked (free
-    inputs without ``theta_eq``; ``""`` when every one was)."""
+    :class:`ModelError` when not), a note naming the inputs that could not be checked (free
+    inputs without ``theta_eq``; ``""`` when every one was) and their indices."""
     law = case.loop.law
     sat = law.saturation
     if sat.rate_limited:
@@ -329,7 +338,7 @@ def _check_unsaturated(case: FailureCase, r_c: Array, theta_eq: Array | None = N
     elif sat.kind == "elliptical" and not free and float(np.sum((u / sat.u_max) ** 2)) >= 1.0:
         raise ModelError(f"the operating point at delta_c = {r_c.tolist()} lies on the elliptical limit: choose a "
                          "smaller command; margins are linear and need the limits inactive")  # fmt: skip
-    return u, note
+    return u, note, tuple(int(i) for i in free)
 
 
 def _check_modification(case: FailureCase, r_c: Array, theta_xc: Array) -> None:
@@ -610,7 +619,7 @@ def predicted_margins(case: FailureCase, r_c: float | Sequence[float], theta_xc:
         raise ModelError(f"theta_xc needs {law.m * law.n} finite values (m x n = {law.m} x {law.n}), "
                          f"got {th.size}")  # fmt: skip
     th = th.reshape(law.m, law.n)
-    u_eq, note = _check_unsaturated(case, r, theta_eq)
+    u_eq, note, unchecked = _check_unsaturated(case, r, theta_eq)
     _check_modification(case, r, th)
     if law.gains.modification.kind == "sigma":  # the leak fixes the asymptote: theta_c is its gain error
         from vadapt.analysis.rlas import leakage_las
@@ -622,7 +631,7 @@ def predicted_margins(case: FailureCase, r_c: float | Sequence[float], theta_xc:
     gamma = float(w @ law.gains.Gamma_omega @ w)
     th_eq = None if theta_eq is None else np.asarray(theta_eq, dtype=float).reshape(law.m, law.p)
     return Margins(loop_margins(L, "adaptive"), loop_margins(L_nom, "nominal"), r, th, gamma, L, L_nom, u_eq, th_eq,
-                   note)  # fmt: skip
+                   note, unchecked)  # fmt: skip
 
 
 # --- simulated time-delay margins: the delay line of the simulator, bisected in batches ---

@@ -147,24 +147,30 @@ class _Compiled:
 
     fly: object  # flight_step(buf, par, io, ring, rr, trace, k)
     par: Array  # packed law gains, then the per-flight values (zero here)
-    cfg: int  # first per-flight entry of par: dt, t_metric, delay steps, last step, alpha trim, bounds
+    cfg: int  # first per-flight entry of par: dt, t_metric, delay steps, last step, alpha trim, bounds, reads
     offsets: int  # trim offsets of the plant states (n)
     gain: int  # input gains (m)
-    n_raw: int  # property reads per step (io[:n_raw])
-    width: int  # columns of a trace row: state (N), u, u_c (m each), the reads
     reports: dict[str, int]  # rows of the step's reports in buf (out_rows, from N)
     buf_size: int
 
 
-_CFG = ("dt", "t_metric", "delay", "last", "alpha_trim", "alpha_bound", "x2_bound", "every")
+_CFG = ("dt", "t_metric", "delay", "last", "alpha_trim", "alpha_bound", "x2_bound", "every", "n_raw")
 _MEMO: dict[str, _Compiled] = {}
 
 
-def _compiled(loop: ClosedLoop, w: Wiring, reads: tuple[str, ...]) -> _Compiled:
-    """Generate and compile ``flight_step(buf, par, io, ring, rr, trace, k)``, one JSBSim step of the
-    loop, for ``loop``'s law, the wiring ``w`` and the properties ``reads`` (memoised).
+def needed_reads(w: Wiring) -> tuple[str, ...]:
+    """The properties every flight of the wiring ``w`` reads first, in this order: the law's measured
+    states, then alpha (the departure test). A flight may read more after them (the extras)."""
+    return tuple(dict.fromkeys([prop for _, prop, _, _ in w.measured] + ["aero/alpha-rad"]))
 
-    ``io[:n_raw]`` holds the properties just read (``reads``); the step forms the plant state
+
+def _compiled(loop: ClosedLoop, w: Wiring) -> _Compiled:
+    """Generate and compile ``flight_step(buf, par, io, ring, rr, trace, k)``, one JSBSim step of the
+    loop, for ``loop``'s law and the wiring ``w`` (memoised).
+
+    ``io[:n_raw]`` holds the properties just read (:func:`needed_reads`, then any extras: ``n_raw``
+    is a per-flight value in ``par``, so flights that read different extras, sampled or metrics
+    only, run the one compiled step and compute bitwise the same); the step forms the plant state
     (measured, minus trim; integrators by the trapezoid rule), puts the command ``rr[k]`` and the
     metrics switch in the lane inputs of ``buf`` (:func:`~vadapt.sim.kernel.lane_rows`), saves the
     sample in ``trace[k // every]`` every ``every`` steps (state, ``u``, ``u_c``, the reads), steps
@@ -179,7 +185,7 @@ def _compiled(loop: ClosedLoop, w: Wiring, reads: tuple[str, ...]) -> _Compiled:
     ints = list(w.integrators)
     A_int = model.A[ints] if ints else np.zeros((0, n))
     E_int = model.E[ints] if ints else np.zeros((0, l))
-    key = fingerprint(law, w.measured, w.integrators, A_int, E_int, reads, n, m)
+    key = fingerprint(law, w.measured, w.integrators, A_int, E_int, n, m)
     if key in _MEMO:
         return _MEMO[key]
     zeros = np.zeros(n)
@@ -198,7 +204,7 @@ def _compiled(loop: ClosedLoop, w: Wiring, reads: tuple[str, ...]) -> _Compiled:
     rep = out_rows(m)
     R = N + rep["size"]
     rows = lane_rows(n, m, l)
-    slot = {prop: s for s, prop in enumerate(reads)}
+    slot = {prop: s for s, prop in enumerate(needed_reads(w))}
     C = {name: f"par[{cfg + i}]" for i, name in enumerate(_CFG)}
     body = [f"dt = {C['dt']}"]
     for j, prop, factor, _ in w.measured:  # measured: perturbations from trim
@@ -223,18 +229,18 @@ def _compiled(loop: ClosedLoop, w: Wiring, reads: tuple[str, ...]) -> _Compiled:
     body += [f"u_{i} = buf[{N + rep['u'] + i}]" for i in range(m)]
     body += ["if saving:"] + [f"    trace[row, {N + i}] = u_{i}" for i in range(m)]
     body += [f"    trace[row, {N + m + i}] = buf[{N + rep['uc'] + i}]" for i in range(m)]
-    body += [f"    for i in range({len(reads)}):", f"        trace[row, {N + 2 * m} + i] = io[i]"]
+    body += [f"    for i in range(int({C['n_raw']})):", f"        trace[row, {N + 2 * m} + i] = io[i]"]
     # the delay line (whole steps, at rest before t = tau) and the input gain
-    a = len(reads)
+    body.append(f"a = int({C['n_raw']})")
     body += [f"delay = int({C['delay']})", "if delay > 0:", "    s = k % delay"]
     body += [f"    v_{i} = ring[s, {i}]\n    ring[s, {i}] = u_{i}" for i in range(m)]
     body += ["else:"] + [f"    v_{i} = u_{i}" for i in range(m)]
-    body += [f"io[{a + i}] = par[{gain + i}]*v_{i}" for i in range(m)]
+    body += [f"io[a + {i}] = par[{gain + i}]*v_{i}" for i in range(m)]
     # departure: |alpha - alpha_trim| over the bound, |x| over divergence_bound, a state not finite
     body += [f"da = io[{slot['aero/alpha-rad']}] - {C['alpha_trim']}",
              f"fine = ok and abs(da) <= {C['alpha_bound']} and buf[{N + rep['x2']}] <= {C['x2_bound']} "
              f"and buf[{N + rep['fin']}] == 0.0",
-             f"io[{a + m}] = 0.0 if fine else 1.0"]  # fmt: skip
+             f"io[a + {m}] = 0.0 if fine else 1.0"]  # fmt: skip
     source = "\n".join([
         step_src,
         "",
@@ -245,8 +251,7 @@ def _compiled(loop: ClosedLoop, w: Wiring, reads: tuple[str, ...]) -> _Compiled:
         "",
     ])  # fmt: skip
     fn = compile_source("jsbsim", source, (clip, ellipse_scale, rate_limit, wide_kernel), entry="flight_step")
-    out = _Compiled(fn, pk.values, cfg, offsets, gain, len(reads), N + 2 * m + len(reads),
-                    {k: N + v for k, v in rep.items()}, R + rows["size"])  # fmt: skip
+    out = _Compiled(fn, pk.values, cfg, offsets, gain, {k: N + v for k, v in rep.items()}, R + rows["size"])
     if len(_MEMO) >= 32:
         _MEMO.pop(next(iter(_MEMO)))
     _MEMO[key] = out
@@ -343,6 +348,11 @@ def run_jsbsim(
     w = wiring(plant, model)
     dt = plant.dt
     steps = round(t_final / dt)
+    every = int(save_every)
+    if every < 1:
+        raise ModelError(f"save_every = {save_every} must be a whole number of steps >= 1")
+    if save == "full":
+        check_save_every(every, steps, dt)
     delay = delay_steps(float(input_delay), dt)
     gain = np.array(np.broadcast_to(np.asarray(input_gain, dtype=float), (lay.m,))) if np.ndim(input_gain) == 0 \
         else np.asarray(input_gain, dtype=float)  # fmt: skip
@@ -361,12 +371,12 @@ def run_jsbsim(
     effectors = isinstance(plant, JSBSimEffectorPlant)
     full = save == "full"
     # the properties read each step: the law's states and alpha; then, when saving, the extras
-    needed = tuple(dict.fromkeys([prop for _, prop, _, _ in w.measured] + ["aero/alpha-rad"]))
+    needed = needed_reads(w)
     extra = tuple(prop for _, prop, _, _ in _EXTRAS)
     extra += tuple(e.position for e in plant.effectors) if effectors else ()  # type: ignore[attr-defined]
     reads = needed + extra if extras or not full else needed  # metrics only: the extras are not read
     extras = extras and full
-    comp = _compiled(loop, w, reads)
+    comp = _compiled(loop, w)
     trim, pm = plant.trim_point, plant.fdm.get_property_manager()
     nodes = [pm.get_node(prop, False) for prop in reads]
     par = comp.par.copy()
@@ -376,25 +386,20 @@ def run_jsbsim(
         at_start = start[prop] * factor if where == "start" else 0.0
         par[comp.offsets + j] = zero[model.state_names[j]] if where == "trim" else at_start
     par[comp.gain : comp.gain + lay.m] = gain
-    every = int(save_every)
-    if every < 1:
-        raise ModelError(f"save_every = {save_every} must be a whole number of steps >= 1")
-    if full:
-        check_save_every(every, steps, dt)
     cfg = dict(dt=dt, t_metric=t_metric, delay=delay, last=steps, alpha_trim=trim.alpha_rad,
-               alpha_bound=DIVERGENCE_RAD, x2_bound=divergence_bound**2, every=every)  # fmt: skip
+               alpha_bound=DIVERGENCE_RAD, x2_bound=divergence_bound**2, every=every, n_raw=len(reads))  # fmt: skip
     par[comp.cfg : comp.cfg + len(_CFG)] = [cfg[k] for k in _CFG]
     buf = np.zeros(comp.buf_size)
     buf[lay.controller] = loop.law.initial_state()
-    io = np.zeros(comp.n_raw + lay.m + 1)
+    io = np.zeros(len(reads) + lay.m + 1)
     ring = np.zeros((max(delay, 1), lay.m))
     schedule = command.to_schedule(steps * dt, lay.l)
     time = np.arange(steps + 1) * dt
     rr = np.ascontiguousarray(schedule(np.minimum(time + 0.5 * dt, steps * dt)).reshape(steps + 1, lay.l))
     n_save = steps // every + 1 if full else 0
-    trace = np.full((max(n_save, 1), comp.width), np.nan)
+    trace = np.full((max(n_save, 1), lay.size + 2 * lay.m + len(reads)), np.nan)
     used = nodes if extras else nodes[: len(needed)]
-    k_stop, diverged = _fly(plant, comp, w, used, buf, par, io, ring, rr, trace, due, steps, show_progress)
+    k_stop, diverged = _fly(plant, comp, w, used, len(reads), buf, par, io, ring, rr, trace, due, steps, show_progress)
     out = allocate(1, n_save, lay)
     rep = comp.reports
     out["metrics"][0, ERR_SQ_SUM] = buf[rep["sq"]]
@@ -423,14 +428,14 @@ def run_jsbsim(
     return with_input_path(ds, [delay * dt], gain[None])
 
 
-def _fly(plant, comp, w, nodes, buf, par, io, ring, rr, trace, due, steps, show_progress) -> tuple[int, bool]:
+def _fly(plant, comp, w, nodes, n_raw, buf, par, io, ring, rr, trace, due, steps, show_progress) -> tuple[int, bool]:
     """The Python side of the loop: property reads and writes, failures, ``run()``; ``(last k, diverged)``."""
     pm = plant.fdm.get_property_manager()
     getters = [node.get_double_value for node in nodes]
     setters = [pm.get_node(prop, False).set_double_value for prop in w.inputs]
     fly, run = comp.fly, plant.fdm.run
     mv = memoryview(io)  # item access without NumPy scalars
-    applied, status = comp.n_raw, comp.n_raw + len(w.inputs)
+    applied, status = n_raw, n_raw + len(w.inputs)
     bar = progress.start(f"JSBSim {plant.aircraft}", total=steps, unit=f"steps of {plant.dt:.4g} s") \
         if show_progress else None  # fmt: skip
     k_next = due[0][0] if due else steps + 1
