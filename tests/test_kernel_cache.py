@@ -19,6 +19,7 @@ RUN = textwrap.dedent("""
     import numpy as np
     from vadapt.control.commands import Constant
     from vadapt.control.law import adaptive_law
+    from vadapt.control.saturation import saturation
     from vadapt.models.gains import NominalGains, adaptive_gains
     from vadapt.models.plant import ReferenceModel, linear_plant
     from vadapt.sim.closed_loop import closed_loop
@@ -33,10 +34,16 @@ RUN = textwrap.dedent("""
     plant = linear_plant(np.array([[0.2, 1.0], [-1.0, -0.5]]), np.array([[1.0, 0.3], [0.0, 1.0]]),
                          E=np.zeros((2, 2)), x0=[0.1, -0.2])
     ds = simulate([closed_loop(plant, law)] * 8, Constant([0.7, -0.2]), t_final=1.0, dt=0.01)
-    np.savez(sys.argv[1], **{name: ds[name].values for name in ds.data_vars})
-    (driver, _), = kernel._SOURCES.values()
-    stats = driver.dispatcher.stats  # numba's: machine code loaded from its cache, or not found there
-    print("loaded" if sum(stats.cache_hits.values()) else "compiled" if sum(stats.cache_misses.values()) else "?")
+    # a second structure (saturated inputs): its own step, the same driver
+    law2 = adaptive_law(law.reference, law.gains, law.nominal, saturation("rectangular", 2, u_max=[0.3, 0.2]))
+    ds2 = simulate([closed_loop(plant, law2)] * 8, Constant([0.7, -0.2]), t_final=1.0, dt=0.01)
+    out = {name: ds[name].values for name in ds.data_vars} | {"sat " + name: ds2[name].values for name in ds2.data_vars}
+    np.savez(sys.argv[1], **out)
+    (one, _), (two, _) = kernel._SOURCES.values()
+    assert kernel.entry_pointers_work() and one.step is not two.step and one.driver is two.driver
+    stats = one.driver.dispatcher.stats  # numba's: machine code loaded from its cache, or not found there
+    hits, misses = sum(stats.cache_hits.values()), sum(stats.cache_misses.values())
+    print("loaded" if (hits, misses) == (1, 0) else "compiled" if (hits, misses) == (0, 1) else (hits, misses))
 """)
 
 
@@ -56,13 +63,18 @@ def _finish(proc: subprocess.Popen) -> str:
 
 
 def test_processes_sharing_an_empty_cache_compile_once_and_agree_bitwise(tmp_path):
-    """Two processes started together on an empty cache folder: one compiles the kernel, the
-    other waits for it and loads it from numba's cache; a third, later, loads it too. The
-    three results are bitwise equal: before the step was compiled on import, the compiling
-    process called the step compiled on its own and the loading ones the driver's copy of it,
-    which differed in the last bits of the trajectories."""
+    """Two processes started together on an empty cache folder: one compiles the batch driver,
+    the other waits for it and loads it from numba's cache; a third, later, loads it too. Each
+    runs two loop structures on the one driver, compiled (or loaded) once, which calls each
+    structure's step; the generated modules hold the steps only. The three results are bitwise
+    equal: before the step was compiled on import, the compiling process called the step
+    compiled on its own and the loading ones the driver's copy of it, which differed in the last
+    bits of the trajectories."""
     (a, out_a), (b, out_b) = _start(tmp_path, "a"), _start(tmp_path, "b")
     assert sorted([_finish(a), _finish(b)]) == ["compiled", "loaded"]
+    steps, drivers = (sorted((tmp_path / "kernels").glob(f"_vadapt_{p}_*.py")) for p in ("batch", "driver"))
+    assert len(steps) == 2 and len(drivers) == 1
+    assert "prange" in drivers[0].read_text() and not any("prange" in p.read_text() for p in steps)
     c, out_c = _start(tmp_path, "c")
     assert _finish(c) == "loaded"
     runs = [np.load(out) for out in (out_a, out_b, out_c)]

@@ -688,6 +688,35 @@ def test_horizon_per_scenario_equals_each_run_alone(lanes):
     assert np.isnan(ds.error_rms[3]) and float(ds.saturated_fraction[:9].max()) > 0.05  # metrics after its end
 
 
+def test_a_driver_compiled_in_each_module_computes_what_the_shared_driver_does(monkeypatch):
+    """One driver, compiled once, calls each generated module's step through its address; where
+    numba would not allow that (kernel.entry_pointers_work() false), the same driver source is
+    compiled inside each module, calling its step directly. Both give bitwise the same outputs:
+    horizons per scenario, failures, saturation counts, a divergence, samples every 3 steps."""
+    from vadapt.sim import kernel
+
+    loop, cmds, fails, t_final = _horizon_batch()
+
+    def run():
+        return simulate(loop, cmds, fails, t_final=t_final, dt=0.005, save_every=3, divergence_bound=5.0)
+
+    shared = run()
+    memo = dict(kernel._SOURCES)
+    kernel._SOURCES.clear()
+    try:
+        monkeypatch.setattr(kernel, "entry_pointers_work", lambda: False)
+        own = run()
+        ((fn, _),) = kernel._SOURCES.values()
+    finally:
+        kernel._SOURCES.clear()
+        kernel._SOURCES.update(memo)
+    assert fn.step is None and fn.driver is not kernel._shared_driver()
+    assert "prange" in fn.driver.dispatcher.py_func.__code__.co_names  # the driver, in the module
+    assert int(shared.diverged.sum()) == 1 and float(shared.saturated_fraction.max()) > 0.05
+    for v in shared.data_vars:
+        np.testing.assert_array_equal(own[v].values, shared[v].values, err_msg=v)
+
+
 def test_horizon_per_scenario_is_checked():
     loop, cmds, fails, _ = _horizon_batch()
     with pytest.raises(ModelError, match="t_final has 3 horizons for a batch of 10; give 1 or 10"):

@@ -28,18 +28,21 @@ from __future__ import annotations
 
 import functools
 import inspect
+import logging
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numba as nb
 import numpy as np
 from llvmlite import ir as llvm_ir
-from numba.core import types
+from numba.core import cgutils, types
 from numba.extending import intrinsic
 
 from vadapt.codegen import (
+    Entry,
     Packed,
     array_noalias_works,
+    cache_dir,
     compile_source,
     count,
     dot,
@@ -57,6 +60,8 @@ from vadapt.errors import ModelError
 from vadapt.sim.result import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM
 from vadapt.sim.solver import RK4, Solver
 
+log = logging.getLogger("vadapt")
+
 # scenarios per generated step, from the CPU's vector unit (a compile-time constant: fixed strides vectorise)
 LANES = vector_target().lanes
 # steps between rk4_batch's checks of the finiteness of the state (a window run again if one fails)
@@ -66,17 +71,21 @@ WINDOW = 64
 SAT_FIELDS = 5
 DRAIN = 512
 
-# step(buf, par, h)'s signature, written into the generated source so that step is compiled, or
-# loaded from numba's cache, when the module is imported, before the driver rk4_batch that calls
-# it. numba links a copy of a callee into its caller's machine code (linkonce_odr, optimised again
-# with the caller), and the JIT linker binds the call to a definition of that symbol already
-# loaded in the process. Compiled lazily, step was loaded on its own (as the driver's callee) only
-# in the process that compiled the driver, which then called it; a process loading the driver
-# from the cache called the driver's copy, whose machine code differs (other fused multiply-adds)
-# and moved results in the last bits. Loaded first in every process, the one step is called in
-# every process (tests/test_kernel_cache.py).
+# The signatures of a generated module's entries (step, report, check, drain), written into its
+# source so that numba compiles them, or loads them from its cache, when the module is imported.
+# The batch driver calls them through their addresses (call_entry), and a caller compiled in the
+# module (the JSBSim flight step; the batch driver where entry_pointers_work() is false) calls
+# these, never a copy of its own: numba links a copy of a callee into its caller's machine code
+# (linkonce_odr, optimised again with the caller), and the JIT linker binds the call to a
+# definition of that symbol already loaded in the process. Compiled lazily, the step was loaded on
+# its own only in the process that compiled its caller, which then called it; a process loading
+# the caller from the cache called the caller's copy, whose machine code differs (other fused
+# multiply-adds) and moved results in the last bits (tests/test_kernel_cache.py).
 STEP_SIGNATURE = "void(float64[::1], float64[::1], float64)"
-REPORT_SIGNATURE = "void(float64[::1], float64[::1])"  # report(buf, par), for the same reason
+REPORT_SIGNATURE = "void(float64[::1], float64[::1])"  # report(buf, par)
+BUF_SIGNATURE = "void(float64[::1])"  # check(buf), drain(buf)
+# the entries, in the order of the addresses rk4_batch is given
+ENTRIES = ("step", "report", "check", "drain")
 
 
 # names of the step's multiples of h; RK4's h, h/2, h/3, h/6 are always defined
@@ -310,16 +319,8 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         "from vadapt.codegen import wide_kernel",
         "from vadapt.control.saturation import clip, ellipse_scale, rate_limit  # noqa: F401",
         "",
-        "# rows of the reports (y) and of the lane inputs (q) that rk4_batch reads and writes",
-        *(f"ROW_{k.upper()} = {v}" for k, v in rep.items() if k not in ("size", "us")),
-        f"ROW_ON = {rows['on']}",
-        *(f"ROW_{k.upper()} = {v.get(k, 0)}" for k, v in (("dl", rows), ("ud", rows), ("us", rep))),
-        f"DELAY = {delay}  # the driver keeps each lane's delayed stage inputs",
-        f"NU = {nd}  # stage inputs per lane and step (S m)",
-        f"WINDOW = {WINDOW}  # steps between the driver's finiteness checks (rk4_batch)",
         "",
-        "",
-        "@nb.njit(cache=True)",
+        f'@nb.njit("{BUF_SIGNATURE}", cache=True)',
         "def check(buf):",
         '    """Row fin of each lane: 0.0 where every state the step writes is finite, else NaN."""',
         f"    wide_kernel({width})",
@@ -327,7 +328,7 @@ def step_source(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, w
         *("        " + line for line in check),
         "",
         "",
-        "@nb.njit(cache=True)",
+        f'@nb.njit("{BUF_SIGNATURE}", cache=True)',
         "def drain(buf):",
         f'    """Rows sat of each lane: the counts the step packs in the rows satp ({SAT_FIELDS} inputs of 10 bits '
         'each) added in, those rows zeroed."""',
@@ -444,9 +445,16 @@ def out_rows(m: int, nd: int = 0) -> dict[str, int]:
 
 
 def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None, delay: bool = False,
-                  solver: Solver = RK4, specialize: bool = False) -> tuple[Callable, np.ndarray]:  # fmt: skip
-    """:func:`rk4_batch` compiled around the step of :func:`step_source` for ``loop``, and the
-    packed parameters. Both live in one generated module, so numba caches them on disk.
+                  solver: Solver = RK4, specialize: bool = False) -> tuple[BatchKernel, np.ndarray]:  # fmt: skip
+    """:func:`rk4_batch` for the step of :func:`step_source` for ``loop``, and the packed parameters.
+
+    The step and its companions (``report``, ``check``, ``drain``) live in one generated module,
+    compiled (or loaded from numba's cache) when it is imported; the driver :func:`rk4_batch`
+    lives in a module of its own, compiled once for every loop structure (per set of argument
+    types) and cached on disk the same way, and calls them through their addresses
+    (:func:`call_entry`). Where :func:`entry_pointers_work` is false, the driver's source is
+    compiled inside the generated module instead, calling them directly (each structure then
+    compiles a driver of its own; the same results).
     ``delay``, ``solver`` and ``specialize`` are :func:`step_source`'s (``specialize`` only where
     :func:`specializes_gains`; a specialised kernel's source holds the gains' values, so its
     file, and numba's cache of it, differ per value).
@@ -466,19 +474,69 @@ def compile_batch(loop, lanes: int = LANES, a_pattern: np.ndarray | None = None,
         key += ("specialized",)
     if key not in _SOURCES:
         source, pk = step_source(loop, lanes, a_nz, width, bool(delay), solver, specialize)
-        imports = "from vadapt.sim.kernel import DRAIN, ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM, claim"
-        module = f"{source}\n{imports}\n\n\n@nb.njit(parallel=True, cache=True)\n{_driver_source()}"
         what = f"{structure(loop)}; {count(int(lanes), 'lane')}" + (", input delay" if delay else "")
         what += "; specialised to these gains: a new gain value compiles again" if specialize else ""
-        depends = (clip, ellipse_scale, rate_limit, wide_kernel, claim)
-        fn = compile_source("batch", module, depends, what, entry="rk4_batch")
+        depends = (clip, ellipse_scale, rate_limit, wide_kernel)
+        rows = driver_rows(loop, bool(delay), solver)
+        if entry_pointers_work():
+            step = compile_source("batch", source, depends, what, entry="step")
+            fn = _kernel(_shared_driver(), step, rows)
+        else:  # the driver compiled with the entries it calls, in their module
+            module = f"{source}\n{_DRIVER_IMPORTS}\n\n\n@nb.njit(parallel=True, cache=True)\n{_driver_source(False)}"
+            fn = _kernel(compile_source("batch", module, (*depends, claim), what, entry="rk4_batch"), None, rows)
         if len(_SOURCES) >= 64:  # bounded: a long search over many gain values
             _SOURCES.pop(next(iter(_SOURCES)))
         _SOURCES[key] = (fn, pk.values)
     return _SOURCES[key]
 
 
-_SOURCES: dict[tuple, tuple[Callable, np.ndarray]] = {}  # compile_batch's memo
+class BatchKernel:
+    """:func:`rk4_batch` for one generated module, called with rk4_batch's arguments less the
+    last two, which it adds: the module's ``rows`` (:func:`driver_rows`) and the addresses of its
+    entries (:data:`ENTRIES`; zeros where the driver is compiled in the module and calls them
+    directly). ``driver`` is the driver's :class:`~vadapt.codegen.Entry`, ``step`` the generated
+    step's (None where the driver is in the module)."""
+
+    __slots__ = ("driver", "entries", "rows", "step")
+
+    def __init__(self, driver: Entry, step: Entry | None, rows: np.ndarray) -> None:
+        self.driver, self.step, self.rows = driver, step, rows
+        functions = step.dispatcher.py_func.__globals__ if step is not None else None  # the module's namespace
+        self.entries = np.zeros(len(ENTRIES), dtype=np.int64) if step is None else entry_addresses(
+            [functions[name] for name in ENTRIES])  # fmt: skip
+
+    def __call__(self, *args) -> None:
+        self.driver(*args, self.rows, self.entries)
+
+
+def _kernel(driver: Entry, step: Entry | None, rows: np.ndarray) -> BatchKernel:
+    """One :class:`BatchKernel` per generated module and rows in a process (the entries' addresses
+    are taken once)."""
+    key = (driver, step, rows.tobytes())
+    if key not in _KERNELS:
+        _KERNELS[key] = BatchKernel(driver, step, rows)
+    return _KERNELS[key]
+
+
+_KERNELS: dict[tuple, BatchKernel] = {}
+
+
+def driver_rows(loop, delay: bool = False, solver: Solver = RK4) -> np.ndarray:
+    """What :func:`rk4_batch` reads of the generated module for ``loop`` (``delay`` and ``solver``
+    as :func:`step_source`'s), in its order: the rows ``on``, ``dl``, ``ud`` of :func:`lane_rows`
+    in ``q`` (0 where absent); the rows ``us``, ``uc``, ``u``, ``sat``, ``sq``, ``max``, ``last``,
+    ``count``, ``x2``, ``fin`` of :func:`out_rows` in ``y``; the stage inputs per lane and step of
+    the delay ring (0: no delay); :data:`WINDOW`."""
+    law = loop.law
+    nd = len(solver.b) * law.m if delay else 0
+    q = lane_rows(law.n, law.m, law.l, nd)
+    rep = {k: loop.layout.size + v for k, v in out_rows(law.m, nd).items()}
+    names = ("us", "uc", "u", "sat", "sq", "max", "last", "count", "x2", "fin")
+    values = [q["on"], q.get("dl", 0), q.get("ud", 0), *(rep.get(k, 0) for k in names), nd, WINDOW]
+    return np.array(values, dtype=np.int64)
+
+
+_SOURCES: dict[tuple, tuple[BatchKernel, np.ndarray]] = {}  # compile_batch's memo
 
 
 def loop_key(loop) -> tuple:
@@ -520,22 +578,130 @@ def claim(typingctx, counter):
     return types.int64(counter), lower
 
 
+@intrinsic
+def call_entry(typingctx, address, *args):
+    """``call_entry(address, *args)``: call the numba function compiled at ``address`` (an int64,
+    :func:`entry_addresses`) with ``args``, in numba's own calling convention, and pass on an error
+    status it returns as a direct call does. Its machine code is the one compiled on its own: no
+    copy is linked into the caller and optimised with it. The caller vouches that the function
+    takes exactly these types and returns nothing (numba internals, checked with numba 0.68:
+    :func:`entry_pointers_work`)."""
+    if not isinstance(address, types.Integer):
+        return None
+
+    def lower(context, builder, sig, llargs):
+        argtys = tuple(sig.args[1])
+        values = cgutils.unpack_tuple(builder, llargs[1], len(argtys))
+        fnty = context.call_conv.get_function_type(types.none, argtys)
+        fn = builder.inttoptr(llargs[0], fnty.as_pointer())
+        status, _ = context.call_conv.call_function(builder, fn, types.none, argtys, values)
+        with cgutils.if_unlikely(builder, status.is_error):
+            context.call_conv.return_status_propagate(builder, status)
+        return context.get_dummy_value()
+
+    return types.none(address, types.StarArgTuple(args)), lower
+
+
+def entry_addresses(functions: Sequence) -> np.ndarray:
+    """The addresses of the machine code of numba dispatchers compiled for one signature each
+    (an explicit one: compiled, or loaded from numba's cache, on import), for :func:`call_entry`."""
+    out = []
+    for fn in functions:
+        (cres,) = fn.overloads.values()
+        out.append(cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name))
+    if not all(out):
+        raise RuntimeError("a compiled entry has no address")
+    return np.array(out, dtype=np.int64)
+
+
 @functools.cache
-def _driver_source() -> str:
-    return inspect.getsource(rk4_batch)  # read once: a few ms of tokenising per call otherwise
+def entry_pointers_work() -> bool:
+    """Whether :func:`rk4_batch` can call a generated module's entries through their addresses
+    (:func:`call_entry`, :func:`entry_addresses`: numba internals, checked with numba 0.68), so that
+    one driver, compiled once, serves every generated module.
+
+    Probed once per numba and llvmlite version on two throw-away functions (the answer is kept in
+    :func:`~vadapt.codegen.cache_dir`). If a later numba changes what they rely on, the driver's
+    source is compiled inside each generated module, calling the entries directly (as before: a
+    driver compile per loop structure, the same results) and one line says so, never an error.
+    """
+    import llvmlite
+
+    marker = cache_dir() / f".entry-pointers-numba-{nb.__version__}-llvmlite-{llvmlite.__version__}"
+    try:
+        return marker.read_text() == "1"
+    except OSError:
+        pass
+    try:
+
+        @nb.njit(STEP_SIGNATURE)
+        def probe_step(buf, par, h):
+            buf[0] = buf[0] * par[0] + h
+
+        @nb.njit
+        def probe(buf, par, entries):
+            for _ in range(2):
+                call_entry(entries[0], buf, par, 0.5)
+
+        buf = np.ones(1)
+        probe(buf, np.array([3.0]), entry_addresses([probe_step]))
+        ok = buf[0] == 11.0  # (1 * 3 + 0.5) * 3 + 0.5
+    except Exception:  # any failure of the internals: a driver per module, not an error
+        ok = False
+    if not ok:
+        log.warning("vadapt: this numba (%s) does not let vadapt call the generated kernels through their "
+                    "addresses; each loop structure compiles its own batch driver (slower to compile, the same "
+                    "results)", nb.__version__)  # fmt: skip
+    try:
+        marker.write_text("1" if ok else "0")
+    except OSError:
+        pass
+    return ok
+
+
+_DRIVER_IMPORTS = "from vadapt.sim.kernel import DRAIN, ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM, call_entry, claim"
+
+
+@functools.cache
+def _driver_source(shared: bool = True) -> str:
+    """:func:`rk4_batch`'s source (read once: a few ms of tokenising per call otherwise); not
+    ``shared``: calling the entries of its own module directly."""
+    source = inspect.getsource(rk4_batch)
+    return source if shared else re.sub(r"\bcall_entry\(at_(\w+), ", r"\1(", source)
+
+
+def _shared_driver() -> Entry:
+    """The driver of every generated module (:func:`compile_batch`): compiled on its first call for
+    the arguments' types, or loaded from numba's cache, under the lock of its module."""
+    module = "\n".join([
+        '"""Generated by vadapt.sim.kernel.compile_batch: the batch driver, which calls the entries of the '
+        'generated modules through their addresses."""',
+        "import numba as nb",
+        "import numpy as np",
+        _DRIVER_IMPORTS,
+        "",
+        "",
+        "@nb.njit(parallel=True, cache=True)",
+        _driver_source(),
+    ])  # fmt: skip
+    return compile_source("driver", module, (claim, call_entry), "the parallel batch driver, compiled once for "
+                          "every loop structure", entry="rk4_batch")  # fmt: skip
 
 
 def rk4_batch(
     y0, dt, nsteps, save_every, m, l,
     lanes, nr, nq, seg_t, seg_q, par, cmd_t, cmd_v, t_metric, div_bound, delay_steps, u_hold, k_end,
-    Y, U, UC, metrics, sat_steps, t_div, Y_end, U_end, UC_end,
+    Y, U, UC, metrics, sat_steps, t_div, Y_end, U_end, UC_end, rows, entries,
 ):  # fmt: skip
     """Integrate every scenario of a batch sharing one law; write samples, metrics, divergence.
 
-    A template: its source is compiled (``parallel=True``) inside each generated module next to
-    the ``step`` it calls, for ``lanes`` lanes, ``nr`` rows of state and reports (N +
-    ``out_rows(m)["size"]``) and ``nq`` rows of lane inputs (:func:`compile_batch`);
-    ``par`` holds the packed gains.
+    Compiled once (``parallel=True``, in a module of its own, :func:`compile_batch`) for every
+    generated module: it calls the module's ``step``, ``report``, ``check`` and ``drain``
+    through their addresses ``entries`` (:data:`ENTRIES`, :func:`call_entry`) and reads its
+    rows from ``rows`` (:func:`driver_rows`), for ``lanes`` lanes, ``nr`` rows of state and
+    reports (N + ``out_rows(m)["size"]``) and ``nq`` rows of lane inputs; ``par`` holds the
+    packed gains. (Where :func:`entry_pointers_work` is false, the same source is compiled
+    inside each generated module, calling its entries directly.)
     Shapes: ``y0 (B, N)``; ``seg_t (B, S)`` segment start times padded by ``inf``, ``seg_q (B, S,
     Q)`` their plant parameters in the rows of :func:`lane_rows` (the command rows unused);
     ``cmd_t (B, K)`` padded by ``inf``, ``cmd_v (B, K, l)``; outputs ``Y (B, T, N)``, ``U``/``UC
@@ -551,8 +717,6 @@ def rk4_batch(
     are those of a step of size 0. The lane is then zeroed as a diverged one is (its metrics
     held, its later samples NaN), so each lane's outputs are bitwise those of a run to its own
     ``k_end``. A diverged lane's ``Y_end``, ``U_end``, ``UC_end`` are left as given (NaN).
-    The generated module's constants ``ROW_*`` name the rows of :func:`out_rows` in ``y`` and
-    ``ROW_ON`` the row ``on`` of :func:`lane_rows` in ``q``.
 
     Divergence: a lane stops after the first step whose new state has ``|x| >`` ``div_bound`` or
     a state that is not finite, with ``t_div`` the time at that step's end. ``|x|^2`` is tested
@@ -570,14 +734,22 @@ def rk4_batch(
     lane, ``t_div``), rewriting the window's samples. So the outputs are bitwise those of a check
     after every step, and a lane runs a window again at most once, when it diverges.
 
-    Input delay (a module generated with ``DELAY``): ``delay_steps (B,)`` whole steps (0: none),
-    ``u_hold (B, m)`` the plant input before ``t = tau``. Each lane keeps a ring of ``D = d +
-    WINDOW`` steps' ``NU`` stage inputs: before step ``k`` slot ``(k - d) mod D`` (written at
-    step ``k - d``, or ``u_hold``) goes to the rows ``ud`` of ``q``, after it the step's own
-    stage inputs (rows ``us`` of ``y``) go to slot ``k mod D``. A window's steps overwrite only
-    slots the window itself reads later, so a window run again finds its inputs unchanged.
-    Without ``DELAY`` both arrays are unused.
+    Input delay (a module generated with ``delay``: ``rows`` gives its ``nu`` stage inputs per
+    step): ``delay_steps (B,)`` whole steps (0: none), ``u_hold (B, m)`` the plant input before
+    ``t = tau``. Each lane keeps a ring of ``D = d + WINDOW`` steps' ``nu`` stage inputs: before
+    step ``k`` slot ``(k - d) mod D`` (written at step ``k - d``, or ``u_hold``) goes to the rows
+    ``ud`` of ``q``, after it the step's own stage inputs (rows ``us`` of ``y``) go to slot
+    ``k mod D``. A window's steps overwrite only slots the window itself reads later, so a
+    window run again finds its inputs unchanged.
+    Without a delay (``nu`` = 0) both arrays are unused.
     """
+    # the generated module's rows (driver_rows) and its entries' addresses (ENTRIES)
+    row_on, row_dl, row_ud, row_us = rows[0], rows[1], rows[2], rows[3]
+    row_uc, row_u, row_sat, row_sq, row_max = rows[4], rows[5], rows[6], rows[7], rows[8]
+    row_last, row_count, row_x2, row_fin = rows[9], rows[10], rows[11], rows[12]
+    nu, window = rows[13], rows[14]
+    delay = nu > 0
+    at_step, at_report, at_check, at_drain = entries[0], entries[1], entries[2], entries[3]
     nb_batch, N = y0.shape
     nseg = seg_t.shape[1]
     ncmd = cmd_t.shape[1]
@@ -605,17 +777,17 @@ def rk4_batch(
             for lane in range(L):
                 for j in range(N):
                     y[j, lane] = y0[b0 + lane, j]
-                for j in range(l, ROW_ON):  # noqa: F821 (constants of the generated module)
+                for j in range(l, row_on):
                     q[j, lane] = seg_q[b0 + lane, 0, j]
             d_max = 0
             for lane in range(L):
-                d_max = max(d_max, delay_steps[b0 + lane]) if DELAY else 0  # noqa: F821
-            # d + WINDOW slots: a window run again finds the inputs of the d steps before it unchanged
-            ring = np.empty((L, d_max + WINDOW, NU))  # noqa: F821
-            if DELAY:  # noqa: F821
+                d_max = max(d_max, delay_steps[b0 + lane]) if delay else 0
+            # d + window slots: a window run again finds the inputs of the d steps before it unchanged
+            ring = np.empty((L, d_max + window, nu))
+            if delay:
                 for lane in range(L):
-                    q[ROW_DL, lane] = 1.0 if delay_steps[b0 + lane] > 0 else 0.0  # noqa: F821
-                    for j in range(NU):  # noqa: F821
+                    q[row_dl, lane] = 1.0 if delay_steps[b0 + lane] > 0 else 0.0
+                    for j in range(nu):
                         ring[lane, :, j] = u_hold[b0 + lane, j % m]
             seg = np.zeros(L, dtype=np.int64)
             ck = np.full(L, -1, dtype=np.int64)
@@ -640,10 +812,10 @@ def rk4_batch(
             k = 0
             while True:
                 if k == k_stop and k > k_chk:  # the end of a window
-                    check(buf)  # noqa: F821 (defined in the generated module)
+                    call_entry(at_check, buf)
                     flag = 0.0
                     for lane in range(lanes):
-                        flag += y[ROW_FIN, lane]  # noqa: F821
+                        flag += y[row_fin, lane]
                     if failed or not flag == 0.0:  # back to its start, to run it step by step
                         buf[:] = saved
                         seg[:] = seg_s
@@ -656,7 +828,7 @@ def rk4_batch(
                     k_chk = k
                 exact = k < k_exact
                 if k == k_chk and not exact:  # a window starts; it ends before any lane's last step
-                    k_stop = min(nsteps, k + WINDOW)
+                    k_stop = min(nsteps, k + window)
                     for lane in range(L):
                         if alive[lane]:
                             k_stop = min(k_stop, k_end[b0 + lane])
@@ -689,7 +861,7 @@ def rk4_batch(
                             s += 1
                         if s != seg[lane]:
                             seg[lane] = s
-                            for j in range(l, ROW_ON):  # noqa: F821
+                            for j in range(l, row_on):
                                 q[j, lane] = seg_q[b, s, j]
                         r = ck[lane]
                         while r + 1 < ncmd and cmd_t[b, r + 1] <= tl:
@@ -699,7 +871,7 @@ def rk4_batch(
                             for j in range(l):
                                 q[j, lane] = cmd_v[b, r, j]
                         if t >= t_metric[b] - 1e-9 * dt:
-                            q[ROW_ON, lane] = 1.0  # noqa: F821
+                            q[row_on, lane] = 1.0
                         else:
                             t_event = min(t_event, t_metric[b])
                         if s + 1 < nseg:
@@ -716,30 +888,30 @@ def rk4_batch(
                         if ending[lane]:
                             for j in range(N):
                                 Y_end[b0 + lane, j] = y[j, lane]
-                if DELAY:  # noqa: F821
+                if delay:
                     for lane in range(L):
                         d = delay_steps[b0 + lane]
                         if d > 0 and alive[lane]:
-                            for j in range(NU):  # noqa: F821
-                                q[ROW_UD + j, lane] = ring[lane, (k - d) % (d + WINDOW), j]  # noqa: F821
+                            for j in range(nu):
+                                q[row_ud + j, lane] = ring[lane, (k - d) % (d + window), j]
                 if k % DRAIN == 0:  # the packed saturation counts into the rows sat (fields below 2^10)
-                    drain(buf)  # noqa: F821 (defined in the generated module)
+                    call_entry(at_drain, buf)
                 if saving or n_ending > 0:  # u_c and u at the step's start, read after it
-                    report(buf, par)  # noqa: F821 (defined in the generated module)
+                    call_entry(at_report, buf, par)
                 # the last call only evaluates the inputs at t_final (a step of size 0)
-                step(buf, par, dt if k < nsteps else 0.0)  # noqa: F821 (defined in the generated module)
-                if DELAY:  # noqa: F821
+                call_entry(at_step, buf, par, dt if k < nsteps else 0.0)
+                if delay:
                     for lane in range(L):
                         d = delay_steps[b0 + lane]
                         if d > 0:
-                            for j in range(NU):  # noqa: F821
-                                ring[lane, k % (d + WINDOW), j] = y[ROW_US + j, lane]  # noqa: F821
+                            for j in range(nu):
+                                ring[lane, k % (d + window), j] = y[row_us + j, lane]
                 if saving:
                     for lane in range(L):
                         ok = alive[lane]
                         for i in range(m):
-                            UC[b0 + lane, isave, i] = y[ROW_UC + i, lane] if ok else np.nan  # noqa: F821
-                            U[b0 + lane, isave, i] = y[ROW_U + i, lane] if ok else np.nan  # noqa: F821
+                            UC[b0 + lane, isave, i] = y[row_uc + i, lane] if ok else np.nan
+                            U[b0 + lane, isave, i] = y[row_u + i, lane] if ok else np.nan
                     isave += 1
                 if n_ending > 0:  # the reports of the step's start are those of a step of size 0
                     for lane in range(L):
@@ -747,25 +919,25 @@ def rk4_batch(
                             ending[lane] = False
                             alive[lane] = False
                             for i in range(m):
-                                UC_end[b0 + lane, i] = y[ROW_UC + i, lane]  # noqa: F821
-                                U_end[b0 + lane, i] = y[ROW_U + i, lane]  # noqa: F821
+                                UC_end[b0 + lane, i] = y[row_uc + i, lane]
+                                U_end[b0 + lane, i] = y[row_u + i, lane]
                             for j in range(N):  # zeroed as a diverged lane; the metric rows are kept
                                 y[j, lane] = 0.0
                             for j in range(nq):
                                 q[j, lane] = 0.0
-                            y[ROW_X2, lane] = 0.0  # noqa: F821
+                            y[row_x2, lane] = 0.0
                     n_ending = 0
                 if k == nsteps:
                     break
                 if exact:  # divergence: |x| above the bound, or a state not finite (the row is NaN);
                     # one test for the chunk, lane by lane only when it fails
-                    check(buf)  # noqa: F821
+                    call_entry(at_check, buf)
                     flag = 0.0
                     for lane in range(lanes):
-                        flag += y[ROW_FIN, lane] + (0.0 if y[ROW_X2, lane] <= bound2 else 1.0)  # noqa: F821
+                        flag += y[row_fin, lane] + (0.0 if y[row_x2, lane] <= bound2 else 1.0)
                     if not flag == 0.0:
                         for lane in range(L):
-                            fin, x2 = y[ROW_FIN, lane], y[ROW_X2, lane]  # noqa: F821
+                            fin, x2 = y[row_fin, lane], y[row_x2, lane]
                             if alive[lane] and not (fin == 0.0 and x2 <= bound2):
                                 alive[lane] = False
                                 diverged[lane] = True
@@ -778,18 +950,18 @@ def rk4_batch(
                 else:  # in a window: |x| above the bound ends it (and it runs again)
                     flag = 0.0
                     for lane in range(lanes):
-                        flag += 0.0 if y[ROW_X2, lane] <= bound2 else 1.0  # noqa: F821
+                        flag += 0.0 if y[row_x2, lane] <= bound2 else 1.0
                     if not flag == 0.0:
                         failed = True
                         k_stop = k + 1
                 k += 1
-            drain(buf)  # noqa: F821
+            call_entry(at_drain, buf)
             for lane in range(L):
                 b = b0 + lane
-                metrics[b, ERR_SQ_SUM] = y[ROW_SQ, lane]  # noqa: F821
-                metrics[b, ERR_MAX] = np.sqrt(y[ROW_MAX, lane])  # noqa: F821
-                metrics[b, ERR_COUNT] = y[ROW_COUNT, lane]  # noqa: F821
-                metrics[b, ERR_FINAL] = np.nan if diverged[lane] else np.sqrt(y[ROW_LAST, lane])  # noqa: F821
+                metrics[b, ERR_SQ_SUM] = y[row_sq, lane]
+                metrics[b, ERR_MAX] = np.sqrt(y[row_max, lane])
+                metrics[b, ERR_COUNT] = y[row_count, lane]
+                metrics[b, ERR_FINAL] = np.nan if diverged[lane] else np.sqrt(y[row_last, lane])
                 for i in range(m):
-                    sat_steps[b, i] = y[ROW_SAT + i, lane]  # noqa: F821
+                    sat_steps[b, i] = y[row_sat + i, lane]
             c = claim(taken)
