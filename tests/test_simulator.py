@@ -688,6 +688,32 @@ def test_horizon_per_scenario_equals_each_run_alone(lanes):
     assert np.isnan(ds.error_rms[3]) and float(ds.saturated_fraction[:9].max()) > 0.05  # metrics after its end
 
 
+def test_entry_pointer_probe_says_once_when_numba_refuses(monkeypatch, tmp_path, caplog):
+    """kernel.entry_pointers_work calls a throw-away function through its address: true with this
+    numba (the answer kept in the cache folder); where numba's internals changed (simulated: the
+    compiled entry's address cannot be found) false, with one warning line and no error."""
+    from vadapt.sim import kernel
+
+    monkeypatch.setenv("VADAPT_KERNEL_CACHE", str(tmp_path / "kc"))
+    kernel.entry_pointers_work.cache_clear()
+    try:
+        assert kernel.entry_pointers_work()
+        assert [p.read_text() for p in (tmp_path / "kc").glob(".entry-pointers-*")] == ["1"]
+        monkeypatch.setenv("VADAPT_KERNEL_CACHE", str(tmp_path / "other"))
+
+        def moved(functions):
+            raise AttributeError("'CompileResult' object has no attribute 'library'")
+
+        monkeypatch.setattr(kernel, "entry_addresses", moved)
+        kernel.entry_pointers_work.cache_clear()
+        with caplog.at_level("WARNING", logger="vadapt"):
+            assert not kernel.entry_pointers_work()
+        assert len([r for r in caplog.records if "through their addresses" in r.getMessage()]) == 1
+        assert [p.read_text() for p in (tmp_path / "other").glob(".entry-pointers-*")] == ["0"]
+    finally:
+        kernel.entry_pointers_work.cache_clear()
+
+
 def test_a_driver_compiled_in_each_module_computes_what_the_shared_driver_does(monkeypatch):
     """One driver, compiled once, calls each generated module's step through its address; where
     numba would not allow that (kernel.entry_pointers_work() false), the same driver source is
