@@ -659,7 +659,13 @@ def entry_pointers_work() -> bool:
     return ok
 
 
-_DRIVER_IMPORTS = "from vadapt.sim.kernel import DRAIN, ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM, call_entry, claim"
+# the driver's imports, and its constants by value (numba freezes them into the machine code: in
+# the source, a changed value changes the module's hash, so a stale cached driver is never loaded)
+_DRIVER_IMPORTS = "\n".join([
+    "from vadapt.sim.kernel import call_entry, claim  # noqa: F401",
+    *(f"{name} = {value}" for name, value in (("DRAIN", DRAIN), ("ERR_SQ_SUM", ERR_SQ_SUM), ("ERR_MAX", ERR_MAX),
+                                              ("ERR_COUNT", ERR_COUNT), ("ERR_FINAL", ERR_FINAL))),
+])  # fmt: skip
 
 
 @functools.cache
