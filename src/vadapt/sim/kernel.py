@@ -501,9 +501,11 @@ class BatchKernel:
 
     def __init__(self, driver: Entry, step: Entry | None, rows: np.ndarray) -> None:
         self.driver, self.step, self.rows = driver, step, rows
-        functions = step.dispatcher.py_func.__globals__ if step is not None else None  # the module's namespace
-        self.entries = np.zeros(len(ENTRIES), dtype=np.int64) if step is None else entry_addresses(
-            [functions[name] for name in ENTRIES])  # fmt: skip
+        if step is None:
+            self.entries = np.zeros(len(ENTRIES), dtype=np.int64)
+        else:  # the entries of the step's module, by name
+            namespace = step.dispatcher.py_func.__globals__
+            self.entries = entry_addresses([namespace[name] for name in ENTRIES])
 
     def __call__(self, *args) -> None:
         self.driver(*args, self.rows, self.entries)
