@@ -122,7 +122,8 @@ def test_a_changed_gain_gets_its_own_specialised_kernel(monkeypatch):
     original = kernel.compile_source
 
     def spy(prefix, source, depends=(), what="", **kw):
-        seen.append(what)
+        if prefix == "batch":  # the generated modules (the batch driver, shared, is compiled apart)
+            seen.append(what)
         return original(prefix, source, depends, what, **kw)
 
     monkeypatch.setattr(kernel, "compile_source", spy)
@@ -134,7 +135,7 @@ def test_a_changed_gain_gets_its_own_specialised_kernel(monkeypatch):
     gen1, _ = kernel.compile_batch(_loop(g1))
     gen2, _ = kernel.compile_batch(_loop(g2))
     assert fn1 is fn1b and fn1 is not fn2 and gen1 is gen2 and gen1 is not fn1
-    assert fn1.dispatcher.py_func.__module__ != fn2.dispatcher.py_func.__module__
+    assert fn1.step.dispatcher.py_func.__module__ != fn2.step.dispatcher.py_func.__module__
     assert len(seen) == 4 and all("specialised to these gains" in w for w in seen[:2])
     assert not any("specialised" in w for w in seen[2:])  # the generic kernel: one module for both
     run = {}
