@@ -714,33 +714,48 @@ def test_entry_pointer_probe_says_once_when_numba_refuses(monkeypatch, tmp_path,
         kernel.entry_pointers_work.cache_clear()
 
 
-def test_a_driver_compiled_in_each_module_computes_what_the_shared_driver_does(monkeypatch):
+_FALLBACK = """
+import sys
+sys.path.insert(0, sys.argv[1])
+import numpy as np
+from test_simulator import _horizon_batch, simulate
+from vadapt.sim import kernel
+
+loop, cmds, fails, t_final = _horizon_batch()
+
+
+def run():
+    return simulate(loop, cmds, fails, t_final=t_final, dt=0.005, save_every=3, divergence_bound=5.0)
+
+
+shared = run()
+kernel._SOURCES.clear()
+kernel.entry_pointers_work = lambda: False  # as where numba refuses
+own = run()
+((fn, _),) = kernel._SOURCES.values()
+assert fn.step is None and fn.driver is not kernel._shared_driver()
+assert "prange" in fn.driver.dispatcher.py_func.__code__.co_names  # the driver, in the module
+assert int(shared.diverged.sum()) == 1 and float(shared.saturated_fraction.max()) > 0.05
+for v in shared.data_vars:
+    np.testing.assert_array_equal(own[v].values, shared[v].values, err_msg=v)
+print("ok")
+"""
+
+
+def test_a_driver_compiled_in_each_module_computes_what_the_shared_driver_does():
     """One driver, compiled once, calls each generated module's step through its address; where
     numba would not allow that (kernel.entry_pointers_work() false), the same driver source is
     compiled inside each module, calling its step directly. Both give bitwise the same outputs:
-    horizons per scenario, failures, saturation counts, a divergence, samples every 3 steps."""
-    from vadapt.sim import kernel
+    horizons per scenario, failures, saturation counts, a divergence, samples every 3 steps. (In a
+    process of its own: the two modules compile the same step source twice, which in a long
+    test process was once seen to give other fused multiply-adds; docs/performance.md.)"""
+    import subprocess
+    import sys
+    from pathlib import Path
 
-    loop, cmds, fails, t_final = _horizon_batch()
-
-    def run():
-        return simulate(loop, cmds, fails, t_final=t_final, dt=0.005, save_every=3, divergence_bound=5.0)
-
-    shared = run()
-    memo = dict(kernel._SOURCES)
-    kernel._SOURCES.clear()
-    try:
-        monkeypatch.setattr(kernel, "entry_pointers_work", lambda: False)
-        own = run()
-        ((fn, _),) = kernel._SOURCES.values()
-    finally:
-        kernel._SOURCES.clear()
-        kernel._SOURCES.update(memo)
-    assert fn.step is None and fn.driver is not kernel._shared_driver()
-    assert "prange" in fn.driver.dispatcher.py_func.__code__.co_names  # the driver, in the module
-    assert int(shared.diverged.sum()) == 1 and float(shared.saturated_fraction.max()) > 0.05
-    for v in shared.data_vars:
-        np.testing.assert_array_equal(own[v].values, shared[v].values, err_msg=v)
+    out = subprocess.run([sys.executable, "-c", _FALLBACK, str(Path(__file__).parent)], capture_output=True,
+                         text=True, timeout=900)  # fmt: skip
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-3000:]
 
 
 def test_horizon_per_scenario_is_checked():
