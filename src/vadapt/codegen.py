@@ -564,14 +564,15 @@ def module_lock(lock: str) -> Iterator[None]:
             fl.release()
 
 
-def compile_source(prefix: str, source: str, depends: tuple = (), what: str = "", *, entry: str) -> Entry:
+def compile_source(prefix: str, source: str, depends: tuple = (), what: str = "", *, entry: str,
+                   cost: str = "a few seconds") -> Entry:  # fmt: skip
     """The function ``entry`` of generated ``source`` imported as a module (written once to the cache
     folder, by content hash), as an :class:`Entry`.
 
     ``depends`` are the compiled functions the source calls: their source goes into the hash (as a
     comment in the module), since numba's cache does not notice when a callee changes. ``what``
     names the structure compiled in the first-compile line (its dimensions, lanes, saturation),
-    so two kernels of one run print two different lines.
+    so two kernels of one run print two different lines, and ``cost`` what that compile costs.
 
     Writing the file, importing it (which compiles, or loads from numba's cache, any function the
     source declares with an explicit signature) and the entry's first compile happen under an
@@ -597,8 +598,8 @@ def compile_source(prefix: str, source: str, depends: tuple = (), what: str = ""
             else:
                 from vadapt.progress import message
 
-                message(f"compiling the {prefix} kernel for this loop structure{of} with numba (first use, a few "
-                        f"seconds; cached in {path.parent} for later runs)")  # fmt: skip
+                message(f"compiling the {prefix} kernel{of} with numba (first use, {cost}; cached in {path.parent} "
+                        "for later runs)")  # fmt: skip
             tmp = path.with_suffix(f".{os.getpid()}.tmp")
             tmp.write_text(text)
             os.replace(tmp, path)  # atomic: a process never sees half a file

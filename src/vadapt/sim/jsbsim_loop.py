@@ -45,7 +45,7 @@ import xarray as xr
 from numpy.typing import ArrayLike
 
 from vadapt import progress
-from vadapt.codegen import compile_source, fingerprint, wide_kernel
+from vadapt.codegen import compile_source, count, fingerprint, wide_kernel
 from vadapt.control.commands import Command
 from vadapt.control.saturation import clip, ellipse_scale, rate_limit
 from vadapt.errors import ModelError, VadaptError
@@ -250,7 +250,8 @@ def _compiled(loop: ClosedLoop, w: Wiring) -> _Compiled:
         *("    " + line for line in "\n".join(body).split("\n")),
         "",
     ])  # fmt: skip
-    fn = compile_source("jsbsim", source, (clip, ellipse_scale, rate_limit, wide_kernel), entry="flight_step")
+    what = f"the flight step of this law: {count(n, 'state')}, {count(m, 'input')}"
+    fn = compile_source("jsbsim", source, (clip, ellipse_scale, rate_limit, wide_kernel), what, entry="flight_step")
     out = _Compiled(fn, pk.values, cfg, offsets, gain, {k: N + v for k, v in rep.items()}, R + rows["size"])
     if len(_MEMO) >= 32:
         _MEMO.pop(next(iter(_MEMO)))

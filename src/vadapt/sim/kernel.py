@@ -692,8 +692,8 @@ def _shared_driver() -> Entry:
         "@nb.njit(parallel=True, cache=True)",
         _driver_source(),
     ])  # fmt: skip
-    return compile_source("driver", module, (claim, call_entry), "the parallel batch driver, compiled once for "
-                          "every loop structure", entry="rk4_batch")  # fmt: skip
+    return compile_source("driver", module, (claim, call_entry), "the parallel batch driver, shared by every loop "
+                          "structure", entry="rk4_batch", cost="about 15 s of CPU, once")  # fmt: skip
 
 
 def rk4_batch(
