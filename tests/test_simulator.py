@@ -482,6 +482,22 @@ def test_unmarked_arrays_fall_back_to_gains_read_once(monkeypatch, tmp_path, cap
         codegen.array_noalias_works.cache_clear()
 
 
+def test_a_probe_answer_half_written_is_probed_again(monkeypatch, tmp_path):
+    """A probe's answer file read empty (another process writing it) is no answer: the probe runs
+    again, rather than taking it for "no" and compiling another kernel source than the others."""
+    from vadapt import codegen
+
+    monkeypatch.setenv("VADAPT_KERNEL_CACHE", str(tmp_path))
+    calls = []
+    marker = tmp_path / ".check-numba-{}-llvmlite-{}".format(__import__("numba").__version__,
+                                                            __import__("llvmlite").__version__)  # fmt: skip
+    marker.write_text("")
+    assert codegen.probed("check", lambda: calls.append(1) or True) is True
+    assert calls == [1] and marker.read_text() == "1"
+    assert codegen.probed("check", lambda: calls.append(1) or False) is True  # answered: not probed again
+    assert calls == [1] and sorted(p.name for p in tmp_path.iterdir()) == [marker.name]  # no temporary left
+
+
 def test_refused_width_attribute_gives_a_working_kernel(monkeypatch, caplog):
     """If llvmlite refuses the attribute (simulated: one LLVM cannot parse), the kernel compiles
     without it, with one warning, and computes the same."""

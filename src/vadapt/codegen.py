@@ -23,7 +23,7 @@ import platform
 import re
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
@@ -369,13 +369,12 @@ def array_noalias_works() -> bool:
     otherwise, the step reads each gain once instead (the earlier, slower AVX-512 step, the same
     results) and one line says so, never an error.
     """
+    return probed("noalias", _noalias_probe)
+
+
+def _noalias_probe() -> bool:
     import numba
 
-    marker = cache_dir() / f".noalias-numba-{numba.__version__}-llvmlite-{llvmlite.__version__}"
-    try:
-        return marker.read_text() == "1"
-    except OSError:
-        pass
     try:
 
         @numba.njit
@@ -391,8 +390,32 @@ def array_noalias_works() -> bool:
     if not ok:
         log.warning("vadapt: this numba (%s) does not let vadapt mark the kernel's arrays noalias; the AVX-512 "
                     "step reads each gain once instead (slower, the same results)", numba.__version__)  # fmt: skip
+    return ok
+
+
+def probed(name: str, probe: Callable[[], bool]) -> bool:
+    """``probe()``, a check of numba or llvmlite internals, answered once per numba and llvmlite
+    version: the answer is kept in :func:`cache_dir` (a file ``.<name>-numba-<v>-llvmlite-<v>``).
+
+    The file is written whole (a temporary file, renamed) and read back only as ``0`` or ``1``
+    (anything else: probed again). Written in place, a process reading it while another wrote it
+    could take the empty file for "no", choose the other kernel source (another generated module)
+    and compile it, where processes sharing a cache folder should compile one kernel between them.
+    """
+    import numba
+
+    marker = cache_dir() / f".{name}-numba-{numba.__version__}-llvmlite-{llvmlite.__version__}"
     try:
-        marker.write_text("1" if ok else "0")
+        text = marker.read_text()
+        if text in ("0", "1"):
+            return text == "1"
+    except OSError:
+        pass
+    ok = probe()
+    tmp = marker.with_name(f"{marker.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text("1" if ok else "0")
+        os.replace(tmp, marker)
     except OSError:
         pass
     return ok

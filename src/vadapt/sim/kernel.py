@@ -42,7 +42,6 @@ from vadapt.codegen import (
     Entry,
     Packed,
     array_noalias_works,
-    cache_dir,
     compile_source,
     count,
     dot,
@@ -50,6 +49,7 @@ from vadapt.codegen import (
     needed,
     pairwise_sum,
     plus,
+    probed,
     schedule,
     vector_target,
     wide_kernel,
@@ -627,13 +627,10 @@ def entry_pointers_work() -> bool:
     source is compiled inside each generated module, calling the entries directly (as before: a
     driver compile per loop structure, the same results) and one line says so, never an error.
     """
-    import llvmlite
+    return probed("entry-pointers", _entry_pointers_probe)
 
-    marker = cache_dir() / f".entry-pointers-numba-{nb.__version__}-llvmlite-{llvmlite.__version__}"
-    try:
-        return marker.read_text() == "1"
-    except OSError:
-        pass
+
+def _entry_pointers_probe() -> bool:
     try:
 
         @nb.njit(STEP_SIGNATURE)
@@ -654,10 +651,6 @@ def entry_pointers_work() -> bool:
         log.warning("vadapt: this numba (%s) does not let vadapt call the generated kernels through their "
                     "addresses; each loop structure compiles its own batch driver (slower to compile, the same "
                     "results)", nb.__version__)  # fmt: skip
-    try:
-        marker.write_text("1" if ok else "0")
-    except OSError:
-        pass
     return ok
 
 
