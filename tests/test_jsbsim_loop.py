@@ -150,13 +150,19 @@ def test_departure_is_flagged_at_the_sample_beyond_the_bound(severe) -> None:
     assert ds.t_diverged.item() == pytest.approx(ds.time.values[k])
 
 
-def test_laws_the_aircraft_cannot_fly_and_bad_input_paths_are_one_line_errors(severe) -> None:
+def test_laws_the_aircraft_cannot_fly_and_bad_input_paths_are_one_line_errors(severe, monkeypatch) -> None:
     plant = _trimmed()
     loop = severe.loop
     with pytest.raises(ModelError, match="whole number of JSBSim steps"):
         run_jsbsim(plant, loop, severe.command, 1.0, input_delay=0.003)
     with pytest.raises(ModelError, match="input gain"):
         run_jsbsim(plant, loop, severe.command, 1.0, input_gain=[1.0, 2.0])
+    from vadapt.sim import jsbsim_loop
+
+    def compiled(*args):
+        raise AssertionError("the flight step compiled before save_every was checked")
+
+    monkeypatch.setattr(jsbsim_loop, "_compiled", compiled)
     with pytest.raises(ModelError, match=r"save_every = 0 must be a whole number of steps >= 1"):
         run_jsbsim(plant, loop, severe.command, 1.0, save_every=0)
     steps = round(1.0 / plant.dt)  # a second of JSBSim steps: saving every steps + 1 would save t = 0 only

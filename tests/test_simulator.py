@@ -492,9 +492,9 @@ def test_a_probe_answer_half_written_is_probed_again(monkeypatch, tmp_path):
     marker = tmp_path / ".check-numba-{}-llvmlite-{}".format(__import__("numba").__version__,
                                                             __import__("llvmlite").__version__)  # fmt: skip
     marker.write_text("")
-    assert codegen.probed("check", lambda: calls.append(1) or True) is True
+    assert codegen.probed("check", lambda: calls.append(1) or True, "refused") is True
     assert calls == [1] and marker.read_text() == "1"
-    assert codegen.probed("check", lambda: calls.append(1) or False) is True  # answered: not probed again
+    assert codegen.probed("check", lambda: calls.append(1) or False, "refused") is True  # answered: not again
     assert calls == [1] and sorted(p.name for p in tmp_path.iterdir()) == [marker.name]  # no temporary left
 
 
@@ -704,6 +704,38 @@ def test_horizon_per_scenario_equals_each_run_alone(lanes):
     assert np.isnan(ds.error_rms[3]) and float(ds.saturated_fraction[:9].max()) > 0.05  # metrics after its end
 
 
+def test_a_batch_kernel_is_not_pickled_and_entries_take_their_own_types_only(sp):
+    """A BatchKernel holds addresses of machine code in its process: pickling it (to another
+    process, where they point nowhere) is refused. call_entry passes only the entries' own types:
+    a float32 or strided array would be read through the pointer as contiguous float64."""
+    import pickle
+
+    import numba
+    from numba.core.errors import TypingError
+
+    from vadapt.sim import kernel
+
+    fn, _ = kernel.compile_batch(sp.loop, lanes=1)
+    with pytest.raises(TypeError, match="call compile_batch in the process that runs it"):
+        pickle.dumps(fn)
+
+    @numba.njit(kernel.STEP_SIGNATURE)
+    def step(buf, par, h):
+        buf[0] = buf[0] * par[0] + h
+
+    @numba.njit
+    def call(buf, par, entries):
+        kernel.call_entry(entries[0], buf, par, 0.5)
+
+    at = kernel.entry_addresses([step])
+    buf = np.ones(1)
+    call(buf, np.array([3.0]), at)
+    assert buf[0] == 3.5
+    for par in (np.array([3.0], dtype=np.float32), np.array([3.0, 0.0, 1.0, 0.0])[::2]):
+        with pytest.raises(TypingError, match="float64 and 1-d C-contiguous float64 arrays only"):
+            call(buf, par, at)
+
+
 def test_entry_pointer_probe_says_once_when_numba_refuses(monkeypatch, tmp_path, caplog):
     """kernel.entry_pointers_work calls a throw-away function through its address: true with this
     numba (the answer kept in the cache folder); where numba's internals changed (simulated: the
@@ -725,7 +757,7 @@ def test_entry_pointer_probe_says_once_when_numba_refuses(monkeypatch, tmp_path,
         with caplog.at_level("WARNING", logger="vadapt"):
             assert not kernel.entry_pointers_work()
         assert len([r for r in caplog.records if "through their addresses" in r.getMessage()]) == 1
-        assert [p.read_text() for p in (tmp_path / "other").glob(".entry-pointers-*")] == ["0"]
+        assert list((tmp_path / "other").glob(".entry-pointers-*")) == []  # raised: the next process probes again
     finally:
         kernel.entry_pointers_work.cache_clear()
 

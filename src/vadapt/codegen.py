@@ -369,33 +369,32 @@ def array_noalias_works() -> bool:
     otherwise, the step reads each gain once instead (the earlier, slower AVX-512 step, the same
     results) and one line says so, never an error.
     """
-    return probed("noalias", _noalias_probe)
+    import numba
+
+    refused = (f"this numba ({numba.__version__}) does not let vadapt mark the kernel's arrays noalias; the "
+               "AVX-512 step reads each gain once instead (slower, the same results)")  # fmt: skip
+    return probed("noalias", _noalias_probe, refused)
 
 
 def _noalias_probe() -> bool:
     import numba
 
-    try:
+    @numba.njit
+    def probe(a, b):
+        wide_kernel(128)
+        b[0] = a[0]
 
-        @numba.njit
-        def probe(a, b):
-            wide_kernel(128)
-            b[0] = a[0]
-
-        probe(np.zeros(1), np.zeros(1))
-        ir = next(iter(probe.inspect_llvm().values()))
-        ok = all(re.search(rf'noalias[^%]*%"?arg\.{name}\.4\b', ir) for name in ("a", "b"))
-    except Exception:  # any failure of the internals: the slower kernel, not an error
-        ok = False
-    if not ok:
-        log.warning("vadapt: this numba (%s) does not let vadapt mark the kernel's arrays noalias; the AVX-512 "
-                    "step reads each gain once instead (slower, the same results)", numba.__version__)  # fmt: skip
-    return ok
+    probe(np.zeros(1), np.zeros(1))
+    ir = next(iter(probe.inspect_llvm().values()))
+    return all(re.search(rf'noalias[^%]*%"?arg\.{name}\.4\b', ir) for name in ("a", "b"))
 
 
-def probed(name: str, probe: Callable[[], bool]) -> bool:
+def probed(name: str, probe: Callable[[], bool], refused: str) -> bool:
     """``probe()``, a check of numba or llvmlite internals, answered once per numba and llvmlite
     version: the answer is kept in :func:`cache_dir` (a file ``.<name>-numba-<v>-llvmlite-<v>``).
+    Where it is no, one warning line says ``refused`` (what vadapt does instead); a probe that
+    raises is a no in this process only (not kept: it may have been a passing failure, a
+    MemoryError, and the next process probes again).
 
     The file is written whole (a temporary file, renamed) and read back only as ``0`` or ``1``
     (anything else: probed again). Written in place, a process reading it while another wrote it
@@ -411,7 +410,13 @@ def probed(name: str, probe: Callable[[], bool]) -> bool:
             return text == "1"
     except OSError:
         pass
-    ok = probe()
+    try:
+        ok = bool(probe())
+    except Exception as exc:  # any failure of the internals: the slower way, never an error
+        log.warning("vadapt: %s (%s: %s)", refused, type(exc).__name__, exc)
+        return False
+    if not ok:
+        log.warning("vadapt: %s", refused)
     tmp = marker.with_name(f"{marker.name}.{os.getpid()}.tmp")
     try:
         tmp.write_text("1" if ok else "0")

@@ -36,6 +36,7 @@ import numba as nb
 import numpy as np
 from llvmlite import ir as llvm_ir
 from numba.core import cgutils, types
+from numba.core.errors import TypingError
 from numba.extending import intrinsic
 
 from vadapt.codegen import (
@@ -510,6 +511,10 @@ class BatchKernel:
     def __call__(self, *args) -> None:
         self.driver(*args, self.rows, self.entries)
 
+    def __reduce__(self):
+        raise TypeError("a BatchKernel holds the addresses of machine code in this process; call "
+                        "compile_batch in the process that runs it")  # fmt: skip
+
 
 def _kernel(driver: Entry, step: Entry | None, rows: np.ndarray) -> BatchKernel:
     """One :class:`BatchKernel` per generated module and rows in a process (the entries' addresses
@@ -587,9 +592,16 @@ def call_entry(typingctx, address, *args):
     status it returns as a direct call does. Its machine code is the one compiled on its own: no
     copy is linked into the caller and optimised with it. The caller vouches that the function
     takes exactly these types and returns nothing (numba internals, checked with numba 0.68:
-    :func:`entry_pointers_work`)."""
+    :func:`entry_pointers_work`); only the entries' own types are accepted (float64, and 1-d
+    C-contiguous float64 arrays): anything else would be read as those through the pointer."""
     if not isinstance(address, types.Integer):
         return None
+    for a in args:
+        exact = a == types.float64 or (
+            isinstance(a, types.Array) and a.dtype == types.float64 and a.ndim == 1 and a.layout == "C"
+        )
+        if not exact:
+            raise TypingError(f"call_entry passes float64 and 1-d C-contiguous float64 arrays only, not {a}")
 
     def lower(context, builder, sig, llargs):
         argtys = tuple(sig.args[1])
@@ -627,31 +639,30 @@ def entry_pointers_work() -> bool:
     source is compiled inside each generated module, calling the entries directly (as before: a
     driver compile per loop structure, the same results) and one line says so, never an error.
     """
-    return probed("entry-pointers", _entry_pointers_probe)
+    refused = (
+        f"this numba ({nb.__version__}) does not let vadapt call the generated kernels through their "
+        "addresses; each loop structure compiles its own batch driver (slower to compile, the same results)"
+    )
+    return probed("entry-pointers", _entry_pointers_probe, refused)
 
 
 def _entry_pointers_probe() -> bool:
-    try:
+    """Calls through an address where the driver makes them: in the body of a ``prange``, which
+    numba outlines into a function of its own."""
 
-        @nb.njit(STEP_SIGNATURE)
-        def probe_step(buf, par, h):
-            buf[0] = buf[0] * par[0] + h
+    @nb.njit(STEP_SIGNATURE)
+    def probe_step(buf, par, h):
+        buf[0] = buf[0] * par[0] + h
 
-        @nb.njit
-        def probe(buf, par, entries):
+    @nb.njit(parallel=True)
+    def probe(bufs, par, entries):
+        for i in nb.prange(bufs.shape[0]):
             for _ in range(2):
-                call_entry(entries[0], buf, par, 0.5)
+                call_entry(entries[0], bufs[i], par, 0.5)
 
-        buf = np.ones(1)
-        probe(buf, np.array([3.0]), entry_addresses([probe_step]))
-        ok = buf[0] == 11.0  # (1 * 3 + 0.5) * 3 + 0.5
-    except Exception:  # any failure of the internals: a driver per module, not an error
-        ok = False
-    if not ok:
-        log.warning("vadapt: this numba (%s) does not let vadapt call the generated kernels through their "
-                    "addresses; each loop structure compiles its own batch driver (slower to compile, the same "
-                    "results)", nb.__version__)  # fmt: skip
-    return ok
+    bufs = np.ones((2, 1))
+    probe(bufs, np.array([3.0]), entry_addresses([probe_step]))
+    return bool(np.all(bufs == 11.0))  # (1 * 3 + 0.5) * 3 + 0.5
 
 
 # the driver's imports, and its constants by value (numba freezes them into the machine code: in
@@ -668,7 +679,11 @@ def _driver_source(shared: bool = True) -> str:
     """:func:`rk4_batch`'s source (read once: a few ms of tokenising per call otherwise); not
     ``shared``: calling the entries of its own module directly."""
     source = inspect.getsource(rk4_batch)
-    return source if shared else re.sub(r"\bcall_entry\(at_(\w+), ", r"\1(", source)
+    if shared:
+        return source
+    direct = re.sub(r"\bcall_entry\(at_(\w+), ", r"\1(", source)
+    assert "call_entry(" not in direct, "a call through an address the fallback does not rewrite"
+    return direct
 
 
 def _shared_driver() -> Entry:
