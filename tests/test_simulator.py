@@ -978,3 +978,6 @@ def test_save_every_longer_than_the_horizon_is_refused():
     ds = simulate(loop, Constant(0.1), t_final=1.0, dt=0.01, save_every=100)
     assert ds.time.values.tolist() == [0.0, 1.0]
     simulate(loop, Constant(0.1), t_final=1.0, dt=0.01, save_every=1000, save="metrics")
+    for save in ("full", "metrics"):  # below one step: refused whatever is saved
+        with pytest.raises(ModelError, match=r"save_every = 0 must be a whole number of steps >= 1"):
+            simulate(loop, Constant(0.1), t_final=1.0, dt=0.01, save_every=0, save=save)

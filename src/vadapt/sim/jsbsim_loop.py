@@ -349,11 +349,9 @@ def run_jsbsim(
     w = wiring(plant, model)
     dt = plant.dt
     steps = round(t_final / dt)
+    full = save == "full"
+    check_save_every(save_every, steps, dt, full=full)
     every = int(save_every)
-    if every < 1:
-        raise ModelError(f"save_every = {save_every} must be a whole number of steps >= 1")
-    if save == "full":
-        check_save_every(every, steps, dt)
     delay = delay_steps(float(input_delay), dt)
     gain = np.array(np.broadcast_to(np.asarray(input_gain, dtype=float), (lay.m,))) if np.ndim(input_gain) == 0 \
         else np.asarray(input_gain, dtype=float)  # fmt: skip
@@ -370,7 +368,6 @@ def run_jsbsim(
     due = [(max(0, int(np.ceil((t - 1e-9) / dt))), apply, arg) for t, apply, arg, _ in timed]
     t_metric = events[0].time if events else 0.0
     effectors = isinstance(plant, JSBSimEffectorPlant)
-    full = save == "full"
     # the properties read each step: the law's states and alpha; then, when saving, the extras
     needed = needed_reads(w)
     extra = tuple(prop for _, prop, _, _ in _EXTRAS)

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import functools
 import inspect
-import logging
 import re
 from collections.abc import Callable, Sequence
 
@@ -60,8 +59,6 @@ from vadapt.control.saturation import clip, ellipse_scale, rate_limit
 from vadapt.errors import ModelError
 from vadapt.sim.result import ERR_COUNT, ERR_FINAL, ERR_MAX, ERR_SQ_SUM
 from vadapt.sim.solver import RK4, Solver
-
-log = logging.getLogger("vadapt")
 
 # scenarios per generated step, from the CPU's vector unit (a compile-time constant: fixed strides vectorise)
 LANES = vector_target().lanes

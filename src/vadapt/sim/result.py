@@ -26,10 +26,13 @@ from vadapt.sim.trajectory import unit_labels
 ERR_SQ_SUM, ERR_MAX, ERR_FINAL, ERR_COUNT = 0, 1, 2, 3
 
 
-def check_save_every(every: int, steps: int, dt: float, which: str = "") -> None:
-    """A full trajectory saves every ``every`` steps of ``dt`` (s): refused where that is longer than
-    the horizon of ``steps`` steps (of the scenario ``which`` names), which would save t = 0 only."""
-    if every > steps:
+def check_save_every(every: int, steps: int, dt: float, which: str = "", *, full: bool = True) -> None:
+    """Samples every ``every`` steps of ``dt`` (s): refused below 1, and for a ``full`` trajectory
+    where that is longer than the horizon of ``steps`` steps (of the scenario ``which`` names),
+    which would save t = 0 only."""
+    if every < 1:
+        raise ModelError(f"save_every = {every} must be a whole number of steps >= 1 (save every k-th step)")
+    if full and every > steps:
         raise ModelError(f"save_every = {every} steps ({every * dt:g} s) is longer than the horizon t_final = "
                          f"{steps * dt:g} s{which} ({steps} steps of dt = {dt:g} s): only t = 0 would be saved; "
                          f"give save_every <= {steps} or a longer t_final")  # fmt: skip

@@ -314,8 +314,6 @@ def simulate(
         raise StepSizeError(f"dt = {dt} s is not a positive step; give dt > 0 in seconds")
     ends = np.ndim(t_final) == 1  # a horizon per scenario
     steps = _horizon_steps(t_final, dt)
-    if save_every < 1:
-        raise ModelError("save_every must be >= 1 (save every k-th step)")
     divergence_bound = kernel.divergence_bound_checked(divergence_bound)
     if (lanes is not None and (int(lanes) != lanes or lanes < 1)) or chunk < 1:
         raise ModelError(f"lanes = {lanes} and chunk = {chunk} must be whole numbers >= 1 (scenarios)")
@@ -338,9 +336,8 @@ def simulate(
         raise ModelError(f"t_final has {steps.size} horizons for a batch of {size}; give 1 or {size} (s)")
     k_end = np.broadcast_to(steps, (size,)).copy()  # each scenario's last step
     nsteps = int(k_end.max())
-    if save == "full":
-        i = int(np.argmin(k_end))
-        check_save_every(save_every, int(k_end[i]), dt, f" of scenario {i}" if ends else "")
+    i = int(np.argmin(k_end))
+    check_save_every(save_every, int(k_end[i]), dt, f" of scenario {i}" if ends else "", full=save == "full")
     method = get_solver(solver)
     path = input_path(size, lay.m, dt, input_delay, input_gain, input_hold)
     if y0 is not None:
